@@ -1,0 +1,1 @@
+"""Frame tags, the Parquet index, its stats and the weighted bucket sampler (issue 7)."""

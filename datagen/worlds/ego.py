@@ -1,0 +1,88 @@
+"""The ego vehicle: a kinematic bicycle model whose state lives in Python.
+
+The simulator never integrates the ego; each tick the world advances this model from the
+driver's controls and pushes the resulting pose into SUMO, so the dynamics are the same whichever
+backend runs and the ego's state is never read back from a simulator.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from expert.world import Control, EgoState
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """A mid-size passenger car. Reference point: the centre of the footprint, between the axles."""
+
+    length: float = 4.7
+    width: float = 1.9
+    height: float = 1.5
+    wheelbase: float = 2.9
+    max_steer: float = math.radians(35.0)  # road-wheel angle at full lock
+    max_steer_rate: float = math.radians(70.0)  # road-wheel degrees per second, lock to centre in 0.5 s
+    max_accel: float = 3.5  # m/s², full throttle at low speed
+    power_per_mass: float = 70.0  # W/kg: full-throttle acceleration falls off as P / (m v)
+    max_brake: float = 8.0  # m/s², full braking
+    rolling: float = 0.1  # m/s² of rolling resistance while moving
+    drag: float = 4.0e-4  # 1/m, aerodynamic deceleration drag * v²
+    max_speed: float = 50.0
+
+    @property
+    def rear_to_ref(self) -> float:
+        return self.wheelbase / 2
+
+
+class EgoVehicle:
+    """Kinematic bicycle at 20 Hz: steer/throttle/brake in, EgoState out. No reverse gear."""
+
+    def __init__(self, params: VehicleParams, x: float, y: float, yaw: float, speed: float = 0.0) -> None:
+        self.params = params
+        self.x, self.y, self.yaw, self.speed = x, y, yaw, speed
+        self.steer_angle = 0.0
+        self.accel = 0.0
+        self.yaw_rate = 0.0
+
+    def step(self, control: Control, dt: float) -> None:
+        p = self.params
+        c = control.clipped()
+        target = c.steer * p.max_steer
+        max_change = p.max_steer_rate * dt
+        self.steer_angle += max(-max_change, min(max_change, target - self.steer_angle))
+
+        drive = c.throttle * min(p.max_accel, p.power_per_mass / max(self.speed, 1e-3))
+        resist = (p.rolling + p.drag * self.speed**2) if self.speed > 0 else 0.0
+        accel = drive - c.brake * p.max_brake - resist
+        new_speed = min(p.max_speed, self.speed + accel * dt)
+        if new_speed < 0.0:  # brakes and resistance stop the car; they never push it backwards
+            distance = self.speed * (self.speed / -accel) / 2  # covered until standstill
+            new_speed = 0.0
+        else:
+            distance = (self.speed + new_speed) / 2 * dt
+        self.accel = (new_speed - self.speed) / dt
+
+        beta = math.atan(p.rear_to_ref / p.wheelbase * math.tan(self.steer_angle))
+        heading = self.yaw + beta  # midpoint rule for the turn over this tick
+        self.yaw_rate = (self.speed + new_speed) / 2 * math.cos(beta) * math.tan(self.steer_angle) / p.wheelbase
+        mid_heading = heading + self.yaw_rate * dt / 2
+        self.x += distance * math.cos(mid_heading)
+        self.y += distance * math.sin(mid_heading)
+        self.yaw = (self.yaw + self.yaw_rate * dt + math.pi) % (2 * math.pi) - math.pi
+        self.speed = new_speed
+
+    def state(self) -> EgoState:
+        p = self.params
+        return EgoState(
+            x=self.x,
+            y=self.y,
+            yaw=self.yaw,
+            speed=self.speed,
+            accel=self.accel,
+            yaw_rate=self.yaw_rate,
+            steer_angle=self.steer_angle,
+            length=p.length,
+            width=p.width,
+            height=p.height,
+        )

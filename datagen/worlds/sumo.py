@@ -1,0 +1,245 @@
+"""The SUMO backend: libsumo in this process, one simulation, reset per route, stepped at 20 Hz.
+
+libsumo holds one simulation per process (a second `start` silently replaces the first), so the
+module keeps that one and every `SumoWorld.reset` reloads it with `libsumo.load`; parallelism is
+processes. The ego is not a SUMO vehicle that SUMO drives: its state lives in `EgoVehicle`, and
+each tick its pose is pushed in with `moveToXY(keepRoute=2)`, which keeps the exact lateral offset
+and lets background traffic see and react to it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import libsumo
+import numpy as np
+
+from datagen.maps.build import BuiltMap
+from datagen.maps.roadmap import load_roadmap
+from datagen.worlds.ego import EgoVehicle, VehicleParams
+from datagen.worlds.events import Event, EventMonitor
+from datagen.worlds.sumo_frames import SIGNAL_LETTERS, centre_from_front, front_from_centre, sumo_angle, yaw_from_sumo
+from datagen.worlds.traffic import Traffic, TrafficSpec
+from expert.geometry import point_along
+from expert.world import Actors, ActorKind, Control, StaticObstacle, WorldView
+
+EGO_ID = "ego"
+EGO_TYPE = "ego_type"
+VEH_SIGNAL_BRAKELIGHT = 1 << 3
+_VCLASS_KIND = {
+    "passenger": ActorKind.CAR,
+    "private": ActorKind.CAR,
+    "taxi": ActorKind.CAR,
+    "evehicle": ActorKind.CAR,
+    "delivery": ActorKind.TRUCK,
+    "truck": ActorKind.TRUCK,
+    "trailer": ActorKind.TRUCK,
+    "bus": ActorKind.BUS,
+    "coach": ActorKind.BUS,
+    "motorcycle": ActorKind.MOTORCYCLE,
+    "moped": ActorKind.MOTORCYCLE,
+    "bicycle": ActorKind.BICYCLE,
+    "emergency": ActorKind.EMERGENCY,
+    "authority": ActorKind.EMERGENCY,
+}
+_started = False
+
+
+@dataclass(frozen=True)
+class EgoStart:
+    """Where the ego begins: `s` metres along `lane` (its centre there), heading along the lane.
+
+    `route` is the sequence of roads (SUMO edges) it is meant to drive; the red-light check uses it
+    to know which movement's signal applies at a junction.
+    """
+
+    route: tuple[str, ...]
+    lane: str
+    s: float = 10.0
+    speed: float = 0.0
+
+
+class SumoWorld:
+    """A SUMO world on one map. `reset` per route, then `step(control)` per 0.05 s tick."""
+
+    def __init__(self, built: BuiltMap, *, dt: float = 0.05, vehicle: VehicleParams = VehicleParams()) -> None:
+        self.built = built
+        self.dt = dt
+        self.vehicle_params = vehicle
+        self.map = load_roadmap(built.net_file)
+        self.monitor = EventMonitor(self.map)
+        self.sim = libsumo
+        self.ego: EgoVehicle | None = None
+        self.route: tuple[str, ...] = ()
+        self.events: list[Event] = []
+        self.obstacles: list[StaticObstacle] = []
+        self._static: dict[str, tuple[ActorKind, float, float, float]] = {}
+        self._step = 0
+        self._traffic: Traffic | None = None
+        self._refill_every = 1
+
+    def _sumo_args(self, seed: int) -> list[str]:
+        return [
+            "--net-file", str(Path(self.built.net_file).resolve()),
+            "--step-length", f"{self.dt}",
+            "--seed", str(seed),
+            "--carfollow.model", "IDM",
+            "--collision.action", "none",  # our EventMonitor decides what a collision is
+            "--time-to-teleport", "-1",  # a teleporting car would vanish from the camera
+            "--max-depart-delay", "5",
+            "--default.speeddev", "0.1",
+            "--no-step-log", "true",
+            "--no-warnings", "true",
+        ]  # fmt: skip
+
+    def reset(self, *, seed: int = 0, traffic: TrafficSpec | None = None, ego: EgoStart | None = None) -> WorldView:
+        """Reload SUMO on this map, place the ego and the background traffic, and return the first view."""
+        global _started
+        args = self._sumo_args(seed)
+        if _started:
+            libsumo.load(args)
+        else:
+            libsumo.start(["sumo", *args])
+            _started = True
+        self._step = 0
+        self._static.clear()
+        self.events = []
+        self.obstacles = []
+        self.monitor.reset()
+        self.ego = None
+        self.route = ()
+        if ego is not None:
+            self._add_ego(ego)
+        traffic = traffic or TrafficSpec()
+        self._traffic = Traffic(libsumo, self.map, traffic, seed)
+        self._refill_every = max(1, round(traffic.refill_period / self.dt))
+        self._traffic.populate(self._ego_xy())
+        libsumo.simulationStep()
+        view = self._view()
+        self.monitor.check(view, self.route)
+        return view
+
+    def _add_ego(self, start: EgoStart) -> None:
+        lane = self.map.lanes.get(start.lane)
+        if lane is None:
+            raise ValueError(f"ego start lane {start.lane!r} is not on map {self.map.name}")
+        missing = [road for road in start.route if road not in libsumo.edge.getIDList()]
+        if missing or lane.road not in start.route:
+            raise ValueError(f"ego route {start.route} must contain lane {start.lane}'s road; unknown: {missing}")
+        p = self.vehicle_params
+        (x, y), yaw = point_along(lane.centre, start.s)
+        self.ego = EgoVehicle(p, float(x), float(y), yaw, start.speed)
+        self.route = tuple(start.route)
+        vt = libsumo.vehicletype
+        vt.copy("DEFAULT_VEHTYPE", EGO_TYPE)
+        vt.setLength(EGO_TYPE, p.length)
+        vt.setWidth(EGO_TYPE, p.width)
+        vt.setHeight(EGO_TYPE, p.height)
+        libsumo.route.add("route.ego", list(start.route[start.route.index(lane.road):]))
+        libsumo.vehicle.add(EGO_ID, "route.ego", typeID=EGO_TYPE, departLane=str(lane.index), departSpeed="0")
+        libsumo.vehicle.setSpeedMode(EGO_ID, 0)
+        libsumo.vehicle.setLaneChangeMode(EGO_ID, 0)
+        self._push_ego()
+
+    def _push_ego(self) -> None:
+        e = self.ego
+        fx, fy = front_from_centre(e.x, e.y, e.yaw, e.params.length)
+        libsumo.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, sumo_angle(e.yaw), keepRoute=2)
+
+    def _ego_xy(self) -> tuple[float, float] | None:
+        return (self.ego.x, self.ego.y) if self.ego else None
+
+    def step(self, control: Control | None = None) -> WorldView:
+        """Advance one tick: the ego by its controls, then SUMO; return the new view."""
+        if self.ego is not None:
+            self.ego.step(control or Control(), self.dt)
+            self._push_ego()
+        libsumo.simulationStep()
+        self._step += 1
+        if self._step % self._refill_every == 0:
+            self._traffic.refill(self._ego_xy())
+        view = self._view()
+        self.events.extend(self.monitor.check(view, self.route))
+        return view
+
+    def add_obstacle(self, obstacle: StaticObstacle) -> None:
+        self.obstacles.append(obstacle)
+
+    def _view(self) -> WorldView:
+        v, p = libsumo.vehicle, libsumo.person
+        vids = [vid for vid in v.getIDList() if vid != EGO_ID]
+        vehicles = self._actors(
+            vids,
+            [v.getPosition(i) for i in vids],
+            [v.getAngle(i) for i in vids],
+            [v.getSpeed(i) for i in vids],
+            [v.getAcceleration(i) for i in vids],
+            [v.getSignals(i) for i in vids],
+            self._vehicle_static,
+        )
+        pids = p.getIDList()
+        n = len(pids)
+        walkers = self._actors(
+            pids,
+            [p.getPosition(i) for i in pids],
+            [p.getAngle(i) for i in pids],
+            [p.getSpeed(i) for i in pids],
+            [0.0] * n,
+            [0] * n,
+            self._walker_static,
+        )
+        tl = libsumo.trafficlight
+        signals = {tid: tl.getRedYellowGreenState(tid).translate(SIGNAL_LETTERS) for tid in self.map.traffic_lights}
+        return WorldView(
+            time=self._step * self.dt,
+            step=self._step,
+            dt=self.dt,
+            ego=self.ego.state() if self.ego else None,
+            vehicles=vehicles,
+            walkers=walkers,
+            obstacles=tuple(self.obstacles),
+            signals=signals,
+            map=self.map,
+        )
+
+    def _actors(self, ids, pos, angle, speed, accel, signals, static_of) -> Actors:
+        if not ids:
+            return Actors.empty()
+        static = [self._static.get(i) or static_of(i) for i in ids]
+        kinds, length, width, height = zip(*static, strict=True)
+        length = np.array(length)
+        front = np.array(pos, dtype=float)
+        yaw = yaw_from_sumo(np.array(angle))
+        cx, cy = centre_from_front(front[:, 0], front[:, 1], yaw, length)
+        sig = np.array(signals, dtype=int)
+        return Actors(
+            ids=tuple(ids),
+            kinds=kinds,
+            xy=np.stack([cx, cy], axis=1),
+            yaw=yaw,
+            speed=np.array(speed, dtype=float),
+            accel=np.array(accel, dtype=float),
+            length=length,
+            width=np.array(width),
+            height=np.array(height),
+            braking=(sig & VEH_SIGNAL_BRAKELIGHT) > 0,
+            signals=sig,
+        )
+
+    def _vehicle_static(self, vid: str) -> tuple[ActorKind, float, float, float]:
+        v = libsumo.vehicle
+        kind = _VCLASS_KIND.get(v.getVehicleClass(vid), ActorKind.CAR)
+        self._static[vid] = (kind, v.getLength(vid), v.getWidth(vid), v.getHeight(vid))
+        return self._static[vid]
+
+    def _walker_static(self, pid: str) -> tuple[ActorKind, float, float, float]:
+        p = libsumo.person
+        self._static[pid] = (ActorKind.WALKER, p.getLength(pid), p.getWidth(pid), p.getHeight(pid))
+        return self._static[pid]
+
+    def close(self) -> None:
+        global _started
+        if _started:
+            libsumo.close()
+            _started = False

@@ -1,0 +1,45 @@
+"""Every conversion from SUMO's conventions to the project's world frame, in one place.
+
+- Frame: SUMO's network coordinates are metres, x east, y north, already shifted by netconvert's
+  `netOffset` so the network starts near the origin. We use them as the world frame as they are;
+  `to_original` undoes the offset for anyone who needs the source coordinates.
+- Heading: SUMO gives compass degrees (0 = north, clockwise); the world frame uses radians
+  counter-clockwise from +x (east).
+- Position: SUMO places a vehicle at the centre of its front bumper; the world frame places every
+  object at the centre of its footprint.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def yaw_from_sumo(angle_deg):
+    """SUMO compass degrees -> yaw in radians in [-pi, pi). Works on floats and arrays."""
+    return (np.radians(90.0 - np.asarray(angle_deg, dtype=float)) + np.pi) % (2 * np.pi) - np.pi
+
+
+def sumo_angle(yaw) -> float:
+    """Yaw in radians -> SUMO compass degrees in [0, 360)."""
+    return float((90.0 - np.degrees(yaw)) % 360.0)
+
+
+def centre_from_front(x, y, yaw, length):
+    """Footprint centre of an object whose front-bumper centre is (x, y). Floats or arrays."""
+    half = 0.5 * np.asarray(length, dtype=float)
+    return x - half * np.cos(yaw), y - half * np.sin(yaw)
+
+
+def front_from_centre(x: float, y: float, yaw: float, length: float) -> tuple[float, float]:
+    half = 0.5 * length
+    return x + half * float(np.cos(yaw)), y + half * float(np.sin(yaw))
+
+
+def to_original(xy: np.ndarray, net_offset: tuple[float, float]) -> np.ndarray:
+    """World (network) coordinates -> the coordinates the network was built from."""
+    return np.asarray(xy, dtype=float) - np.asarray(net_offset, dtype=float)
+
+
+# SUMO's per-link signal letters -> the world view's five (expert.world.Signal). Red-yellow ('u')
+# still forbids entry; 's' (green after stopping, right turn on red) is a permissive green.
+SIGNAL_LETTERS = str.maketrans({"u": "r", "s": "g", "O": "o"})

@@ -1,0 +1,92 @@
+"""Planar geometry in the world frame: oriented boxes, separating-axis overlap, segment crossing.
+
+One implementation serves both the simulator's event checks (did the ego hit something) and the
+expert's forecasts (will it), so that what the expert avoids is exactly what the scorer counts.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Corner order of a box in its own frame: front-left, rear-left, rear-right, front-right (CCW).
+_UNIT_CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
+
+
+def box_corners(x: float, y: float, yaw: float, length: float, width: float) -> np.ndarray:
+    """Corners (4, 2) of a box centred at (x, y), its length along `yaw`."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    local = _UNIT_CORNERS * (length, width)
+    return np.stack([x + local[:, 0] * c - local[:, 1] * s, y + local[:, 0] * s + local[:, 1] * c], axis=1)
+
+
+def boxes_corners(xy: np.ndarray, yaw: np.ndarray, length: np.ndarray, width: np.ndarray) -> np.ndarray:
+    """Corners (N, 4, 2) of N boxes, vectorised."""
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    lx = _UNIT_CORNERS[None, :, 0] * np.asarray(length)[:, None]
+    ly = _UNIT_CORNERS[None, :, 1] * np.asarray(width)[:, None]
+    return np.stack([xy[:, 0:1] + lx * c - ly * s, xy[:, 1:2] + lx * s + ly * c], axis=2)
+
+
+def boxes_overlap(box: np.ndarray, others: np.ndarray) -> np.ndarray:
+    """Whether the convex box `box` (4, 2) overlaps each of `others` (N, 4, 2), by separating axes.
+
+    Two rectangles are disjoint exactly when one of their four edge normals separates their
+    projections; touching counts as overlap.
+    """
+    others = np.asarray(others, dtype=float).reshape(-1, 4, 2)
+    if len(others) == 0:
+        return np.zeros(0, dtype=bool)
+    own_axes = _edge_normals(box[None])  # (1, 2, 2)
+    other_axes = _edge_normals(others)  # (N, 2, 2)
+    axes = np.concatenate([np.broadcast_to(own_axes, other_axes.shape), other_axes], axis=1)  # (N, 4, 2)
+    pa = np.einsum("kd,nad->nak", box, axes)  # (N, 4 axes, 4 corners)
+    pb = np.einsum("nkd,nad->nak", others, axes)
+    separated = (pa.max(axis=2) < pb.min(axis=2)) | (pb.max(axis=2) < pa.min(axis=2))
+    return ~separated.any(axis=1)
+
+
+def _edge_normals(boxes: np.ndarray) -> np.ndarray:
+    """Two unit edge normals per rectangle (N, 2, 2); the other two are their opposites."""
+    edges = boxes[:, 1:3] - boxes[:, 0:2]  # edges 0->1 and 1->2
+    normals = np.stack([-edges[..., 1], edges[..., 0]], axis=-1)
+    norm = np.linalg.norm(normals, axis=-1, keepdims=True)
+    return normals / np.where(norm > 0, norm, 1.0)
+
+
+def crosses_left_to_right(p0, p1, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether the move p0 -> p1 crosses each directed segment a[k] -> b[k] from its left side (or
+    from on it) to strictly its right side. Vectorised over k.
+
+    Half-open on purpose: a point that stops exactly on a line crosses it once, on the tick it
+    leaves, not twice.
+    """
+    a, b = np.asarray(a, dtype=float).reshape(-1, 2), np.asarray(b, dtype=float).reshape(-1, 2)
+    p0, p1 = np.asarray(p0, dtype=float), np.asarray(p1, dtype=float)
+    side0, side1 = _orient(a, b, p0), _orient(a, b, p1)
+    ends_a, ends_b = _orient(p0, p1, a), _orient(p0, p1, b)
+    return (side0 >= 0) & (side1 < 0) & (ends_a * ends_b <= 0)
+
+
+def _orient(o, u, v):
+    """Twice the signed area of triangle (o, u, v): positive when v lies left of o -> u."""
+    return (u[..., 0] - o[..., 0]) * (v[..., 1] - o[..., 1]) - (u[..., 1] - o[..., 1]) * (v[..., 0] - o[..., 0])
+
+
+def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
+    """Angle wrapped to [-pi, pi)."""
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def polyline_length(points: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+
+
+def point_along(points: np.ndarray, s: float) -> tuple[np.ndarray, float]:
+    """The point at arc length `s` along a polyline (clamped to its ends) and the heading there."""
+    seg = np.diff(points, axis=0)
+    lengths = np.linalg.norm(seg, axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(lengths)])
+    s = float(np.clip(s, 0.0, cum[-1]))
+    i = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1))
+    t = (s - cum[i]) / lengths[i] if lengths[i] > 0 else 0.0
+    return points[i] + t * seg[i], float(np.arctan2(seg[i, 1], seg[i, 0]))
