@@ -53,6 +53,12 @@ def _edge_normals(boxes: np.ndarray) -> np.ndarray:
     return normals / np.where(norm > 0, norm, 1.0)
 
 
+def cross2(u, v):
+    """z of the cross product of 2-D vectors (broadcasting): positive when v is left of u."""
+    u, v = np.asarray(u), np.asarray(v)
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
 def crosses_left_to_right(p0, p1, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Whether the move p0 -> p1 crosses each directed segment a[k] -> b[k] from its left side (or
     from on it) to strictly its right side. Vectorised over k.
@@ -69,7 +75,7 @@ def crosses_left_to_right(p0, p1, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _orient(o, u, v):
     """Twice the signed area of triangle (o, u, v): positive when v lies left of o -> u."""
-    return (u[..., 0] - o[..., 0]) * (v[..., 1] - o[..., 1]) - (u[..., 1] - o[..., 1]) * (v[..., 0] - o[..., 0])
+    return cross2(u - o, v - o)
 
 
 def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:

@@ -50,7 +50,7 @@ class BuiltMap:
 
 def build_map(spec: MapSpec, cache_dir: str | Path) -> BuiltMap:
     """The network for `spec`, from the cache when it was built before."""
-    cache_dir = Path(cache_dir)
+    cache_dir = Path(cache_dir).resolve()  # SUMO tools run inside the work folder
     key = spec.key(builder_version())
     final = cache_dir / key
     if (final / NET_FILE).exists():
@@ -143,7 +143,9 @@ def _assign_streets(spec: MapSpec, nodes: ET.Element, edges: ET.Element) -> None
     pos = {n.get("id"): (float(n.get("x")), float(n.get("y"))) for n in nodes.iter("node")}
     edge_list = list(edges.iter("edge"))
     streets = _streets(edge_list, pos)
-    speeds = [v for v in range(int(spec.speeds_kmh[0]), int(spec.speeds_kmh[1]) + 1, 10)] or [spec.speeds_kmh[0]]
+    speeds = [v for v in range(int(spec.speeds_kmh[0]), int(spec.speeds_kmh[1]) + 1, 10)] or [
+        spec.speeds_kmh[0]
+    ]
     for street in sorted(streets, key=min):
         lanes = rng.randint(*spec.lanes)
         speed_kmh = rng.choice(speeds)

@@ -65,7 +65,9 @@ def load_roadmap(net_file: str | Path) -> RoadMap:
                 if kind is LaneKind.DRIVING and not function and conn.getTLSID():
                     tls = conn.getTLSID()
                     light_links.setdefault(tls, []).append(
-                        SignalLink(conn.getTLLinkIndex(), lane_id, conn.getViaLaneID(), conn.getToLane().getID())
+                        SignalLink(
+                            conn.getTLLinkIndex(), lane_id, conn.getViaLaneID(), conn.getToLane().getID()
+                        )
                     )
                     light_junction[tls] = edge.getToNode().getID()
                 elif kind is LaneKind.DRIVING and not function and state in _STOP_STATES:
@@ -157,5 +159,3 @@ def _lane_kind(function: str, ln) -> LaneKind:
 def _boundary(net) -> tuple[tuple[float, float], tuple[float, float]]:
     xmin, ymin, xmax, ymax = net.getBoundary()
     return (float(xmin), float(ymin)), (float(xmax), float(ymax))
-
-

@@ -48,7 +48,12 @@ class MapSpec:
     lanes: tuple[int, int] = (1, 2)
     speeds_kmh: tuple[float, float] = (30.0, 60.0)
     junctions: dict[str, float] = field(
-        default_factory=lambda: {"traffic_light": 0.4, "allway_stop": 0.2, "priority_stop": 0.2, "priority": 0.2}
+        default_factory=lambda: {
+            "traffic_light": 0.4,
+            "allway_stop": 0.2,
+            "priority_stop": 0.2,
+            "priority": 0.2,
+        }
     )
     sidewalks: bool = True
 
@@ -64,16 +69,26 @@ class MapSpec:
             return f"seed must be a non-negative integer, got {self.seed!r}"
         lo_size, hi_size = (1, 4) if self.kind == "highway" else (2, 12)
         if not isinstance(self.size, int) or not lo_size <= self.size <= hi_size:
-            return f"size must be an integer in [{lo_size}, {hi_size}] for a {self.kind} map, got {self.size!r}"
+            return (
+                f"size must be an integer in [{lo_size}, {hi_size}] for a {self.kind} map, got {self.size!r}"
+            )
         lo_block, hi_block = (800.0, 5000.0) if self.kind == "highway" else (60.0, 500.0)
         if not _is_number(self.block) or not lo_block <= self.block <= hi_block:
             return f"block must be a number of metres in [{lo_block:g}, {hi_block:g}], got {self.block!r}"
         lanes = self.lanes
-        if len(lanes) != 2 or not all(isinstance(n, int) and 1 <= n <= 3 for n in lanes) or lanes[0] > lanes[1]:
+        if (
+            len(lanes) != 2
+            or not all(isinstance(n, int) and 1 <= n <= 3 for n in lanes)
+            or lanes[0] > lanes[1]
+        ):
             return f"lanes must be [min, max] with 1 <= min <= max <= 3, got {list(lanes)!r}"
         lo, hi = HIGHWAY_SPEEDS_KMH if self.kind == "highway" else TOWN_SPEEDS_KMH
         speeds = self.speeds_kmh
-        if len(speeds) != 2 or not all(_is_number(v) and lo <= v <= hi for v in speeds) or speeds[0] > speeds[1]:
+        if (
+            len(speeds) != 2
+            or not all(_is_number(v) and lo <= v <= hi for v in speeds)
+            or speeds[0] > speeds[1]
+        ):
             return f"speeds_kmh must be [min, max] within [{lo:g}, {hi:g}] km/h, got {list(speeds)!r}"
         unknown = set(self.junctions) - set(JUNCTION_TYPES)
         if unknown:

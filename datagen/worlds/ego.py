@@ -24,7 +24,7 @@ class VehicleParams:
     max_steer: float = math.radians(35.0)  # road-wheel angle at full lock
     max_steer_rate: float = math.radians(70.0)  # road-wheel degrees per second, lock to centre in 0.5 s
     max_accel: float = 3.5  # m/s², full throttle at low speed
-    power_per_mass: float = 70.0  # W/kg: full-throttle acceleration falls off as P / (m v)
+    power_per_mass: float = 50.0  # W/kg: above ~14 m/s full throttle gives P / (m v); 0-100 km/h in ~10 s
     max_brake: float = 8.0  # m/s², full braking
     rolling: float = 0.1  # m/s² of rolling resistance while moving
     drag: float = 4.0e-4  # 1/m, aerodynamic deceleration drag * v²
@@ -65,7 +65,9 @@ class EgoVehicle:
 
         beta = math.atan(p.rear_to_ref / p.wheelbase * math.tan(self.steer_angle))
         heading = self.yaw + beta  # midpoint rule for the turn over this tick
-        self.yaw_rate = (self.speed + new_speed) / 2 * math.cos(beta) * math.tan(self.steer_angle) / p.wheelbase
+        self.yaw_rate = (
+            (self.speed + new_speed) / 2 * math.cos(beta) * math.tan(self.steer_angle) / p.wheelbase
+        )
         mid_heading = heading + self.yaw_rate * dt / 2
         self.x += distance * math.cos(mid_heading)
         self.y += distance * math.sin(mid_heading)

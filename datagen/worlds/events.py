@@ -16,7 +16,7 @@ from enum import Enum
 import cv2
 import numpy as np
 
-from expert.geometry import box_corners, boxes_corners, boxes_overlap, crosses_left_to_right
+from expert.geometry import box_corners, boxes_corners, boxes_overlap, cross2, crosses_left_to_right
 from expert.world import LaneKind, RoadMap, WorldView
 
 
@@ -55,7 +55,9 @@ class DrivableArea:
             if lane.kind is LaneKind.DRIVING:
                 pts = np.round((lane.centre - self.origin) * scale).astype(np.int32)
                 thickness = max(1, int(round(lane.width / resolution)))
-                cv2.polylines(self.mask, [pts], False, 1, thickness=thickness, lineType=cv2.LINE_8, shift=shift)
+                cv2.polylines(
+                    self.mask, [pts], False, 1, thickness=thickness, lineType=cv2.LINE_8, shift=shift
+                )
         for junction in roadmap.junctions.values():
             pts = np.round((junction.polygon - self.origin) * scale).astype(np.int32)
             cv2.fillPoly(self.mask, [pts], 1, lineType=cv2.LINE_8, shift=shift)
@@ -96,7 +98,10 @@ class EventMonitor:
         self._line_is_sign = np.array([ln[4] for ln in lines], dtype=bool)
         # Direction of travel over each line: the lane's last segment.
         self._line_dir = np.array(
-            [_unit(roadmap.lanes[lane].centre[-1] - roadmap.lanes[lane].centre[-2]) for lane in self._line_lane]
+            [
+                _unit(roadmap.lanes[lane].centre[-1] - roadmap.lanes[lane].centre[-2])
+                for lane in self._line_lane
+            ]
         ).reshape(-1, 2)
         self.reset()
 
@@ -118,7 +123,10 @@ class EventMonitor:
         box = box_corners(ego.x, ego.y, ego.yaw, ego.length, ego.width)
         reach = 0.5 * np.hypot(ego.length, ego.width)
         contacts = set()
-        for actors, kind in ((view.vehicles, EventKind.COLLISION_VEHICLE), (view.walkers, EventKind.COLLISION_WALKER)):
+        for actors, kind in (
+            (view.vehicles, EventKind.COLLISION_VEHICLE),
+            (view.walkers, EventKind.COLLISION_WALKER),
+        ):
             if len(actors) == 0:
                 continue
             near = np.linalg.norm(actors.xy - (ego.x, ego.y), axis=1) <= reach + 0.5 * np.hypot(
@@ -126,7 +134,9 @@ class EventMonitor:
             )
             idx = np.flatnonzero(near)
             if len(idx):
-                corners = boxes_corners(actors.xy[idx], actors.yaw[idx], actors.length[idx], actors.width[idx])
+                corners = boxes_corners(
+                    actors.xy[idx], actors.yaw[idx], actors.length[idx], actors.width[idx]
+                )
                 for i in idx[boxes_overlap(box, corners)]:
                     contacts.add(actors.ids[i])
                     if actors.ids[i] not in self._contacts:
@@ -160,7 +170,7 @@ class EventMonitor:
         if ego.speed < self.FULL_STOP_SPEED:
             mid = 0.5 * (self._line_a + self._line_b)
             ahead = np.einsum("kd,kd->k", mid - front, self._line_dir)
-            lateral = np.abs(np.cross(self._line_dir, mid - front))
+            lateral = np.abs(cross2(self._line_dir, mid - front))
             zone = self._line_is_sign & along & (ahead >= -0.5) & (ahead <= self.STOP_ZONE) & (lateral < 2.5)
             self._stopped_at.update(np.flatnonzero(zone).tolist())
         if self._prev_front is None:

@@ -19,10 +19,16 @@ from datagen.maps.build import BuiltMap
 from datagen.maps.roadmap import load_roadmap
 from datagen.worlds.ego import EgoVehicle, VehicleParams
 from datagen.worlds.events import Event, EventMonitor
-from datagen.worlds.sumo_frames import SIGNAL_LETTERS, centre_from_front, front_from_centre, sumo_angle, yaw_from_sumo
+from datagen.worlds.sumo_frames import (
+    SIGNAL_LETTERS,
+    centre_from_front,
+    front_from_centre,
+    sumo_angle,
+    yaw_from_sumo,
+)
 from datagen.worlds.traffic import Traffic, TrafficSpec
 from expert.geometry import point_along
-from expert.world import Actors, ActorKind, Control, StaticObstacle, WorldView
+from expert.world import ActorKind, Actors, Control, StaticObstacle, WorldView
 
 EGO_ID = "ego"
 EGO_TYPE = "ego_type"
@@ -63,10 +69,10 @@ class EgoStart:
 class SumoWorld:
     """A SUMO world on one map. `reset` per route, then `step(control)` per 0.05 s tick."""
 
-    def __init__(self, built: BuiltMap, *, dt: float = 0.05, vehicle: VehicleParams = VehicleParams()) -> None:
+    def __init__(self, built: BuiltMap, *, dt: float = 0.05, vehicle: VehicleParams | None = None) -> None:
         self.built = built
         self.dt = dt
-        self.vehicle_params = vehicle
+        self.vehicle_params = vehicle or VehicleParams()
         self.map = load_roadmap(built.net_file)
         self.monitor = EventMonitor(self.map)
         self.sim = libsumo
@@ -93,7 +99,9 @@ class SumoWorld:
             "--no-warnings", "true",
         ]  # fmt: skip
 
-    def reset(self, *, seed: int = 0, traffic: TrafficSpec | None = None, ego: EgoStart | None = None) -> WorldView:
+    def reset(
+        self, *, seed: int = 0, traffic: TrafficSpec | None = None, ego: EgoStart | None = None
+    ) -> WorldView:
         """Reload SUMO on this map, place the ego and the background traffic, and return the first view."""
         global _started
         args = self._sumo_args(seed)
@@ -126,7 +134,9 @@ class SumoWorld:
             raise ValueError(f"ego start lane {start.lane!r} is not on map {self.map.name}")
         missing = [road for road in start.route if road not in libsumo.edge.getIDList()]
         if missing or lane.road not in start.route:
-            raise ValueError(f"ego route {start.route} must contain lane {start.lane}'s road; unknown: {missing}")
+            raise ValueError(
+                f"ego route {start.route} must contain lane {start.lane}'s road; unknown: {missing}"
+            )
         p = self.vehicle_params
         (x, y), yaw = point_along(lane.centre, start.s)
         self.ego = EgoVehicle(p, float(x), float(y), yaw, start.speed)
@@ -136,7 +146,7 @@ class SumoWorld:
         vt.setLength(EGO_TYPE, p.length)
         vt.setWidth(EGO_TYPE, p.width)
         vt.setHeight(EGO_TYPE, p.height)
-        libsumo.route.add("route.ego", list(start.route[start.route.index(lane.road):]))
+        libsumo.route.add("route.ego", list(start.route[start.route.index(lane.road) :]))
         libsumo.vehicle.add(EGO_ID, "route.ego", typeID=EGO_TYPE, departLane=str(lane.index), departSpeed="0")
         libsumo.vehicle.setSpeedMode(EGO_ID, 0)
         libsumo.vehicle.setLaneChangeMode(EGO_ID, 0)
@@ -190,7 +200,9 @@ class SumoWorld:
             self._walker_static,
         )
         tl = libsumo.trafficlight
-        signals = {tid: tl.getRedYellowGreenState(tid).translate(SIGNAL_LETTERS) for tid in self.map.traffic_lights}
+        signals = {
+            tid: tl.getRedYellowGreenState(tid).translate(SIGNAL_LETTERS) for tid in self.map.traffic_lights
+        }
         return WorldView(
             time=self._step * self.dt,
             step=self._step,

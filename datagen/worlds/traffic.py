@@ -49,7 +49,9 @@ class Traffic:
         self.sim = sim
         self.spec = spec
         self.rng = random.Random(f"drivebuckets-traffic-{seed}")
-        self.roads = sorted({ln.road for ln in roadmap.lanes.values() if ln.kind is LaneKind.DRIVING and not ln.junction})
+        self.roads = sorted(
+            {ln.road for ln in roadmap.lanes.values() if ln.kind is LaneKind.DRIVING and not ln.junction}
+        )
         self.walk_roads = sorted(
             {ln.road for ln in roadmap.lanes.values() if ln.kind is LaneKind.SIDEWALK and not ln.junction}
         )
@@ -126,7 +128,9 @@ class Traffic:
         vid = f"bg.{self._next_vehicle}"
         self._next_vehicle += 1
         sim.route.add(f"route.{vid}", list(route))
-        sim.vehicle.add(vid, f"route.{vid}", typeID=type_id, departLane="best", departPos=pos, departSpeed="max")
+        sim.vehicle.add(
+            vid, f"route.{vid}", typeID=type_id, departLane="best", departPos=pos, departSpeed="max"
+        )
 
     def _add_walker(self, ego_xy, spread: bool) -> None:
         sim = self.sim

@@ -1,0 +1,1 @@
+"""The `drivebuckets` command line (thin: parses, calls the packages, prints)."""

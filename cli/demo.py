@@ -1,0 +1,78 @@
+"""`drivebuckets demo`: the main job on the embedded default map, as far as the pipeline exists.
+
+Today: build the default town, run its traffic (IDM cars, walkers on sidewalks and crossings,
+cycling lights) for a simulated minute, and print what happened. It grows with each issue into
+routes -> collect -> index -> train -> eval.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import cv2
+from tqdm import tqdm
+
+from cli.summary import map_summary, mean, table
+from datagen.camera.topdown import render_topdown
+from datagen.maps import MapSpec, build_map
+from datagen.worlds.sumo import SumoWorld
+from datagen.worlds.traffic import TrafficSpec
+
+DEFAULT_MAP = MapSpec(kind="grid", seed=0, size=5, block=150.0, lanes=(1, 2), speeds_kmh=(30.0, 60.0))
+DEFAULT_TRAFFIC = TrafficSpec(vehicles=120, walkers=80)
+
+
+def run_demo(out: Path, seconds: float = 60.0) -> int:
+    out.mkdir(parents=True, exist_ok=True)
+    built = build_map(DEFAULT_MAP, out / "maps")
+    world = SumoWorld(built)
+    print("Map")
+    print(map_summary(built, world.map))
+
+    view = world.reset(seed=0, traffic=DEFAULT_TRAFFIC)
+    steps = int(round(seconds / world.dt))
+    vehicles_seen, walkers_seen = set(view.vehicles.ids), set(view.walkers.ids)
+    counts, speeds, walker_metres, light_changes = [], [], 0.0, 0
+    last_signals = view.signals
+    start = time.perf_counter()
+    for _ in tqdm(range(steps), desc="traffic", unit="step", leave=False):
+        view = world.step()
+        vehicles_seen.update(view.vehicles.ids)
+        walkers_seen.update(view.walkers.ids)
+        counts.append((len(view.vehicles), len(view.walkers)))
+        if len(view.vehicles):
+            speeds.append(float(view.vehicles.speed.mean()))
+        walker_metres += float(view.walkers.speed.sum()) * world.dt
+        light_changes += sum(view.signals[t] != last_signals[t] for t in view.signals)
+        last_signals = view.signals
+    wall = time.perf_counter() - start
+    cv2.imwrite(str(out / "town.png"), render_topdown(view))
+    world.close()
+
+    summary = {
+        "map": built.spec.to_dict(),
+        "simulated_s": steps * world.dt,
+        "wall_s": round(wall, 2),
+        "steps_per_s": round(steps / wall, 1),
+        "vehicles_seen": len(vehicles_seen),
+        "walkers_seen": len(walkers_seen),
+        "mean_vehicles": round(mean([c[0] for c in counts]), 1),
+        "mean_walkers": round(mean([c[1] for c in counts]), 1),
+        "mean_vehicle_speed_kmh": round(mean(speeds) * 3.6, 1),
+        "walked_km": round(walker_metres / 1000, 2),
+        "signal_changes": light_changes,
+    }
+    (out / "demo_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"\nTraffic, {summary['simulated_s']:.0f} simulated seconds")
+    print(table([
+        ("vehicles", f"{summary['mean_vehicles']} on the map on average, {summary['vehicles_seen']} in all"),
+        ("walkers", f"{summary['mean_walkers']} on the map on average, {summary['walkers_seen']} in all"),
+        ("mean vehicle speed", f"{summary['mean_vehicle_speed_kmh']} km/h"),
+        ("walked", f"{summary['walked_km']} km"),
+        ("signal changes", str(light_changes)),
+        ("speed", f"{summary['steps_per_s']} steps/s ({wall:.1f} s wall)"),
+    ]))  # fmt: skip
+    print(f"\nWrote {out / 'demo_summary.json'} and {out / 'town.png'}")
+    return 0

@@ -1,0 +1,84 @@
+"""A top-down debug view of a WorldView: the map, the actors, the signals. North is up.
+
+This is the picture for a human checking what the world holds (the demo writes one, `drivebuckets
+view` will put it beside the camera); the model never sees it.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from expert.geometry import boxes_corners
+from expert.world import ActorKind, LaneKind, WorldView
+
+# BGR colours
+GROUND = (64, 84, 60)
+ROAD = (70, 70, 70)
+SIDEWALK = (150, 150, 145)
+CROSSING = (230, 230, 230)
+EGO = (40, 200, 255)
+VEHICLE = (200, 140, 60)
+EMERGENCY = (60, 60, 230)
+WALKER = (80, 80, 255)
+SIGNAL = {
+    "r": (40, 40, 230),
+    "y": (40, 210, 240),
+    "g": (80, 200, 80),
+    "G": (40, 230, 40),
+    "o": (120, 120, 120),
+}
+STOP_SIGN = (30, 30, 200)
+
+
+def render_topdown(view: WorldView, pixels_per_metre: float = 1.5, margin: float = 10.0) -> np.ndarray:
+    """A BGR image of the whole map at `pixels_per_metre`."""
+    xmin, ymin, xmax, ymax = view.map.bounds
+    origin = np.array([xmin - margin, ymax + margin])
+    w = int((xmax - xmin + 2 * margin) * pixels_per_metre)
+    h = int((ymax - ymin + 2 * margin) * pixels_per_metre)
+    img = np.full((h, w, 3), GROUND, dtype=np.uint8)
+
+    def px(points: np.ndarray) -> np.ndarray:
+        p = (np.asarray(points, dtype=float) - origin) * (pixels_per_metre, -pixels_per_metre)
+        return np.round(p * 16).astype(np.int32)  # 4 bits of sub-pixel precision
+
+    def width(metres: float) -> int:
+        return max(1, int(round(metres * pixels_per_metre)))
+
+    lanes = view.map.lanes.values()
+    for j in view.map.junctions.values():
+        cv2.fillPoly(img, [px(j.polygon)], ROAD, cv2.LINE_AA, shift=4)
+    for kind, colour in (
+        (LaneKind.WALKINGAREA, SIDEWALK),
+        (LaneKind.SIDEWALK, SIDEWALK),
+        (LaneKind.DRIVING, ROAD),
+    ):
+        for lane in lanes:
+            if lane.kind is kind:
+                cv2.polylines(img, [px(lane.centre)], False, colour, width(lane.width), cv2.LINE_AA, shift=4)
+    for lane in lanes:
+        if lane.kind is LaneKind.CROSSING:
+            cv2.polylines(img, [px(lane.centre)], False, CROSSING, width(lane.width), cv2.LINE_AA, shift=4)
+
+    for light in view.map.traffic_lights.values():
+        for line in light.stop_lines:
+            state = view.lane_signal(line.lane)
+            colour = SIGNAL[state.value] if state else SIGNAL["o"]
+            cv2.line(img, *px([line.a, line.b]), colour, width(0.8), cv2.LINE_AA, shift=4)
+    for sign in view.map.stop_signs.values():
+        cv2.line(img, *px([sign.stop_line.a, sign.stop_line.b]), STOP_SIGN, width(0.5), cv2.LINE_AA, shift=4)
+
+    actors = view.vehicles
+    if len(actors):
+        boxes = boxes_corners(actors.xy, actors.yaw, actors.length, actors.width)
+        colours = [EMERGENCY if k is ActorKind.EMERGENCY else VEHICLE for k in actors.kinds]
+        for box, colour in zip(boxes, colours, strict=True):
+            cv2.fillPoly(img, [px(box)], colour, cv2.LINE_AA, shift=4)
+    for xy in view.walkers.xy:
+        cv2.circle(img, tuple(px(xy)), max(2, width(0.6)) << 4, WALKER, -1, cv2.LINE_AA, shift=4)
+    for obstacle in view.obstacles:
+        cv2.fillPoly(img, [px(obstacle.corners())], (0, 140, 255), cv2.LINE_AA, shift=4)
+    if view.ego is not None:
+        cv2.fillPoly(img, [px(view.ego.corners())], EGO, cv2.LINE_AA, shift=4)
+    return img

@@ -1,0 +1,70 @@
+"""Shared fixtures: small real SUMO maps built once per test session into a temporary cache."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from datagen.maps import MapSpec, build_map
+from datagen.worlds.sumo import EgoStart, SumoWorld
+from datagen.worlds.traffic import TrafficSpec
+from expert.world import LaneKind, RoadMap
+
+EMPTY = TrafficSpec(vehicles=0, walkers=0)
+
+
+@pytest.fixture(scope="session")
+def map_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("maps")
+
+
+def _world(map_cache, **junctions) -> SumoWorld:
+    spec = MapSpec(kind="grid", seed=5, size=3, block=200.0, lanes=(2, 2), speeds_kmh=(50.0, 50.0),
+                   junctions=junctions)  # fmt: skip
+    return SumoWorld(build_map(spec, map_cache))
+
+
+@pytest.fixture(scope="session")
+def light_world(map_cache) -> SumoWorld:
+    """A 3x3 grid of two-lane roads where every junction of three or more roads has a light."""
+    return _world(map_cache, traffic_light=1.0)
+
+
+@pytest.fixture(scope="session")
+def stop_world(map_cache) -> SumoWorld:
+    """The same grid with all-way stops."""
+    return _world(map_cache, allway_stop=1.0)
+
+
+def straight_on(roadmap: RoadMap, lane_id: str) -> tuple[str, ...]:
+    """The lane's road and the road that continues straight on after it."""
+    lane = roadmap.lanes[lane_id]
+    heading = _heading(lane.centre)
+    best = None
+    for via in lane.successors:
+        for nxt in roadmap.lanes[via].successors:
+            turn = abs((_heading(roadmap.lanes[nxt].centre) - heading + np.pi) % (2 * np.pi) - np.pi)
+            if best is None or turn < best[0]:
+                best = (turn, roadmap.lanes[nxt].road)
+    return (lane.road, best[1]) if best else (lane.road,)
+
+
+def _heading(centre: np.ndarray) -> float:
+    d = centre[-1] - centre[0]
+    return float(np.arctan2(d[1], d[0]))
+
+
+def controlled_lane(roadmap: RoadMap, lanes: dict) -> str:
+    """A right-most driving lane into a controlled junction, on a long road that continues straight."""
+    for lane_id in sorted(lanes):
+        lane = roadmap.lanes[lane_id]
+        right = roadmap.lanes.get(f"{lane.road}_0")
+        if lane.right is None and right is not None and right.kind is LaneKind.SIDEWALK and lane.length > 150:
+            if len(straight_on(roadmap, lane_id)) == 2:
+                return lane_id
+    raise AssertionError("no suitable lane")
+
+
+def start_before_line(roadmap: RoadMap, lane_id: str, metres: float, speed: float) -> EgoStart:
+    lane = roadmap.lanes[lane_id]
+    return EgoStart(route=straight_on(roadmap, lane_id), lane=lane_id, s=lane.length - metres, speed=speed)

@@ -1,0 +1,41 @@
+"""The command line a user meets first: help, commands not landed yet, the demo."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from cli.main import PENDING, main
+
+
+def test_help_lists_the_command_groups():
+    out = subprocess.run(
+        [sys.executable, "-m", "cli", "--help"], capture_output=True, text=True, check=True
+    ).stdout
+    for group in ("datagen", "buckets", "train", "eval", "view", "demo"):
+        assert group in out
+
+
+@pytest.mark.parametrize("name", sorted(PENDING))
+def test_commands_not_landed_say_so_with_exit_2(capsys, name):
+    assert main([*name, "--out", "x"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not available yet" in err[0] and "issue" in err[0]
+
+
+def test_usage_error_is_one_line_and_exit_2(capsys):
+    assert main(["datagen", "map"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_demo_runs_traffic_and_writes_only_under_out(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--seconds", "5"]) == 0
+    summary = json.loads((out / "demo_summary.json").read_text())
+    assert summary["simulated_s"] == pytest.approx(5.0)
+    assert summary["mean_vehicles"] > 50 and summary["walked_km"] > 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["demo"]
