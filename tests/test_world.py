@@ -9,10 +9,10 @@ from conftest import EMPTY, controlled_lane, start_before_line
 
 from datagen.worlds.events import EventKind
 from datagen.worlds.sumo import EGO_ID, EgoStart
-from datagen.worlds.sumo_frames import front_from_centre
+from datagen.worlds.sumo_frames import front_from_centre, yaw_from_sumo
 from datagen.worlds.traffic import TrafficSpec
-from expert.geometry import cross2
-from expert.world import Control
+from expert.geometry import cross2, point_along
+from expert.world import Control, LaneKind, StaticObstacle
 
 FULL_BRAKE = Control(brake=1.0)
 
@@ -49,9 +49,7 @@ def test_ego_pose_reaches_sumo_at_the_front_bumper(light_world):
     fx, fy = light_world.sim.vehicle.getPosition(EGO_ID)
     ex, ey = front_from_centre(view.ego.x, view.ego.y, view.ego.yaw, view.ego.length)
     assert (fx, fy) == pytest.approx((ex, ey), abs=1e-6)
-    assert np.radians(90 - light_world.sim.vehicle.getAngle(EGO_ID)) % (2 * np.pi) == pytest.approx(
-        view.ego.yaw % (2 * np.pi), abs=1e-6
-    )
+    assert yaw_from_sumo(light_world.sim.vehicle.getAngle(EGO_ID)) == pytest.approx(view.ego.yaw, abs=1e-6)
 
 
 def test_driving_into_a_stopped_vehicle_is_one_collision_at_contact(light_world):
@@ -143,8 +141,24 @@ def test_running_a_stop_sign_is_reported_and_a_full_stop_is_not(stop_world):
     assert kinds(_approach_stop(stop_world, lane_id, full_stop=True)) == []
 
 
+def test_hitting_a_static_obstacle_is_one_layout_collision(light_world):
+    roadmap = light_world.map
+    lane_id = controlled_lane(roadmap, roadmap.lane_signals)
+    lane = roadmap.lanes[lane_id]
+    light_world.reset(ego=EgoStart(route=(lane.road,), lane=lane_id, s=20.0, speed=5.0), traffic=EMPTY)
+    (x, y), yaw = point_along(lane.centre, 45.0)
+    light_world.add_obstacle(StaticObstacle("cone.0", "cone", float(x), float(y), yaw, 0.4, 0.4, 0.7))
+    for _ in range(120):
+        light_world.step(Control(throttle=0.1))
+    assert [(e.kind, e.other, e.detail) for e in light_world.events] == [
+        (EventKind.COLLISION_LAYOUT, "cone.0", "cone")
+    ]
+
+
 def test_background_traffic_and_pedestrians_move_and_lights_cycle(light_world):
     view = light_world.reset(seed=3, traffic=TrafficSpec(vehicles=40, walkers=30))
+    crossings = {lane.id for lane in light_world.map.lanes.values() if lane.kind is LaneKind.CROSSING}
+    on_crossing = set()
     first = {"v": dict(zip(view.vehicles.ids, view.vehicles.xy, strict=True)),
              "w": dict(zip(view.walkers.ids, view.walkers.xy, strict=True))}  # fmt: skip
     initial_signals = dict(view.signals)
@@ -152,6 +166,8 @@ def test_background_traffic_and_pedestrians_move_and_lights_cycle(light_world):
     for step in range(1, 1801):
         view = light_world.step()
         changed |= {t for t, s in view.signals.items() if s != initial_signals[t]}
+        if step % 10 == 0:
+            on_crossing |= {p for p in view.walkers.ids if light_world.sim.person.getLaneID(p) in crossings}
         if step == 200:
             moved_v = [
                 np.hypot(*(xy - first["v"][i]))
@@ -166,6 +182,7 @@ def test_background_traffic_and_pedestrians_move_and_lights_cycle(light_world):
             assert len(moved_v) > 20 and np.mean(moved_v) > 20.0  # 10 s of town traffic
             assert len(moved_w) > 20 and np.mean(moved_w) > 5.0  # 10 s of walking
     assert changed == set(light_world.map.traffic_lights)  # every light changed within 90 s
+    assert len(on_crossing) >= 3  # walkers go over the crossings, not only along sidewalks
     assert len(view.vehicles) >= 35  # the population is kept up as vehicles arrive
 
 
