@@ -1,0 +1,1 @@
+"""Routes: lane-level planning from roads, route files, and the scenario-centred route generator."""

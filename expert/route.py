@@ -1,0 +1,87 @@
+"""The route the ego is asked to drive, in the simulator-neutral form the expert and the agent read.
+
+A route is a dense centre line (every ROUTE_SPACING metres, lane changes already blended in) with,
+per point, the lane it lies on and the high-level command that applies there, plus the sparse target
+points Leaderboard 2.0 gives an agent (at junction decisions, at most 200 m apart).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+ROUTE_SPACING = 0.5  # metres between route points; the expert densifies further where it needs to
+
+
+class Command(str, Enum):
+    """High-level navigation commands (the CARLA/Leaderboard set)."""
+
+    LEFT = "left"
+    RIGHT = "right"
+    STRAIGHT = "straight"
+    FOLLOW_LANE = "follow_lane"
+    CHANGE_LANE_LEFT = "change_lane_left"
+    CHANGE_LANE_RIGHT = "change_lane_right"
+
+
+@dataclass(frozen=True, eq=False)
+class Route:
+    """points (N, 2) world frame; s (N,) arc length; lanes[i] and commands[i] per point."""
+
+    points: np.ndarray
+    s: np.ndarray
+    lanes: tuple[str, ...]
+    commands: tuple[Command, ...]
+    target_points: np.ndarray  # (K, 2)
+    target_s: np.ndarray  # (K,) arc length of each target point
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1])
+
+    def index_at(self, s: float) -> int:
+        return int(np.clip(np.searchsorted(self.s, s), 0, len(self.s) - 1))
+
+    def point_at(self, s: float) -> np.ndarray:
+        """The point at arc length s (linear between route points, clamped to the ends)."""
+        return np.array([np.interp(s, self.s, self.points[:, 0]), np.interp(s, self.s, self.points[:, 1])])
+
+    def heading_at(self, s: float) -> float:
+        i = min(self.index_at(s), len(self.s) - 2)
+        d = self.points[i + 1] - self.points[max(i, 0)]
+        return float(np.arctan2(d[1], d[0]))
+
+    def lane_at(self, s: float) -> str:
+        return self.lanes[self.index_at(s)]
+
+    def command_at(self, s: float) -> Command:
+        return self.commands[self.index_at(s)]
+
+    def project(self, xy, hint: float | None = None, window: float = 30.0) -> tuple[float, float]:
+        """Arc length of the route point nearest to xy and the signed lateral offset (left positive).
+
+        With `hint` (the last known s) only a window around it is searched, which keeps a tick cheap
+        and stops a route that passes the same place twice from jumping between its passes.
+        """
+        lo, hi = 0, len(self.s)
+        if hint is not None:
+            lo = max(0, int(np.searchsorted(self.s, hint - window)))
+            hi = min(len(self.s), int(np.searchsorted(self.s, hint + window)) + 1)
+        pts = self.points[lo:hi]
+        d2 = ((pts - np.asarray(xy)) ** 2).sum(axis=1)
+        i = lo + int(np.argmin(d2))
+        j = min(i, len(self.s) - 2)
+        seg = self.points[j + 1] - self.points[j]
+        seg_len = float(np.hypot(*seg)) or 1.0
+        rel = np.asarray(xy) - self.points[j]
+        t = float(np.clip((rel @ seg) / seg_len**2, 0.0, 1.0))
+        lateral = float((seg[0] * rel[1] - seg[1] * rel[0]) / seg_len)
+        return float(self.s[j] + t * seg_len), lateral
+
+    def next_target_points(self, s: float, count: int = 2) -> np.ndarray:
+        """The next `count` target points ahead of s (the last one repeated at the route's end)."""
+        k = int(np.searchsorted(self.target_s, s, side="right"))
+        idx = np.minimum(np.arange(k, k + count), len(self.target_s) - 1)
+        return self.target_points[idx]
