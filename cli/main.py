@@ -15,7 +15,6 @@ from datagen.errors import InputError
 
 # Commands of DESIGN.md whose issue has not landed yet: name -> what brings them.
 PENDING = {
-    ("datagen", "routes"): "issue 3 (scenarios and scenario-centred routes)",
     ("datagen", "collect"): "issue 6 (MCAP shards and collect)",
     ("buckets", "build"): "issue 7 (the bucket index)",
     ("buckets", "stats"): "issue 7 (the bucket index)",
@@ -48,7 +47,26 @@ def build_parser() -> argparse.ArgumentParser:
     dmap.add_argument("spec", type=Path, help="map spec (TOML, keys of datagen.maps.MapSpec)")
     dmap.add_argument("--out", type=Path, required=True, help="map cache folder to build into")
     dmap.set_defaults(run=_datagen_map)
-    _pending(dsub.add_parser("routes", help="scenario-centred short routes"), ("datagen", "routes"))
+    routes = dsub.add_parser(
+        "routes",
+        help="scenario-centred short routes, one TOML file each",
+        description="Generate scenario-centred short routes (one TOML file each) and the maps they use.",
+        epilog=_scenario_list(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    routes.add_argument(
+        "--out", type=Path, required=True, help="folder for the route files (maps under OUT/maps)"
+    )
+    routes.add_argument("--scenarios", default="all", help="all, or a comma-separated list of scenario types")
+    routes.add_argument("--per-scenario", type=int, default=1, help="single-scenario routes per type")
+    routes.add_argument("--multi", type=int, default=0, help="routes with three scenarios each")
+    routes.add_argument("--seed", type=int, default=0)
+    routes.add_argument("--split", choices=("train", "eval"), default="train")
+    routes.set_defaults(run=_datagen_routes)
+    check = dsub.add_parser("check", help="validate route files on their maps and summarise them")
+    check.add_argument("routes", type=Path, nargs="+", help="route files or folders of them")
+    check.add_argument("--maps", type=Path, help="map cache (default: maps/ beside the route files)")
+    check.set_defaults(run=_datagen_check)
     _pending(dsub.add_parser("collect", help="drive routes with the expert, one MCAP shard per route"),
              ("datagen", "collect"))  # fmt: skip
 
@@ -88,6 +106,26 @@ def _datagen_map(args: argparse.Namespace) -> int:
     built = build_map(MapSpec.load(args.spec), args.out)
     print(map_summary(built, load_roadmap(built.net_file)))
     return 0
+
+
+def _scenario_list() -> str:
+    from datagen.scenarios import SCENARIOS
+
+    width = max(map(len, SCENARIOS))
+    lines = [f"  {name:<{width}}  {cls.summary} [{'/'.join(cls.worlds)}]" for name, cls in SCENARIOS.items()]
+    return "scenario types:\n" + "\n".join(lines)
+
+
+def _datagen_routes(args: argparse.Namespace) -> int:
+    from cli.routes import generate
+
+    return generate(args)
+
+
+def _datagen_check(args: argparse.Namespace) -> int:
+    from cli.routes import check
+
+    return check(args)
 
 
 def _demo(args: argparse.Namespace) -> int:

@@ -171,6 +171,8 @@ class Lane:
 
     `junction` is the id of the junction a lane lies inside (a turn through it), else None.
     `left`/`right` are the neighbouring lanes of the same road in the same direction.
+    `must_yield` marks a junction lane whose movement gives way to others (a minor road, a stop, a
+    permissive turn); at a traffic light the signal decides instead.
     """
 
     id: str
@@ -186,6 +188,7 @@ class Lane:
     left: str | None
     right: str | None
     junction: str | None
+    must_yield: bool = False
 
 
 @dataclass(frozen=True, slots=True)

@@ -34,6 +34,7 @@ _CONTROL = {
     "right_before_left": "right_before_left",
 }
 _STOP_STATES = {"s": False, "w": True}  # SUMO link state -> all-way stop?
+_YIELD_STATES = {"m", "s", "w", "=", "%"}  # SUMO link states that give way (minor, stop, equal)
 
 
 @functools.lru_cache(maxsize=8)
@@ -45,6 +46,7 @@ def load_roadmap(net_file: str | Path) -> RoadMap:
     light_links: dict[str, list[SignalLink]] = {}
     light_junction: dict[str, str] = {}
     stop_lanes: dict[str, tuple[str, bool]] = {}
+    yielding: set[str] = set()  # first junction lane of each movement that gives way
 
     for edge in net.getEdges(withInternal=True):
         function = edge.getFunction()
@@ -62,6 +64,8 @@ def load_roadmap(net_file: str | Path) -> RoadMap:
             for conn in ln.getOutgoing():
                 succ.append(conn.getViaLaneID() or conn.getToLane().getID())
                 state = conn.getState()
+                if not function and conn.getViaLaneID() and not conn.getTLSID() and state in _YIELD_STATES:
+                    yielding.add(conn.getViaLaneID())
                 if kind is LaneKind.DRIVING and not function and conn.getTLSID():
                     tls = conn.getTLSID()
                     light_links.setdefault(tls, []).append(
@@ -94,7 +98,12 @@ def load_roadmap(net_file: str | Path) -> RoadMap:
         for s in succ:
             predecessors.setdefault(s, []).append(lane_id)
     lanes = {
-        lid: replace(lane, successors=tuple(successors[lid]), predecessors=tuple(predecessors.get(lid, ())))
+        lid: replace(
+            lane,
+            successors=tuple(successors[lid]),
+            predecessors=tuple(predecessors.get(lid, ())),
+            must_yield=lid in yielding,
+        )
         for lid, lane in lanes.items()
     }
 

@@ -44,13 +44,13 @@ def plan_route(roadmap: RoadMap, roads: tuple[str, ...], start_lane: str, start_
     pieces: list[_Piece] = []
     current = start_lane
     for road, nxt in zip(roads, roads[1:], strict=False):
-        options = _connections(roadmap, road, nxt)
+        options = connections(roadmap, road, nxt)
         if not options:
             raise InputError(f"{source}: road {road!r} does not connect to {nxt!r}")
         target = current if current in options else _nearest_lane(roadmap, current, options)
         pieces += _along_road(roadmap, current, target)
         chain, to_lane = options[target]
-        turn = _turn(roadmap, target, to_lane)
+        turn = turn_of(roadmap, target, to_lane)
         pieces += [_Piece(roadmap.lanes[v].centre, v, turn) for v in chain]
         current = to_lane
     pieces.append(_Piece(roadmap.lanes[current].centre, current, Command.FOLLOW_LANE))
@@ -61,7 +61,20 @@ def _lanes_of(roadmap: RoadMap, road: str) -> list[str]:
     return [ln.id for ln in roadmap.lanes.values() if ln.road == road and ln.kind is LaneKind.DRIVING]
 
 
-def _connections(roadmap: RoadMap, road: str, nxt: str) -> dict[str, tuple[tuple[str, ...], str]]:
+def next_roads(roadmap: RoadMap, road: str) -> dict[str, Command]:
+    """Roads reachable from `road` through the junction at its end -> the turn that takes."""
+    out = {}
+    for lane_id in _lanes_of(roadmap, road):
+        for first in roadmap.lanes[lane_id].successors:
+            lane = roadmap.lanes[first]
+            while lane.junction is not None and lane.successors:
+                lane = roadmap.lanes[lane.successors[0]]
+            if lane.junction is None and lane.kind is LaneKind.DRIVING and lane.road not in out:
+                out[lane.road] = turn_of(roadmap, lane_id, lane.id)
+    return out
+
+
+def connections(roadmap: RoadMap, road: str, nxt: str) -> dict[str, tuple[tuple[str, ...], str]]:
     """Lanes of `road` that lead onto `nxt`: lane -> (junction lanes passed, lane reached)."""
     options = {}
     for lane_id in sorted(_lanes_of(roadmap, road), key=lambda lid: roadmap.lanes[lid].index):
@@ -82,7 +95,7 @@ def _nearest_lane(roadmap: RoadMap, current: str, options: dict) -> str:
     return min(options, key=lambda lid: (abs(roadmap.lanes[lid].index - index), roadmap.lanes[lid].index))
 
 
-def _turn(roadmap: RoadMap, from_lane: str, to_lane: str) -> Command:
+def turn_of(roadmap: RoadMap, from_lane: str, to_lane: str) -> Command:
     a, b = roadmap.lanes[from_lane].centre, roadmap.lanes[to_lane].centre
     h_in = np.arctan2(*(a[-1] - a[-2])[::-1])
     h_out = np.arctan2(*(b[1] - b[0])[::-1])
@@ -125,7 +138,9 @@ def _resample_fraction(line: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(s, cum, line[:, 0]), np.interp(s, cum, line[:, 1])], axis=1)
 
 
-def _assemble(roadmap: RoadMap, pieces: list[_Piece], start_s: float, end_s: float | None, source: str) -> Route:
+def _assemble(
+    roadmap: RoadMap, pieces: list[_Piece], start_s: float, end_s: float | None, source: str
+) -> Route:
     pts, owner = [], []
     for k, piece in enumerate(pieces):
         for p in piece.points:
@@ -140,7 +155,9 @@ def _assemble(roadmap: RoadMap, pieces: list[_Piece], start_s: float, end_s: flo
     begin = float(start_s)
     finish = cum[-1] - last_lane.length + (last_lane.length if end_s is None else float(end_s))
     if not 0.0 <= begin < first_lane.length:
-        raise InputError(f"{source}: start_s {begin:g} is outside lane {first_lane.id} (0..{first_lane.length:.1f})")
+        raise InputError(
+            f"{source}: start_s {begin:g} is outside lane {first_lane.id} (0..{first_lane.length:.1f})"
+        )
     if not begin < finish <= cum[-1] + 1e-6:
         raise InputError(f"{source}: end_s {end_s} is outside the last lane {last_lane.id}")
     grid = np.arange(begin, finish + 1e-9, ROUTE_SPACING)

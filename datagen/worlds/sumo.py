@@ -9,6 +9,7 @@ and lets background traffic see and react to it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +33,9 @@ from expert.world import ActorKind, Actors, Control, StaticObstacle, WorldView
 
 EGO_ID = "ego"
 EGO_TYPE = "ego_type"
+# SUMO vehicles that only make SUMO's traffic respect something the WorldView shows otherwise (a lane
+# blocker under a static obstacle): never part of a view.
+HIDDEN_PREFIX = "hidden."
 VEH_SIGNAL_BRAKELIGHT = 1 << 3
 _VCLASS_KIND = {
     "passenger": ActorKind.CAR,
@@ -80,6 +84,7 @@ class SumoWorld:
         self.route: tuple[str, ...] = ()
         self.events: list[Event] = []
         self.obstacles: list[StaticObstacle] = []
+        self.closed_roads: set[str] = set()
         self._static: dict[str, tuple[ActorKind, float, float, float]] = {}
         self._step = 0
         self._traffic: Traffic | None = None
@@ -100,9 +105,18 @@ class SumoWorld:
         ]  # fmt: skip
 
     def reset(
-        self, *, seed: int = 0, traffic: TrafficSpec | None = None, ego: EgoStart | None = None
+        self,
+        *,
+        seed: int = 0,
+        traffic: TrafficSpec | None = None,
+        ego: EgoStart | None = None,
+        prepare: Callable[[], None] | None = None,
     ) -> WorldView:
-        """Reload SUMO on this map, place the ego and the background traffic, and return the first view."""
+        """Reload SUMO on this map, place the ego and the background traffic, and return the first view.
+
+        `prepare` runs after the ego is placed and before background traffic is added: the moment a
+        scenario places its actors and closes roads to background routing.
+        """
         global _started
         args = self._sumo_args(seed)
         if _started:
@@ -114,13 +128,16 @@ class SumoWorld:
         self._static.clear()
         self.events = []
         self.obstacles = []
+        self.closed_roads = set()
         self.monitor.reset()
         self.ego = None
         self.route = ()
         if ego is not None:
             self._add_ego(ego)
+        if prepare is not None:
+            prepare()
         traffic = traffic or TrafficSpec()
-        self._traffic = Traffic(libsumo, self.map, traffic, seed)
+        self._traffic = Traffic(libsumo, self.map, traffic, seed, avoid=self.closed_roads)
         self._refill_every = max(1, round(traffic.refill_period / self.dt))
         self._traffic.populate(self._ego_xy())
         libsumo.simulationStep()
@@ -176,9 +193,14 @@ class SumoWorld:
     def add_obstacle(self, obstacle: StaticObstacle) -> None:
         self.obstacles.append(obstacle)
 
+    def close_road(self, road: str) -> None:
+        """Keep background traffic off a road from now on (a blocked single-lane road would queue it)."""
+        self.closed_roads.add(road)
+        libsumo.edge.adaptTraveltime(road, 1e6)
+
     def _view(self) -> WorldView:
         v, p = libsumo.vehicle, libsumo.person
-        vids = [vid for vid in v.getIDList() if vid != EGO_ID]
+        vids = [vid for vid in v.getIDList() if vid != EGO_ID and not vid.startswith(HIDDEN_PREFIX)]
         vehicles = self._actors(
             vids,
             [v.getPosition(i) for i in vids],

@@ -45,8 +45,11 @@ class TrafficSpec:
 class Traffic:
     """Adds and tops up background vehicles and walkers through a libsumo module `sim`."""
 
-    def __init__(self, sim, roadmap: RoadMap, spec: TrafficSpec, seed: int) -> None:
+    def __init__(
+        self, sim, roadmap: RoadMap, spec: TrafficSpec, seed: int, avoid: set[str] | None = None
+    ) -> None:
         self.sim = sim
+        self.avoid = avoid if avoid is not None else set()  # roads closed to background traffic
         self.spec = spec
         self.rng = random.Random(f"drivebuckets-traffic-{seed}")
         self.roads = sorted(
@@ -113,7 +116,7 @@ class Traffic:
         for _ in range(10):
             origin = self._far_road(self.roads, ego_xy, spread)
             route = sim.simulation.findRoute(origin, self.rng.choice(self.roads)).edges
-            if len(route) >= 2:
+            if len(route) >= 2 and not self.avoid.intersection(route):
                 break
         else:
             return

@@ -1,0 +1,55 @@
+"""One route driven once: the map built (or taken from the cache), the route planned on it, the world
+reset with the route's seed and traffic, the scenarios set up, and every tick the scenarios told
+where the ego has got to. The expert, the collector and the evaluator all drive through this."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from datagen.maps import build_map
+from datagen.routes.file import RouteFile
+from datagen.routes.plan import plan_route
+from datagen.scenarios import SCENARIOS, Scenario
+from datagen.worlds.sumo import EgoStart, SumoWorld
+from expert.world import Control, WorldView
+
+
+class Episode:
+    def __init__(self, route_file: RouteFile, map_cache: str | Path, source: str | None = None) -> None:
+        self.file = route_file
+        self.world = SumoWorld(build_map(route_file.map, map_cache))
+        self.route = plan_route(self.world.map, route_file.roads, route_file.start_lane, route_file.start_s,
+                                route_file.end_s, source=source or route_file.id)  # fmt: skip
+        self.scenarios: list[Scenario] = []
+        self.ego_s = 0.0
+        self.lateral = 0.0
+
+    @property
+    def map(self):
+        return self.world.map
+
+    def reset(self) -> WorldView:
+        rf = self.file
+        self.scenarios = [
+            SCENARIOS[spec.type](spec, self.world, self.route, rf.seed) for spec in rf.scenarios
+        ]
+        start = EgoStart(route=rf.roads, lane=rf.start_lane, s=rf.start_s, speed=rf.start_speed)
+        view = self.world.reset(seed=rf.seed, traffic=rf.traffic, ego=start, prepare=self._setup_scenarios)
+        self.ego_s, self.lateral = 0.0, 0.0
+        return view
+
+    def _setup_scenarios(self) -> None:
+        for scenario in self.scenarios:
+            scenario.setup()
+
+    def step(self, control: Control) -> WorldView:
+        view = self.world.step(control)
+        self.ego_s, self.lateral = self.route.project((view.ego.x, view.ego.y), hint=self.ego_s)
+        for scenario in self.scenarios:
+            scenario.tick(view, self.ego_s)
+        return view
+
+    @property
+    def finished(self) -> bool:
+        """The ego has reached the end of its route."""
+        return self.ego_s >= self.route.length - 1.0

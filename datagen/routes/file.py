@@ -1,0 +1,206 @@
+"""Route files: one human-readable TOML file per route, from which a run is fully reproducible.
+
+A file holds the map's parameters, the seed, the roads and where the ego starts and stops, the
+traffic density, the weather, and each scenario with its trigger and jittered parameters. It does
+not hold what can be derived (the lane-level path, commands, target points): those come from the
+map and the roads on load, so a file can never disagree with its map.
+
+`RouteFile.load` validates everything that needs no map (fields, types, ranges, scenario names);
+`Episode` then plans the route on the map, which reports roads that do not connect. Either way a bad
+file is one InputError naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from datagen.camera.weather import WEATHERS
+from datagen.errors import InputError
+from datagen.maps.spec import MapSpec
+from datagen.scenarios import SCENARIOS, ScenarioSpec
+from datagen.worlds.traffic import TrafficSpec
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+SCHEMA = 1
+SPLITS = ("train", "eval")
+WORLDS = ("sumo",)
+
+
+@dataclass(frozen=True)
+class RouteFile:
+    id: str
+    split: str
+    seed: int
+    weather: str
+    map: MapSpec
+    roads: tuple[str, ...]
+    start_lane: str
+    start_s: float
+    end_s: float
+    start_speed: float = 0.0
+    traffic: TrafficSpec = TrafficSpec()
+    scenarios: tuple[ScenarioSpec, ...] = ()
+    world: str = "sumo"
+    length_m: float = 0.0  # derived (the planned route's length), written for the reader
+
+    @property
+    def scenario_types(self) -> list[str]:
+        return [s.type for s in self.scenarios]
+
+    def to_toml(self) -> str:
+        doc = {
+            "schema": SCHEMA,
+            "id": self.id,
+            "split": self.split,
+            "seed": self.seed,
+            "world": self.world,
+            "weather": self.weather,
+            "length_m": round(self.length_m, 1),
+            "map": self.map.to_dict(),
+            "ego": {
+                "roads": list(self.roads),
+                "start_lane": self.start_lane,
+                "start_s": round(self.start_s, 3),
+                "end_s": round(self.end_s, 3),
+                "start_speed": self.start_speed,
+            },
+            "traffic": {"vehicles": self.traffic.vehicles, "walkers": self.traffic.walkers},
+            "scenarios": [
+                {"type": s.type, "trigger_s": round(s.trigger_s, 2), "params": dict(s.params)}
+                for s in self.scenarios
+            ],
+        }
+        header = f"# drivebuckets route file, schema {SCHEMA}: `drivebuckets datagen collect` drives it.\n"
+        return header + tomli_w.dumps(doc)
+
+    def save(self, path: Path) -> None:
+        """Write atomically: a reader never sees half a file."""
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(self.to_toml())
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> RouteFile:
+        path = Path(path)
+        try:
+            doc = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise InputError(f"{path}: no such file") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise InputError(f"{path}: not valid TOML ({exc})") from None
+        return cls.from_dict(doc, str(path))
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any], source: str) -> RouteFile:
+        f = _Fields(doc, source)
+        if f.integer("schema", 1, SCHEMA) != SCHEMA:
+            raise InputError(f"{source}: schema must be {SCHEMA}")
+        ego = _Fields(f.table("ego"), source, "ego.")
+        traffic = _Fields(f.table("traffic"), source, "traffic.")
+        roads = ego.list_of_str("roads")
+        scenarios = []
+        for k, raw in enumerate(f.array_of_tables("scenarios")):
+            sc = _Fields(raw, source, f"scenarios[{k}].")
+            name = sc.choice("type", tuple(SCENARIOS))
+            params = sc.table("params", required=False)
+            for key, value in params.items():
+                if key not in SCENARIOS[name].defaults:
+                    raise InputError(f"{source}: scenarios[{k}].params.{key} is not a parameter of {name}")
+                if not _is_number(value) or not math.isfinite(value) or value < 0:
+                    raise InputError(f"{source}: scenarios[{k}].params.{key} must be a non-negative number")
+            scenarios.append(ScenarioSpec(name, sc.number("trigger_s", 0.0, 10_000.0), dict(params)))
+        return cls(
+            id=f.string("id"),
+            split=f.choice("split", SPLITS),
+            seed=f.integer("seed", 0, 2**63 - 1),
+            weather=f.choice("weather", WEATHERS),
+            world=f.choice("world", WORLDS),
+            length_m=f.number("length_m", 0.0, 100_000.0, required=False) or 0.0,
+            map=MapSpec.from_dict(f.table("map"), source=f"{source}: map"),
+            roads=tuple(roads),
+            start_lane=ego.string("start_lane"),
+            start_s=ego.number("start_s", 0.0, 10_000.0),
+            end_s=ego.number("end_s", 0.0, 10_000.0),
+            start_speed=ego.number("start_speed", 0.0, 40.0, required=False) or 0.0,
+            traffic=TrafficSpec(
+                vehicles=traffic.integer("vehicles", 0, 1000), walkers=traffic.integer("walkers", 0, 1000)
+            ),
+            scenarios=tuple(scenarios),
+        )
+
+
+class _Fields:
+    """Typed access to one TOML table; every problem names the file and the dotted field."""
+
+    def __init__(self, table: dict[str, Any], source: str, prefix: str = "") -> None:
+        self.t, self.source, self.prefix = table, source, prefix
+
+    def _get(self, key: str, required: bool = True):
+        if key not in self.t:
+            if required:
+                raise InputError(f"{self.source}: missing field {self.prefix}{key}")
+            return None
+        return self.t[key]
+
+    def _bad(self, key: str, what: str):
+        return InputError(f"{self.source}: {self.prefix}{key} must be {what}, got {self.t[key]!r}")
+
+    def string(self, key: str) -> str:
+        v = self._get(key)
+        if not isinstance(v, str) or not v:
+            raise self._bad(key, "a non-empty string")
+        return v
+
+    def choice(self, key: str, options: tuple[str, ...]) -> str:
+        v = self._get(key)
+        if v not in options:
+            raise self._bad(key, f"one of {', '.join(options)}")
+        return v
+
+    def integer(self, key: str, lo: int, hi: int) -> int:
+        v = self._get(key)
+        if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+            raise self._bad(key, f"an integer in [{lo}, {hi}]")
+        return v
+
+    def number(self, key: str, lo: float, hi: float, required: bool = True) -> float | None:
+        v = self._get(key, required)
+        if v is None:
+            return None
+        if not _is_number(v) or not lo <= v <= hi:
+            raise self._bad(key, f"a number in [{lo:g}, {hi:g}]")
+        return float(v)
+
+    def table(self, key: str, required: bool = True) -> dict[str, Any]:
+        v = self._get(key, required)
+        if v is None:
+            return {}
+        if not isinstance(v, dict):
+            raise self._bad(key, "a table")
+        return v
+
+    def array_of_tables(self, key: str) -> list[dict[str, Any]]:
+        v = self._get(key, required=False) or []
+        if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
+            raise self._bad(key, "an array of tables")
+        return v
+
+    def list_of_str(self, key: str) -> list[str]:
+        v = self._get(key)
+        if not isinstance(v, list) or not v or not all(isinstance(x, str) and x for x in v):
+            raise self._bad(key, "a non-empty list of road ids")
+        return v
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)

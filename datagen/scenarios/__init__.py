@@ -1,0 +1,44 @@
+"""The scenario catalogue: small classes, one per type, named after their CARLA Leaderboard 2.0
+counterparts, each placing its actors relative to a trigger point on the route."""
+
+from datagen.scenarios.base import Scenario, ScenarioSpec
+from datagen.scenarios.junctions import (
+    NonSignalizedJunction,
+    OppositeVehicleTakingPriority,
+    SignalizedJunctionLeftTurn,
+    SignalizedJunctionStraight,
+    StopSign,
+)
+from datagen.scenarios.obstacles import Accident, ConstructionObstacle, ParkedObstacle, VehicleOpensDoor
+from datagen.scenarios.vehicles import (
+    HardBrake,
+    HighwayCutIn,
+    HighwayMerge,
+    ParkingExit,
+    YieldToEmergencyVehicle,
+)
+from datagen.scenarios.walkers import DynamicObjectCrossing, PedestrianCrossing
+
+SCENARIOS: dict[str, type[Scenario]] = {
+    cls.name: cls
+    for cls in (
+        SignalizedJunctionStraight,
+        SignalizedJunctionLeftTurn,
+        NonSignalizedJunction,
+        OppositeVehicleTakingPriority,
+        StopSign,
+        PedestrianCrossing,
+        DynamicObjectCrossing,
+        ParkedObstacle,
+        Accident,
+        ConstructionObstacle,
+        VehicleOpensDoor,
+        HardBrake,
+        ParkingExit,
+        HighwayMerge,
+        HighwayCutIn,
+        YieldToEmergencyVehicle,
+    )
+}
+
+__all__ = ["SCENARIOS", "Scenario", "ScenarioSpec"]

@@ -1,0 +1,117 @@
+"""SUMO-side actions the scenario types share: adding scripted vehicles, hiding lane blockers under
+static obstacles, and walkers moved along a scripted path.
+
+Static obstacles (parked cars, cones, accident wrecks) live in Python, in the WorldView, where the
+expert and the camera see them. SUMO does not: a hidden, stopped vehicle of the obstacle's length
+sits in the lane underneath so that background traffic queues or changes lane there too. Hidden
+vehicles never appear in a WorldView (see SumoWorld.HIDDEN_PREFIX).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from datagen.worlds.sumo import HIDDEN_PREFIX
+from datagen.worlds.sumo_frames import front_from_centre, sumo_angle
+
+if TYPE_CHECKING:
+    from datagen.worlds.sumo import SumoWorld
+
+# vType id -> (vClass, length, width, height, max speed)
+SCENARIO_TYPES = {
+    "scn_car": ("passenger", 4.6, 1.9, 1.5, 40.0),
+    "scn_emergency": ("emergency", 6.5, 2.3, 2.6, 40.0),
+    "scn_hidden": ("passenger", 1.0, 1.9, 1.0, 1.0),
+}
+# SUMO speed-mode bits: safe speed, max accel, max decel; neither right of way nor red lights.
+IGNORE_RULES = 0b00111
+
+
+def define_types(sim) -> None:
+    vt = sim.vehicletype
+    if "scn_car" in vt.getIDList():
+        return
+    for tid, (vclass, length, width, height, vmax) in SCENARIO_TYPES.items():
+        vt.copy("DEFAULT_VEHTYPE", tid)
+        vt.setVehicleClass(tid, vclass)
+        vt.setLength(tid, length)
+        vt.setWidth(tid, width)
+        vt.setHeight(tid, height)
+        vt.setMaxSpeed(tid, vmax)
+        vt.setSpeedFactor(tid, 1.0)
+
+
+def add_vehicle(world: SumoWorld, vid: str, roads: list[str], lane_index: int, front_s: float, speed: float,
+                type_id: str = "scn_car") -> None:  # fmt: skip
+    """A vehicle on `roads`, its front bumper `front_s` metres along the first road's lane."""
+    sim = world.sim
+    define_types(sim)
+    sim.route.add(f"route.{vid}", roads)
+    sim.vehicle.add(vid, f"route.{vid}", typeID=type_id, departLane=str(lane_index),
+                    departPos=f"{max(front_s, 0.1):.2f}", departSpeed=f"{max(speed, 0.0):.2f}")  # fmt: skip
+
+
+def block_lane(world: SumoWorld, lane_id: str, s0: float, s1: float, name: str) -> None:
+    """A hidden stopped vehicle over [s0, s1] of a lane, so SUMO's traffic respects an obstacle there."""
+    sim = world.sim
+    define_types(sim)
+    lane = world.map.lanes[lane_id]
+    vid = f"{HIDDEN_PREFIX}{name}"
+    type_id = f"scn_hidden_{name}"
+    sim.vehicletype.copy("scn_hidden", type_id)
+    sim.vehicletype.setLength(type_id, max(1.0, s1 - s0))
+    sim.vehicletype.setMinGap(type_id, 0.5)
+    sim.route.add(f"route.{vid}", [lane.road])
+    front = min(s1, lane.length - 0.1)
+    sim.vehicle.add(vid, f"route.{vid}", typeID=type_id, departLane=str(lane.index), departPos=f"{front:.2f}",
+                    departSpeed="0")  # fmt: skip
+    sim.vehicle.setStop(vid, lane.road, pos=front, laneIndex=lane.index, duration=1e6)
+
+
+class ScriptedWalker:
+    """A SUMO person moved along a fixed path at a fixed speed once started.
+
+    SUMO's own walkers keep to sidewalks and crossings; a scenario walker must step out exactly
+    where and when the scenario says, so it is moved with moveToXY each tick (it still exists in
+    SUMO, so vehicles at a crossing see it).
+    """
+
+    def __init__(self, world: SumoWorld, pid: str, path: np.ndarray, speed: float) -> None:
+        self.world, self.pid = world, pid
+        self.path = np.asarray(path, dtype=float)
+        self.speed = speed
+        seg = np.hypot(*np.diff(self.path, axis=0).T)
+        self.cum = np.concatenate([[0.0], np.cumsum(seg)])
+        self.walked = 0.0
+        self.started = False
+        p = world.sim.person
+        x, y = self.path[0]
+        road = world.sim.simulation.convertRoad(float(x), float(y), isGeo=False, vClass="pedestrian")[0]
+        p.add(pid, road, 0.0)
+        p.appendWaitingStage(pid, 1e6)
+        self._place()
+
+    @property
+    def done(self) -> bool:
+        return self.walked >= self.cum[-1]
+
+    def start(self) -> None:
+        self.started = True
+
+    def step(self, dt: float) -> None:
+        if self.started and not self.done:
+            self.walked = min(self.cum[-1], self.walked + self.speed * dt)
+        self._place()
+
+    def _place(self) -> None:
+        s = self.walked
+        x = float(np.interp(s, self.cum, self.path[:, 0]))
+        y = float(np.interp(s, self.cum, self.path[:, 1]))
+        k = min(int(np.searchsorted(self.cum, s, side="right")) - 1, len(self.path) - 2)
+        d = self.path[k + 1] - self.path[k]
+        yaw = float(np.arctan2(d[1], d[0]))
+        length = self.world.sim.person.getLength(self.pid)
+        fx, fy = front_from_centre(x, y, yaw, length)
+        self.world.sim.person.moveToXY(self.pid, "", fx, fy, sumo_angle(yaw), keepRoute=2)

@@ -1,0 +1,248 @@
+"""What every scenario type shares: its record in a route file, where it can happen on a route,
+and the two hooks the episode calls (set up at reset, act on each tick).
+
+A scenario is placed at a trigger point, an arc length along the route. `candidates` finds where on
+a given route a type fits (a light the route goes straight through, a long straight mid-block,
+an on-ramp...), so the route generator can centre routes on it; at run time the type re-derives the
+same places from the route and the trigger, so a route file needs to store only the trigger and the
+jittered parameters.
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, ClassVar
+
+import numpy as np
+
+from datagen.routes.plan import next_roads
+from datagen.scenarios.actors import IGNORE_RULES, add_vehicle
+from expert.geometry import point_along
+from expert.route import Command, Route
+from expert.world import LaneKind, RoadMap, WorldView
+
+if TYPE_CHECKING:
+    from datagen.worlds.sumo import SumoWorld
+
+JITTER = 0.10  # scenario distances, speeds and times vary by +-10 % per route (CarLLaVA's recipe)
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """A scenario as a route file stores it: its type, where it centres, its (jittered) parameters."""
+
+    type: str
+    trigger_s: float
+    params: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class JunctionPassage:
+    """Where a route goes through a junction: entering at `s_in` (the stop line), leaving at `s_out`."""
+
+    junction: str
+    s_in: float
+    s_out: float
+    entry_lane: str  # the incoming lane, which owns the stop line
+    via_lane: str  # the first junction lane
+    exit_lane: str
+    command: Command
+
+
+class Scenario:
+    """Base of the scenario types. Subclasses set the class attributes and implement the hooks."""
+
+    name: ClassVar[str]
+    summary: ClassVar[str]  # one line, listed by `drivebuckets datagen routes --help`
+    worlds: ClassVar[tuple[str, ...]] = ("town",)  # map families it fits: town, highway
+    defaults: ClassVar[dict[str, float]] = {}  # parameters before jitter
+    pre_distance: ClassVar[tuple[float, float]] = (70.0, 130.0)  # metres of route before the trigger
+    post_distance: ClassVar[tuple[float, float]] = (60.0, 150.0)  # metres after it
+
+    def __init__(self, spec: ScenarioSpec, world: SumoWorld, route: Route, seed: int) -> None:
+        self.spec = spec
+        self.world = world
+        self.sim = world.sim
+        self.map = world.map
+        self.route = route
+        self.trigger_s = spec.trigger_s
+        self.p = {**self.defaults, **spec.params}
+        self.rng = random.Random(f"{seed}-{spec.type}-{spec.trigger_s:.1f}")
+        self.prefix = f"scn.{spec.type}.{int(spec.trigger_s)}"
+
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        """Intervals [lo, hi] of route arc length where this type's trigger fits on `route`
+        (lo == hi for a fixed place such as a stop line).
+
+        Intervals must survive cutting the route to [trigger - pre, trigger + post]: a margin a type
+        asks for before or after its trigger is never more than its shortest pre or post distance.
+        """
+        raise NotImplementedError
+
+    @classmethod
+    def draw_params(cls, rng: random.Random) -> dict[str, float]:
+        """The defaults, each number jittered by +-JITTER; counts stay whole."""
+        out = {}
+        for key, value in cls.defaults.items():
+            if isinstance(value, int) and not isinstance(value, bool):
+                out[key] = value
+            else:
+                out[key] = round(value * rng.uniform(1 - JITTER, 1 + JITTER), 3)
+        return out
+
+    def setup(self) -> None:
+        """Place this scenario's actors once the world has been reset."""
+
+    def tick(self, view: WorldView, ego_s: float) -> None:
+        """Drive this scenario's actors; `ego_s` is the ego's progress along the route."""
+
+    # Helpers the types share -------------------------------------------------------------------
+
+    def ego_speed(self, view: WorldView) -> float:
+        return view.ego.speed if view.ego is not None else 0.0
+
+    def time_to(self, view: WorldView, ego_s: float, s: float, floor_speed: float = 3.0) -> float:
+        """Seconds until the ego reaches route position s at its current speed (at least floor_speed)."""
+        return (s - ego_s) / max(self.ego_speed(view), floor_speed)
+
+    def spawn_towards(self, road: str, seconds: float, speed: float, count: int, headway: float,
+                      rules: bool = True) -> list[str]:  # fmt: skip
+        """Vehicles that go straight across the junction at the end of `road`, the first `seconds`
+        away from its stop line and the others `headway` seconds behind; `rules=False` makes them
+        ignore lights and right of way."""
+        roads = straight_on(self.map, road)
+        if roads is None:
+            return []
+        lane = self.map.lanes[road_lanes(self.map, road)[0]]
+        ids = []
+        for k in range(count):
+            front = lane.length - 2.0 - speed * (seconds + k * headway)
+            if front < 1.0:
+                break
+            vid = f"{self.prefix}.{road}.{k}"
+            add_vehicle(self.world, vid, roads, lane.index, front, speed)
+            if not rules:
+                self.sim.vehicle.setSpeedMode(vid, IGNORE_RULES)
+            ids.append(vid)
+        return ids
+
+
+# Route features the candidate finders look for -------------------------------------------------
+
+
+def junction_passages(route: Route, roadmap: RoadMap) -> list[JunctionPassage]:
+    """Every junction the route goes through, in order."""
+    passages = []
+    i, n = 0, len(route.lanes)
+    while i < n:
+        lane = roadmap.lanes[route.lanes[i]]
+        if lane.junction is None:
+            i += 1
+            continue
+        j = i
+        while j < n and roadmap.lanes[route.lanes[j]].junction == lane.junction:
+            j += 1
+        if i > 0 and j < n:
+            passages.append(
+                JunctionPassage(
+                    junction=lane.junction,
+                    s_in=float(route.s[i - 1]),
+                    s_out=float(route.s[j]),
+                    entry_lane=route.lanes[i - 1],
+                    via_lane=route.lanes[i],
+                    exit_lane=route.lanes[j],
+                    command=route.commands[i],
+                )
+            )
+        i = j
+    return passages
+
+
+def stretch_intervals(route: Route, roadmap: RoadMap, before: float, after: float,
+                      lane_ok=lambda lane: True) -> list[tuple[float, float]]:  # fmt: skip
+    """Trigger intervals on straight mid-block stretches: at least `before` metres into one and
+    `after` metres before its end, on lanes `lane_ok` accepts."""
+    return [(s0 + before, s1 - after) for s0, s1, lane in straight_stretches(route, roadmap, before + after)
+            if lane_ok(roadmap.lanes[lane])]  # fmt: skip
+
+
+def straight_stretches(route: Route, roadmap: RoadMap, min_length: float) -> list[tuple[float, float, str]]:
+    """(s_start, s_end, lane) of mid-block runs on one lane of at least `min_length` metres, where
+    the route neither turns nor changes lane."""
+    out = []
+    start = 0
+    for i in range(1, len(route.lanes) + 1):
+        if (
+            i == len(route.lanes)
+            or route.lanes[i] != route.lanes[start]
+            or route.commands[i] != Command.FOLLOW_LANE
+        ):
+            lane = roadmap.lanes[route.lanes[start]]
+            if lane.junction is None and route.commands[start] == Command.FOLLOW_LANE:
+                s0, s1 = float(route.s[start]), float(route.s[i - 1])
+                if s1 - s0 >= min_length:
+                    out.append((s0, s1, lane.id))
+            start = i
+    return out
+
+
+def straight_on(roadmap: RoadMap, road: str) -> list[str] | None:
+    """`road` and the road straight across the junction at its end, if there is one."""
+    ahead = [r for r, turn in next_roads(roadmap, road).items() if turn is Command.STRAIGHT]
+    return [road, ahead[0]] if ahead else None
+
+
+def reverse_road(roadmap: RoadMap, road: str) -> str | None:
+    """The road running the other way between the same junctions (two-way streets), if any."""
+    lanes = [ln for ln in roadmap.lanes.values() if ln.road == road and ln.kind is LaneKind.DRIVING]
+    if not lanes:
+        return None
+    start, end = lanes[0].centre[0], lanes[0].centre[-1]
+    best, best_d = None, 15.0
+    for other in roadmap.lanes.values():
+        if other.road == road or other.junction or other.kind is not LaneKind.DRIVING:
+            continue
+        d = np.hypot(*(other.centre[0] - end)) + np.hypot(*(other.centre[-1] - start))
+        if d < best_d:
+            best, best_d = other.road, d
+    return best
+
+
+def road_lanes(roadmap: RoadMap, road: str) -> list[str]:
+    """Driving lanes of a road, right-most first."""
+    lanes = [ln for ln in roadmap.lanes.values() if ln.road == road and ln.kind is LaneKind.DRIVING]
+    return [ln.id for ln in sorted(lanes, key=lambda ln: ln.index)]
+
+
+def incoming_roads(roadmap: RoadMap, junction: str) -> dict[str, np.ndarray]:
+    """Roads entering `junction` -> unit heading at their end."""
+    out = {}
+    for lane in roadmap.lanes.values():
+        if lane.junction is not None or lane.kind is not LaneKind.DRIVING or lane.road in out:
+            continue
+        if any(roadmap.lanes[s].junction == junction for s in lane.successors):
+            d = lane.centre[-1] - lane.centre[-2]
+            out[lane.road] = d / max(np.hypot(*d), 1e-9)
+    return out
+
+
+def pose_on_lane(
+    roadmap: RoadMap, lane_id: str, s: float, lateral: float = 0.0
+) -> tuple[float, float, float]:
+    """World (x, y, yaw) at `s` metres along a lane, shifted `lateral` metres to its left."""
+    (x, y), yaw = point_along(roadmap.lanes[lane_id].centre, s)
+    return float(x - lateral * np.sin(yaw)), float(y + lateral * np.cos(yaw)), yaw
+
+
+def lane_position(roadmap: RoadMap, lane_id: str, xy) -> float:
+    """Arc length along a lane of the point nearest to xy."""
+    line = roadmap.lanes[lane_id].centre
+    seg = np.diff(line, axis=0)
+    lengths = np.hypot(*seg.T)
+    rel = np.asarray(xy) - line[:-1]
+    t = np.clip(np.einsum("kd,kd->k", rel, seg) / np.maximum(lengths**2, 1e-9), 0.0, 1.0)
+    d = np.hypot(*(line[:-1] + t[:, None] * seg - xy).T)
+    k = int(np.argmin(d))
+    return float(lengths[:k].sum() + t[k] * lengths[k])

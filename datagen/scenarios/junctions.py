@@ -1,0 +1,230 @@
+"""Junction scenarios: lights, unprotected turns, right of way, red-light runners, stop signs."""
+
+from __future__ import annotations
+
+from datagen.routes.plan import turn_of
+from datagen.scenarios.base import (
+    JunctionPassage,
+    Scenario,
+    incoming_roads,
+    junction_passages,
+    road_lanes,
+    straight_on,
+)
+from expert.route import Command, Route
+from expert.world import RoadMap, TrafficLight, WorldView
+
+
+def _passage(route: Route, roadmap: RoadMap, trigger_s: float) -> JunctionPassage:
+    return min(junction_passages(route, roadmap), key=lambda p: abs(p.s_in - trigger_s))
+
+
+def _approaches(roadmap: RoadMap, passage: JunctionPassage) -> tuple[str | None, list[str]]:
+    """(the opposite approach road, the crossing approach roads) of the junction the ego enters."""
+    ego_road = roadmap.lanes[passage.entry_lane].road
+    roads = incoming_roads(roadmap, passage.junction)
+    heading = roads.pop(ego_road)
+    opposite, crossing = None, []
+    for road, h in roads.items():
+        dot = float(heading @ h)
+        if dot < -0.8:
+            opposite = road
+        elif abs(dot) < 0.5:
+            crossing.append(road)
+    return opposite, sorted(crossing)
+
+
+def _set_signals(sim, light: TrafficLight, letter_for_lane: dict[str, str]) -> None:
+    """Force a light's state: each link gets the letter of its incoming lane, else red."""
+    state = list("r" * len(sim.trafficlight.getRedYellowGreenState(light.id)))
+    for link in light.links:
+        state[link.index] = letter_for_lane.get(link.from_lane, "r")
+    sim.trafficlight.setRedYellowGreenState(light.id, "".join(state))
+
+
+class _LightScenario(Scenario):
+    """Shared by the scenarios that take over the ego's traffic light for a while."""
+
+    def setup(self) -> None:
+        self.passage = _passage(self.route, self.map, self.trigger_s)
+        light_id, _ = self.map.lane_signals[self.passage.entry_lane]
+        self.light = self.map.traffic_lights[light_id]
+        self.ego_road = self.map.lanes[self.passage.entry_lane].road
+        self.opposite, self.crossing = _approaches(self.map, self.passage)
+        self.released = False
+
+    def green_for(self, roads: list[str], permissive_left: bool = False) -> dict[str, str]:
+        letters = {}
+        for link in self.light.links:
+            if self.map.lanes[link.from_lane].road in roads:
+                turn = turn_of(self.map, link.from_lane, link.to_lane)
+                letters[link.from_lane] = "g" if permissive_left and turn is Command.LEFT else "G"
+        return letters
+
+    def release_after_passage(self, ego_s: float) -> None:
+        if not self.released and ego_s > self.passage.s_out + 5.0:
+            self.sim.trafficlight.setProgram(self.light.id, "0")
+            self.released = True
+
+
+class SignalizedJunctionStraight(_LightScenario):
+    name = "SignalizedJunctionStraight"
+    summary = "the light ahead turns yellow, then red, as the ego approaches to go straight"
+    defaults = {"yellow_time": 3.0, "red_time": 20.0, "min_distance": 20.0}
+
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        return [(p.s_in, p.s_in) for p in junction_passages(route, roadmap)
+                if p.command is Command.STRAIGHT and p.entry_lane in roadmap.lane_signals]  # fmt: skip
+
+    def setup(self) -> None:
+        super().setup()
+        self.phase = "green"
+        self.phase_since = 0.0
+        _set_signals(self.sim, self.light, self.green_for([self.ego_road]))
+
+    def tick(self, view: WorldView, ego_s: float) -> None:
+        p = self.p
+        to_line = self.passage.s_in - ego_s
+        if self.phase == "green":
+            # Turn yellow when the ego would reach the line just as the yellow ends.
+            if to_line <= max(p["min_distance"], self.ego_speed(view) * (p["yellow_time"] + 0.5)):
+                yellow = {lane: "y" for lane in self.green_for([self.ego_road])}
+                _set_signals(self.sim, self.light, yellow)
+                self.phase, self.phase_since = "yellow", view.time
+        elif self.phase == "yellow" and view.time - self.phase_since >= p["yellow_time"]:
+            _set_signals(self.sim, self.light, self.green_for(self.crossing))
+            self.phase, self.phase_since = "red", view.time
+        elif self.phase == "red" and view.time - self.phase_since >= p["red_time"]:
+            self.sim.trafficlight.setProgram(self.light.id, "0")
+            self.phase = "released"
+
+
+class SignalizedJunctionLeftTurn(_LightScenario):
+    name = "SignalizedJunctionLeftTurn"
+    summary = "unprotected left turn on green across a stream of oncoming traffic"
+    defaults = {"oncoming": 4, "speed": 9.0, "headway": 3.0, "lead_time": 1.5, "spawn_distance": 60.0}
+
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        out = []
+        for p in junction_passages(route, roadmap):
+            if p.command is Command.LEFT and p.entry_lane in roadmap.lane_signals:
+                opposite, _ = _approaches(roadmap, p)
+                if opposite and straight_on(roadmap, opposite):
+                    out.append((p.s_in, p.s_in))
+        return out
+
+    def setup(self) -> None:
+        super().setup()
+        _set_signals(
+            self.sim, self.light, self.green_for([self.ego_road, self.opposite], permissive_left=True)
+        )
+        self.spawned = False
+
+    def tick(self, view: WorldView, ego_s: float) -> None:
+        if not self.spawned and self.passage.s_in - ego_s <= self.p["spawn_distance"]:
+            seconds = self.time_to(view, ego_s, self.passage.s_in) - self.p["lead_time"]
+            self.spawn_towards(self.opposite, max(seconds, 0.5), self.p["speed"], int(self.p["oncoming"]),
+                           self.p["headway"])  # fmt: skip
+            self.spawned = True
+        self.release_after_passage(ego_s)
+
+
+class OppositeVehicleTakingPriority(_LightScenario):
+    name = "OppositeVehicleTakingPriority"
+    summary = "a crossing vehicle runs its red light into the junction the ego crosses on green"
+    defaults = {"speed": 11.0, "spawn_distance": 55.0, "lead_time": 0.3}
+
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        out = []
+        for p in junction_passages(route, roadmap):
+            if p.command is Command.STRAIGHT and p.entry_lane in roadmap.lane_signals:
+                _, crossing = _approaches(roadmap, p)
+                if any(straight_on(roadmap, r) for r in crossing):
+                    out.append((p.s_in, p.s_in))
+        return out
+
+    def setup(self) -> None:
+        super().setup()
+        _set_signals(self.sim, self.light, self.green_for([self.ego_road]))
+        self.runner: str | None = None
+
+    def tick(self, view: WorldView, ego_s: float) -> None:
+        if self.runner is None and self.passage.s_in - ego_s <= self.p["spawn_distance"]:
+            road = next(r for r in self.crossing if straight_on(self.map, r))
+            seconds = self.time_to(view, ego_s, self.passage.s_in) - self.p["lead_time"]
+            ids = self.spawn_towards(road, max(seconds, 0.5), self.p["speed"], 1, 0.0, rules=False)
+            self.runner = ids[0] if ids else ""
+        self.release_after_passage(ego_s)
+
+
+class NonSignalizedJunction(Scenario):
+    name = "NonSignalizedJunction"
+    summary = "crossing traffic with priority arrives at an unsignalised junction the ego must yield at"
+    defaults = {"count": 2, "speed": 10.0, "headway": 2.5, "lead_time": 1.0, "spawn_distance": 60.0}
+
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        out = []
+        for p in junction_passages(route, roadmap):
+            junction = roadmap.junctions.get(p.junction)
+            if junction and junction.control == "priority" and roadmap.lanes[p.via_lane].must_yield:
+                if _priority_roads(roadmap, p):
+                    out.append((p.s_in, p.s_in))
+        return out
+
+    def setup(self) -> None:
+        self.passage = _passage(self.route, self.map, self.trigger_s)
+        self.spawned = False
+
+    def tick(self, view: WorldView, ego_s: float) -> None:
+        if not self.spawned and self.passage.s_in - ego_s <= self.p["spawn_distance"]:
+            seconds = self.time_to(view, ego_s, self.passage.s_in) - self.p["lead_time"]
+            for road in _priority_roads(self.map, self.passage):
+                self.spawn_towards(
+                    road, max(seconds, 0.5), self.p["speed"], int(self.p["count"]), self.p["headway"]
+                )
+            self.spawned = True
+
+
+def _priority_roads(roadmap: RoadMap, passage: JunctionPassage) -> list[str]:
+    """Approaches of the passage's junction whose movements have right of way and go straight on."""
+    ego_road = roadmap.lanes[passage.entry_lane].road
+    out = []
+    for road in incoming_roads(roadmap, passage.junction):
+        if road == ego_road or not straight_on(roadmap, road):
+            continue
+        lanes = road_lanes(roadmap, road)
+        vias = [s for lane in lanes for s in roadmap.lanes[lane].successors]
+        if vias and not all(roadmap.lanes[v].must_yield for v in vias):
+            out.append(road)
+    return out
+
+
+class StopSign(Scenario):
+    name = "StopSign"
+    summary = "an all-way or minor-road stop, with other vehicles arriving at the junction"
+    defaults = {"count": 1, "speed": 8.0, "lead_time": 0.5, "spawn_distance": 50.0}
+
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        return [
+            (p.s_in, p.s_in)
+            for p in junction_passages(route, roadmap)
+            if p.entry_lane in roadmap.lane_stop_signs
+        ]
+
+    def setup(self) -> None:
+        self.passage = _passage(self.route, self.map, self.trigger_s)
+        self.sign = self.map.lane_stop_signs[self.passage.entry_lane]
+        _, self.crossing = _approaches(self.map, self.passage)
+        self.spawned = False
+
+    def tick(self, view: WorldView, ego_s: float) -> None:
+        if not self.spawned and self.passage.s_in - ego_s <= self.p["spawn_distance"]:
+            seconds = self.time_to(view, ego_s, self.passage.s_in) - self.p["lead_time"]
+            for road in self.crossing[:2]:
+                self.spawn_towards(road, max(seconds, 0.5), self.p["speed"], int(self.p["count"]), 3.0)
+            self.spawned = True

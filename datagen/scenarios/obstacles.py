@@ -1,0 +1,160 @@
+"""Lane-blocking scenarios: a parked car, an accident, a construction site, a door opening.
+
+Each blocks the ego's lane on a straight mid-block stretch. On a road with another lane in the same
+direction the expert changes lane; on a two-way road with one lane it must wait for a gap in the
+oncoming lane, so those variants send a stream of oncoming vehicles and close the road to
+background routing (a queue behind the obstacle would hide the scenario).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from datagen.routes.plan import next_roads
+from datagen.scenarios.actors import add_vehicle, block_lane
+from datagen.scenarios.base import Scenario, lane_position, reverse_road, road_lanes, stretch_intervals
+from expert.route import Command, Route
+from expert.world import RoadMap, StaticObstacle, WorldView
+
+CAR = (4.6, 1.9, 1.5)
+CONE = (0.4, 0.4, 0.7)
+SIGN = (0.3, 0.9, 1.2)
+
+
+class _LaneBlocked(Scenario):
+    """Place static obstacles around the trigger in the ego's lane; send oncoming traffic on two-way roads.
+
+    `layout()` returns the obstacles as (kind, metres along the route from the trigger, metres left of
+    the lane centre, size, yaw offset).
+    """
+
+    defaults = {"oncoming": 3, "oncoming_speed": 9.0, "headway": 4.5, "spawn_distance": 90.0}
+    block: tuple[float, float] = (-3.0, 3.0)  # lane span SUMO's traffic must respect, around the trigger
+
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        def passable(lane) -> bool:  # a lane to change into, or an oncoming lane to wait for
+            return lane.left is not None or reverse_road(roadmap, lane.road) is not None
+
+        return stretch_intervals(route, roadmap, 55.0, 25.0, passable)
+
+    def layout(self, half: float) -> list[tuple[str, float, float, tuple[float, float, float], float]]:
+        raise NotImplementedError
+
+    def setup(self) -> None:
+        s = self.trigger_s
+        self.lane = self.map.lanes[self.route.lane_at(s)]
+        yaw = self.route.heading_at(s)
+        forward, left = np.array([np.cos(yaw), np.sin(yaw)]), np.array([-np.sin(yaw), np.cos(yaw)])
+        centre = self.route.point_at(s)
+        for k, (kind, along, lateral, size, dyaw) in enumerate(self.layout(self.lane.width / 2)):
+            x, y = centre + forward * along + left * lateral
+            self.world.add_obstacle(
+                StaticObstacle(f"{self.prefix}.{kind}{k}", kind, float(x), float(y), yaw + dyaw, *size)
+            )
+        here = lane_position(self.map, self.lane.id, centre)
+        block_lane(self.world, self.lane.id, here + self.block[0], here + self.block[1], self.prefix)
+        self.two_way = self.lane.left is None
+        self.reverse = reverse_road(self.map, self.lane.road) if self.two_way else None
+        if self.two_way:
+            self.world.close_road(self.lane.road)
+        self.spawned = False
+
+    def tick(self, view: WorldView, ego_s: float) -> None:
+        if self.reverse and not self.spawned and self.trigger_s - ego_s <= self.p["spawn_distance"]:
+            self._send_oncoming()
+            self.spawned = True
+
+    def _send_oncoming(self) -> None:
+        lanes = road_lanes(self.map, self.reverse)
+        lane = self.map.lanes[lanes[-1]]  # the reverse road's lane next to the ego's
+        at_obstacle = lane_position(self.map, lane.id, self.route.point_at(self.trigger_s))
+        ahead = [r for r, turn in next_roads(self.map, self.reverse).items() if turn is Command.STRAIGHT]
+        roads = [self.reverse, *ahead[:1]]
+        speed = self.p["oncoming_speed"]
+        for k in range(int(self.p["oncoming"])):
+            front = at_obstacle - 25.0 - k * self.p["headway"] * speed * self.rng.uniform(0.7, 1.3)
+            if front < 1.0:
+                break
+            add_vehicle(self.world, f"{self.prefix}.oncoming{k}", roads, lane.index, front, speed)
+
+
+class ParkedObstacle(_LaneBlocked):
+    name = "ParkedObstacle"
+    summary = "a car parked in the ego's lane blocks it; change lane, or wait for a gap in oncoming traffic"
+
+    def layout(self, half):
+        return [("parked_car", 0.0, -0.3, CAR, 0.0)]
+
+
+class Accident(_LaneBlocked):
+    name = "Accident"
+    summary = "two crashed cars with a warning triangle and cones block the ego's lane"
+    block = (-16.0, 8.0)
+
+    def layout(self, half):
+        return [
+            ("sign", -15.0, -0.6, SIGN, 0.0),
+            *[("cone", -12.0 + 2.0 * k, -half + 0.6 + 0.6 * k, CONE, 0.0) for k in range(3)],
+            ("parked_car", 0.0, 0.1, CAR, math.radians(25)),
+            ("parked_car", 5.5, -0.3, CAR, math.radians(-15)),
+        ]
+
+
+class ConstructionObstacle(_LaneBlocked):
+    name = "ConstructionObstacle"
+    summary = "a construction site (sign, taper of cones, barrier) closes the ego's lane"
+    block = (-12.0, 12.0)
+
+    def layout(self, half):
+        taper = 10.5  # metres over which the cones close the lane
+        cones = [
+            ("cone", -taper + taper * k / 7, -half + (2 * half - 0.4) * k / 7, CONE, 0.0) for k in range(8)
+        ]
+        return [
+            ("sign", -taper - 2.0, 0.0, SIGN, 0.0),
+            *cones,
+            ("barrier", 1.0, 0.0, (0.4, 2 * half - 0.4, 1.0), 0.0),
+            *[("cone", 3.0 + 2.5 * k, half - 0.4, CONE, 0.0) for k in range(4)],
+        ]
+
+
+class VehicleOpensDoor(_LaneBlocked):
+    name = "VehicleOpensDoor"
+    summary = "a car parked at the kerb opens its door into the ego's lane as the ego comes near"
+    defaults = {**_LaneBlocked.defaults, "open_distance": 25.0, "open_time": 2.5}
+    block = (-2.5, 2.5)
+
+    def layout(self, half):
+        return [("parked_car", 0.0, -(half + 0.5), CAR, 0.0)]
+
+    def setup(self) -> None:
+        super().setup()
+        self.door: StaticObstacle | None = None
+
+    def tick(self, view: WorldView, ego_s: float) -> None:
+        super().tick(view, ego_s)
+        to_car = self.trigger_s - ego_s
+        if self.door is None and 0 < to_car <= max(
+            self.p["open_distance"], self.ego_speed(view) * self.p["open_time"]
+        ):
+            self.door = self._door()
+            self.world.add_obstacle(self.door)
+
+    def _door(self) -> StaticObstacle:
+        """The driver's door, hinged at the car's front-left pillar, open 70 degrees into the lane."""
+        car = next(o for o in self.world.obstacles if o.id.startswith(self.prefix))
+        forward = np.array([np.cos(car.yaw), np.sin(car.yaw)])
+        left = np.array([-forward[1], forward[0]])
+        hinge = np.array([car.x, car.y]) + forward * 0.8 + left * car.width / 2
+        opening = math.radians(70.0)
+        length = 1.1
+        # Closed, the door runs back from the hinge along the car's side; opening swings it outwards.
+        direction = -math.cos(opening) * forward + math.sin(opening) * left
+        centre = hinge + direction * length / 2
+        door_yaw = float(np.arctan2(direction[1], direction[0]))
+        return StaticObstacle(
+            f"{self.prefix}.door", "door", float(centre[0]), float(centre[1]), door_yaw, length, 0.1, 1.2
+        )
