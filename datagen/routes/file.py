@@ -122,7 +122,7 @@ class RouteFile:
         return cls(
             id=f.string("id"),
             split=f.choice("split", SPLITS),
-            seed=f.integer("seed", 0, 2**63 - 1),
+            seed=f.integer("seed", 0, 2**31 - 1),  # SUMO takes a C int
             weather=f.choice("weather", WEATHERS),
             world=f.choice("world", WORLDS),
             length_m=f.number("length_m", 0.0, 100_000.0, required=False) or 0.0,

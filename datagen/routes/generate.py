@@ -54,10 +54,10 @@ def map_pool(split: str, family: str) -> list[MapSpec]:
 
 
 def route_seed(split: str, seed: int, key: str) -> int:
-    """A route's own seed from (split, generator seed, which route); the split sets the top bit, so
-    train and eval seeds never meet."""
-    digest = int(hashlib.sha256(f"{split}/{seed}/{key}".encode()).hexdigest()[:15], 16)
-    return (digest & (2**62 - 1)) | ((1 << 62) if split == "eval" else 0)
+    """A route's own seed from (split, generator seed, which route): 31 bits, as SUMO takes a C int;
+    the split sets the top one, so train and eval seeds never meet."""
+    digest = int(hashlib.sha256(f"{split}/{seed}/{key}".encode()).hexdigest()[:8], 16)
+    return (digest & (2**30 - 1)) | ((1 << 30) if split == "eval" else 0)
 
 
 @dataclass(frozen=True)

@@ -43,14 +43,40 @@ def define_types(sim) -> None:
         vt.setSpeedFactor(tid, 1.0)
 
 
-def add_vehicle(world: SumoWorld, vid: str, roads: list[str], lane_index: int, front_s: float, speed: float,
-                type_id: str = "scn_car") -> None:  # fmt: skip
-    """A vehicle on `roads`, its front bumper `front_s` metres along the first road's lane."""
+def add_vehicle(world: SumoWorld, vid: str, roads: list[str], lane_index: int, front_s: float,
+                speed: float | None, type_id: str = "scn_car") -> None:  # fmt: skip
+    """A vehicle on `roads`, its front bumper `front_s` metres along the first road's lane, entering
+    at `speed` (None: the highest speed SUMO finds safe there, which lets it enter dense traffic)."""
     sim = world.sim
     define_types(sim)
     sim.route.add(f"route.{vid}", roads)
+    depart_speed = "max" if speed is None else f"{max(speed, 0.0):.2f}"
     sim.vehicle.add(vid, f"route.{vid}", typeID=type_id, departLane=str(lane_index),
-                    departPos=f"{max(front_s, 0.1):.2f}", departSpeed=f"{max(speed, 0.0):.2f}")  # fmt: skip
+                    departPos=f"{max(front_s, 0.1):.2f}", departSpeed=depart_speed)  # fmt: skip
+
+
+def free_slot(
+    world: SumoWorld, lane_id: str, fronts: list[float], length: float, speed: float
+) -> float | None:
+    """The first front position among `fronts` where a car of `length` entering at `speed` keeps a
+    safe gap to the cars already on the lane (SUMO refuses, and delays, an insertion that does not)."""
+    v = world.sim.vehicle
+    others = [
+        (v.getLanePosition(o), v.getLength(o), v.getSpeed(o))
+        for o in world.sim.lane.getLastStepVehicleIDs(lane_id)
+    ]
+    for front in fronts:
+        if front < length + 1.0:
+            continue
+        ok = True
+        for pos, other_length, other_speed in others:
+            if pos >= front:  # a leader: its rear must be clear of us by a second at our speed
+                ok &= pos - other_length - front >= 5.0 + 1.0 * max(speed - other_speed, 0.0) + 0.5 * speed
+            else:  # a follower: it must not have to brake hard for us
+                ok &= front - length - pos >= 8.0 + 2.0 * max(other_speed - speed, 0.0)
+        if ok:
+            return front
+    return None
 
 
 def block_lane(world: SumoWorld, lane_id: str, s0: float, s1: float, name: str) -> None:
@@ -67,7 +93,7 @@ def block_lane(world: SumoWorld, lane_id: str, s0: float, s1: float, name: str) 
     front = min(s1, lane.length - 0.1)
     sim.vehicle.add(vid, f"route.{vid}", typeID=type_id, departLane=str(lane.index), departPos=f"{front:.2f}",
                     departSpeed="0")  # fmt: skip
-    sim.vehicle.setStop(vid, lane.road, pos=front, laneIndex=lane.index, duration=1e6)
+    sim.vehicle.setSpeed(vid, 0.0)  # stays where it is inserted for the whole route
 
 
 class ScriptedWalker:

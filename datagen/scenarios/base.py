@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
-from datagen.routes.plan import next_roads
+from datagen.routes.plan import connections, next_roads
 from datagen.scenarios.actors import IGNORE_RULES, add_vehicle
 from expert.geometry import point_along
 from expert.route import Command, Route
@@ -109,13 +109,13 @@ class Scenario:
 
     def spawn_towards(self, road: str, seconds: float, speed: float, count: int, headway: float,
                       rules: bool = True) -> list[str]:  # fmt: skip
-        """Vehicles that go straight across the junction at the end of `road`, the first `seconds`
-        away from its stop line and the others `headway` seconds behind; `rules=False` makes them
-        ignore lights and right of way."""
-        roads = straight_on(self.map, road)
+        """Vehicles that drive through the junction at the end of `road` (straight on where they can),
+        the first `seconds` away from its stop line and the others `headway` seconds behind;
+        `rules=False` makes them ignore lights and right of way."""
+        roads = through(self.map, road)
         if roads is None:
             return []
-        lane = self.map.lanes[road_lanes(self.map, road)[0]]
+        lane = self.map.lanes[min(connections(self.map, *roads))]  # a lane that leads where it goes
         ids = []
         for k in range(count):
             front = lane.length - 2.0 - speed * (seconds + k * headway)
@@ -192,6 +192,13 @@ def straight_on(roadmap: RoadMap, road: str) -> list[str] | None:
     """`road` and the road straight across the junction at its end, if there is one."""
     ahead = [r for r, turn in next_roads(roadmap, road).items() if turn is Command.STRAIGHT]
     return [road, ahead[0]] if ahead else None
+
+
+def through(roadmap: RoadMap, road: str) -> list[str] | None:
+    """`road` and a road beyond the junction at its end: straight on where possible, else a turn."""
+    ahead = next_roads(roadmap, road)
+    order = sorted(ahead, key=lambda r: (ahead[r] is not Command.STRAIGHT, r))
+    return [road, order[0]] if order else None
 
 
 def reverse_road(roadmap: RoadMap, road: str) -> str | None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from datagen.routes.plan import turn_of
+from datagen.scenarios.actors import IGNORE_RULES
 from datagen.scenarios.base import (
     JunctionPassage,
     Scenario,
@@ -150,13 +151,19 @@ class OppositeVehicleTakingPriority(_LightScenario):
         super().setup()
         _set_signals(self.sim, self.light, self.green_for([self.ego_road]))
         self.runner: str | None = None
+        self.runner_road = next(r for r in self.crossing if straight_on(self.map, r))
+        self.world.close_road(self.runner_road)  # no queue at its red to hold the runner back
 
     def tick(self, view: WorldView, ego_s: float) -> None:
         if self.runner is None and self.passage.s_in - ego_s <= self.p["spawn_distance"]:
-            road = next(r for r in self.crossing if straight_on(self.map, r))
             seconds = self.time_to(view, ego_s, self.passage.s_in) - self.p["lead_time"]
-            ids = self.spawn_towards(road, max(seconds, 0.5), self.p["speed"], 1, 0.0, rules=False)
+            ids = self.spawn_towards(
+                self.runner_road, max(seconds, 0.5), self.p["speed"], 1, 0.0, rules=False
+            )
             self.runner = ids[0] if ids else ""
+        elif self.runner and self.runner in view.vehicles.ids:
+            # SUMO resets a vehicle's speed mode when it is inserted: keep it running the red.
+            self.sim.vehicle.setSpeedMode(self.runner, IGNORE_RULES)
         self.release_after_passage(ego_s)
 
 
@@ -219,12 +226,13 @@ class StopSign(Scenario):
     def setup(self) -> None:
         self.passage = _passage(self.route, self.map, self.trigger_s)
         self.sign = self.map.lane_stop_signs[self.passage.entry_lane]
-        _, self.crossing = _approaches(self.map, self.passage)
+        opposite, crossing = _approaches(self.map, self.passage)
+        self.others = (crossing + [opposite] if opposite else crossing)[:2]
         self.spawned = False
 
     def tick(self, view: WorldView, ego_s: float) -> None:
         if not self.spawned and self.passage.s_in - ego_s <= self.p["spawn_distance"]:
             seconds = self.time_to(view, ego_s, self.passage.s_in) - self.p["lead_time"]
-            for road in self.crossing[:2]:
+            for road in self.others:
                 self.spawn_towards(road, max(seconds, 0.5), self.p["speed"], int(self.p["count"]), 3.0)
             self.spawned = True

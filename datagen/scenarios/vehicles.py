@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from datagen.scenarios.actors import IGNORE_RULES, add_vehicle, block_lane
+from datagen.scenarios.actors import IGNORE_RULES, add_vehicle, block_lane, free_slot
 from datagen.scenarios.base import (
     Scenario,
     incoming_roads,
@@ -45,15 +45,17 @@ class HardBrake(Scenario):
         return stretch_intervals(route, roadmap, 40.0, 10.0)
 
     def setup(self) -> None:
-        lane_id = self.route.lane_at(self.p["gap"])
-        lane = self.map.lanes[lane_id]
-        front = lane_position(self.map, lane_id, self.route.point_at(self.p["gap"]))
+        s = self.p["gap"]
+        while (
+            self.map.lanes[self.route.lane_at(s)].junction is not None
+        ):  # start on a road, not in a junction
+            s += 1.0
+        lane = self.map.lanes[self.route.lane_at(s)]
+        front = lane_position(self.map, lane.id, self.route.point_at(s))
         self.lead = f"{self.prefix}.lead"
-        add_vehicle(
-            self.world, self.lead, _route_roads(self.route, self.map, self.p["gap"]), lane.index, front, 0.0
-        )
+        add_vehicle(self.world, self.lead, _route_roads(self.route, self.map, s), lane.index, front, 0.0)
         self.sim.vehicle.setMaxSpeed(self.lead, self.p["cruise"])
-        self.state, self.lead_s, self.since = "cruise", self.p["gap"], 0.0
+        self.state, self.lead_s, self.since = "cruise", s, 0.0
 
     def tick(self, view: WorldView, ego_s: float) -> None:
         s = _actor_s(self.route, view, self.lead, self.lead_s)
@@ -181,19 +183,29 @@ class HighwayCutIn(Scenario):
     def setup(self) -> None:
         self.car: str | None = None
         self.cut = False
+        self.attempts = 0
 
     def tick(self, view: WorldView, ego_s: float) -> None:
         v = self.sim.vehicle
-        if self.car is None and ego_s >= self.trigger_s - self.p["spawn_before"]:
+        if self.car is not None and self.car not in view.vehicles.ids and not self.cut:
+            # SUMO found no room where it was asked to insert the car; it would enter later, far
+            # behind the ego. Withdraw it and try again beside the ego's new position.
+            v.remove(self.car)
+            self.car = None
+        if self.car is None and ego_s >= self.trigger_s - self.p["spawn_before"] and self.attempts < 40:
             lane = self.map.lanes[self.route.lane_at(ego_s)]
             if lane.left is None:
                 return
             here = lane_position(self.map, lane.left, (view.ego.x, view.ego.y))
-            self.car = f"{self.prefix}.cutter"
             speed = view.ego.speed + self.p["extra_speed"]
-            front = max(1.0, here - self.p["behind"])
+            fronts = [here - self.p["behind"] - d for d in range(-6, 40, 3)]
+            front = free_slot(self.world, lane.left, fronts, 4.6, speed)
+            if front is None:  # the next lane is busy here: look again next tick
+                return
+            self.attempts += 1
+            self.car = f"{self.prefix}.cutter{self.attempts}"
             add_vehicle(self.world, self.car, _route_roads(self.route, self.map, ego_s),
-                        self.map.lanes[lane.left].index, front, speed)  # fmt: skip
+                        self.map.lanes[lane.left].index, front, None)  # fmt: skip
             v.setLaneChangeMode(self.car, 0)
             v.setSpeed(self.car, speed)
             self.ego_lane_index = lane.index

@@ -99,6 +99,7 @@ class SumoWorld:
             "--collision.action", "none",  # our EventMonitor decides what a collision is
             "--time-to-teleport", "-1",  # a teleporting car would vanish from the camera
             "--max-depart-delay", "5",
+            "--eager-insert", "true",  # a background car waiting to enter must not hold up a scenario's
             "--default.speeddev", "0.1",
             "--no-step-log", "true",
             "--no-warnings", "true",

@@ -1,0 +1,424 @@
+"""Low-poly shapes of everything that moves or stands on the road, and the colours they wear.
+
+A model is a `Template`: faces in a unit frame (x forward in [-0.5, 0.5], y left in [-0.5, 0.5],
+z up in [0, 1]) that the renderer scales by each actor's length, width and height, turns by its
+yaw and moves to its position, all actors of a frame in one vectorised gather. Each face has a
+`Role` that says how it is coloured (the actor's own paint, glass, a lamp that lights when the
+actor brakes...) and an `order`: faces are drawn by increasing order within an object, and faces
+of one object sharing an order never overlap on screen, so the renderer may fill them in one call.
+Parts side by side (a truck's cab and box) carry `flip` (+1 front, -1 rear): the part on the
+camera's side is drawn last, whichever way the actor faces.
+
+Colours are stable per actor id (a CRC of the id picks from a palette), so a car keeps its colour
+from frame to frame and from run to run.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from expert.world import ActorKind
+
+K = 8  # vertices per face slot (quads padded, octagons full)
+
+
+class Role(IntEnum):
+    """How a face gets its colour. Palette roles take the actor's colours, lamps depend on state."""
+
+    FIXED = 0  # the face's own base colour (static scenery)
+    BODY = 1  # the actor's paint
+    SHIRT = 2
+    TROUSERS = 3
+    SKIN = 4
+    CARGO = 5  # a truck's box: pale colours
+    GLASS = 6
+    DARK = 7  # tyres, bumpers, frames
+    WHITE = 8
+    RED = 9
+    ORANGE = 10
+    GREY = 11
+    BROWN = 12
+    TAIL = 13  # lights when braking (and dimly at night)
+    HEADLAMP = 14  # lights at night
+    IND_LEFT = 15  # blink with the backend's indicator bits
+    IND_RIGHT = 16
+    BAR_RED = 17  # an emergency vehicle's light bar, alternating
+    BAR_BLUE = 18
+    LAMP_RED = 19  # a traffic light's lamps: lit when the head shows that state
+    LAMP_YELLOW = 20
+    LAMP_GREEN = 21
+    HALO_RED = 22  # the glow around a lit lamp: drawn only while the lamp is lit
+    HALO_YELLOW = 23
+    HALO_GREEN = 24
+    WINDOW = 25  # building glass
+    WINDOW_LIT = 26  # building glass lit at night
+    STREETLAMP = 27  # a street lamp's bulb: lit at night
+    HOUSING = 28  # a signal head's body
+
+
+# Base colours (BGR) of the roles that do not come from a palette.
+ROLE_COLOUR = np.zeros((len(Role), 3))
+for _role, _bgr in {
+    Role.GLASS: (70, 58, 48),
+    Role.DARK: (38, 38, 40),
+    Role.WHITE: (225, 225, 225),
+    Role.RED: (40, 40, 200),
+    Role.ORANGE: (20, 110, 245),
+    Role.GREY: (120, 120, 120),
+    Role.BROWN: (50, 75, 100),
+    Role.TAIL: (30, 30, 120),
+    Role.HEADLAMP: (190, 195, 200),
+    Role.IND_LEFT: (30, 80, 130),
+    Role.IND_RIGHT: (30, 80, 130),
+    Role.BAR_RED: (30, 30, 120),
+    Role.BAR_BLUE: (120, 40, 30),
+    Role.LAMP_RED: (25, 25, 55),
+    Role.LAMP_YELLOW: (25, 50, 60),
+    Role.LAMP_GREEN: (35, 55, 25),
+    Role.WINDOW: (95, 80, 68),
+    Role.WINDOW_LIT: (95, 80, 68),
+    Role.STREETLAMP: (170, 190, 200),
+    Role.HOUSING: (30, 32, 34),
+}.items():
+    ROLE_COLOUR[_role] = _bgr
+
+# What a lit lamp looks like (BGR), used whatever the weather.
+LIT = {
+    Role.TAIL: (50, 50, 255),
+    Role.HEADLAMP: (225, 250, 255),
+    Role.IND_LEFT: (0, 170, 255),
+    Role.IND_RIGHT: (0, 170, 255),
+    Role.BAR_RED: (40, 40, 255),
+    Role.BAR_BLUE: (255, 90, 40),
+    Role.LAMP_RED: (40, 40, 255),
+    Role.LAMP_YELLOW: (0, 200, 255),
+    Role.LAMP_GREEN: (120, 255, 40),
+    Role.HALO_RED: (40, 40, 170),
+    Role.HALO_YELLOW: (10, 130, 170),
+    Role.HALO_GREEN: (80, 170, 30),
+    Role.WINDOW_LIT: (90, 190, 240),
+    Role.STREETLAMP: (140, 220, 255),
+}
+PALETTE_ROLES = {Role.BODY: 0, Role.SHIRT: 0, Role.CARGO: 0, Role.TROUSERS: 1, Role.SKIN: 2}
+
+CAR_PAINT = np.array([
+    (235, 235, 232), (30, 30, 32), (175, 175, 178), (110, 110, 115), (120, 55, 25), (40, 40, 190),
+    (170, 100, 40), (55, 90, 40), (150, 185, 205), (30, 170, 230), (25, 100, 210), (60, 40, 110),
+    (200, 200, 195), (70, 70, 75),
+], dtype=float)  # fmt: skip
+CARGO_PAINT = np.array([(225, 225, 225), (200, 205, 210), (180, 190, 200), (150, 160, 170)], dtype=float)
+SHIRTS = np.array([
+    (40, 40, 180), (170, 90, 30), (40, 150, 40), (210, 210, 210), (30, 160, 220), (120, 50, 120),
+    (60, 60, 60), (180, 140, 80), (50, 100, 220), (150, 150, 40),
+], dtype=float)  # fmt: skip
+TROUSERS = np.array([(50, 40, 30), (30, 30, 30), (110, 80, 50), (90, 90, 95), (60, 90, 120)], dtype=float)
+SKINS = np.array([(150, 175, 225), (110, 140, 195), (70, 100, 150), (50, 70, 110)], dtype=float)
+
+
+def actor_hash(actor_id: str) -> int:
+    """A hash of an actor id that is the same in every process (unlike Python's `hash`)."""
+    return zlib.crc32(actor_id.encode())
+
+
+def actor_colour(actor_id: str, kind: ActorKind = ActorKind.CAR) -> tuple[int, int, int]:
+    """The BGR paint of an actor (its shirt for a walker or rider): stable per id."""
+    return tuple(int(c) for c in actor_palette(actor_id, kind)[0])
+
+
+def actor_palette(actor_id: str, kind: ActorKind) -> np.ndarray:
+    """The three palette colours (3, 3) of an actor: paint or shirt, trousers, skin."""
+    h = actor_hash(actor_id)
+    if kind in (ActorKind.WALKER, ActorKind.BICYCLE, ActorKind.MOTORCYCLE):
+        first = SHIRTS[h % len(SHIRTS)]
+    elif kind is ActorKind.EMERGENCY:
+        first = np.array([235.0, 235.0, 235.0])
+    elif kind is ActorKind.TRUCK:
+        first = CARGO_PAINT[h % len(CARGO_PAINT)]
+    else:
+        first = CAR_PAINT[h % len(CAR_PAINT)]
+    return np.stack([first, TROUSERS[(h >> 8) % len(TROUSERS)], SKINS[(h >> 16) % len(SKINS)]])
+
+
+@dataclass(frozen=True)
+class Template:
+    """Faces of one model in the unit frame: verts (T, K, 3), role, order, detail (T,).
+
+    `detail` faces are drawn only near the camera (small things: lamps, tyres), unless lit.
+    """
+
+    verts: np.ndarray
+    role: np.ndarray
+    order: np.ndarray
+    detail: np.ndarray
+    flip: np.ndarray
+
+
+class _Builder:
+    """Collects faces; every face is stored counter-clockwise seen from outside."""
+
+    def __init__(self) -> None:
+        self.faces: list[tuple[np.ndarray, int, int, bool, int]] = []
+        self.flip = 0  # the part being built: 0 none, +1 front, -1 rear
+
+    def face(self, pts, outward, role: Role, order: int, detail: bool = False) -> None:
+        p = np.asarray(pts, dtype=float)
+        n = np.cross(p[1] - p[0], p[2] - p[0])
+        if n @ np.asarray(outward, dtype=float) < 0:
+            p = p[::-1].copy()
+        self.faces.append((p, int(role), order, detail, self.flip))
+
+    def box(
+        self, x0, x1, y0, y1, z0, z1, role: Role, order: int, *, top=True, sides=None, top_role=None,
+        detail: bool = False,
+    ) -> None:  # fmt: skip
+        """An axis-aligned box; `sides` overrides the role of the four vertical faces."""
+        side = sides if sides is not None else role
+        self.frustum((x0, x1, y0, y1), (x0, x1, y0, y1), z0, z1, side, top_role or role, order, top=top,
+                     detail=detail)  # fmt: skip
+
+    def frustum(self, bottom, upper, z0, z1, sides: Role, roof: Role, order: int, *, top=True, detail=False):
+        """A box whose top rectangle differs from its bottom one (a car's cabin)."""
+        bx0, bx1, by0, by1 = bottom
+        tx0, tx1, ty0, ty1 = upper
+        lo = [(bx1, by0, z0), (bx1, by1, z0), (bx0, by1, z0), (bx0, by0, z0)]
+        hi = [(tx1, ty0, z1), (tx1, ty1, z1), (tx0, ty1, z1), (tx0, ty0, z1)]
+        centre = np.mean(lo + hi, axis=0)
+        for i in range(4):
+            j = (i + 1) % 4
+            quad = [lo[i], lo[j], hi[j], hi[i]]
+            self.face(quad, np.mean(quad, axis=0) - centre, sides, order, detail)
+        if top:
+            self.face(hi, (0, 0, 1), roof, order, detail)
+
+    def decal(self, axis: str, a0, a1, z0, z1, role: Role, order: int, at: float, detail=True) -> None:
+        """A rectangle on the plane x = at (axis "x", spanning y in [a0, a1]) or y = at (axis "y")."""
+        eps = 0.004 if at > 0 else -0.004
+        if axis == "x":
+            pts = [(at + eps, a0, z0), (at + eps, a1, z0), (at + eps, a1, z1), (at + eps, a0, z1)]
+            out = (at, 0, 0)
+        else:
+            pts = [(a0, at + eps, z0), (a1, at + eps, z0), (a1, at + eps, z1), (a0, at + eps, z1)]
+            out = (0, at, 0)
+        self.face(pts, out, role, order, detail)
+
+    def lamps(self, axis_at: float, y0: float, y1: float, z0: float, z1: float, role: Role, order: int):
+        """A pair of lamps mirrored about the centre line, on the front (at > 0) or rear face."""
+        self.decal("x", y0, y1, z0, z1, role, order, axis_at)
+        self.decal("x", -y1, -y0, z0, z1, role, order, axis_at)
+
+    def build(self) -> Template:
+        verts = np.empty((len(self.faces), K, 3))
+        for i, (p, *_rest) in enumerate(self.faces):
+            verts[i, : len(p)] = p
+            verts[i, len(p) :] = p[-1]
+        role, order, detail, flip = (np.array(col) for col in list(zip(*self.faces, strict=True))[1:])
+        return Template(
+            verts, role.astype(np.int16), order.astype(np.int16), detail.astype(bool), flip.astype(np.int8)
+        )
+
+
+def _car(emergency: bool = False, lit: bool = True) -> Template:
+    b = _Builder()
+    b.box(-0.5, 0.5, -0.47, 0.47, 0.0, 0.22, Role.DARK, 0, top=False, detail=True)
+    b.box(-0.5, 0.5, -0.5, 0.5, 0.2, 0.56, Role.BODY, 1)
+    if lit:
+        b.lamps(-0.5, 0.28, 0.46, 0.42, 0.53, Role.TAIL, 2)
+        b.decal("x", 0.2, 0.28, 0.42, 0.53, Role.IND_LEFT, 2, -0.5)
+        b.decal("x", -0.28, -0.2, 0.42, 0.53, Role.IND_RIGHT, 2, -0.5)
+        b.lamps(0.5, 0.26, 0.44, 0.38, 0.5, Role.HEADLAMP, 2)
+        b.decal("x", 0.44, 0.5, 0.38, 0.5, Role.IND_LEFT, 2, 0.5)
+        b.decal("x", -0.5, -0.44, 0.38, 0.5, Role.IND_RIGHT, 2, 0.5)
+    if emergency:
+        for side in (0.5, -0.5):
+            b.decal("y", -0.45, 0.45, 0.34, 0.44, Role.RED, 2, side)
+    b.frustum((-0.38, 0.2, -0.46, 0.46), (-0.3, 0.04, -0.4, 0.4), 0.56, 1.0 if not emergency else 0.92,
+              Role.GLASS, Role.BODY, 3)  # fmt: skip
+    if emergency:
+        b.box(-0.12, 0.0, 0.02, 0.36, 0.92, 1.0, Role.BAR_RED, 4)
+        b.box(-0.12, 0.0, -0.36, -0.02, 0.92, 1.0, Role.BAR_BLUE, 4)
+    return b.build()
+
+
+def _truck() -> Template:
+    b = _Builder()
+    b.box(-0.5, 0.5, -0.46, 0.46, 0.0, 0.13, Role.DARK, 0, top=False, detail=True)
+    b.flip = -1
+    b.box(-0.5, 0.3, -0.5, 0.5, 0.12, 1.0, Role.CARGO, 1)
+    b.lamps(-0.5, 0.32, 0.46, 0.14, 0.2, Role.TAIL, 2)
+    b.decal("x", 0.22, 0.32, 0.14, 0.2, Role.IND_LEFT, 2, -0.5)
+    b.decal("x", -0.32, -0.22, 0.14, 0.2, Role.IND_RIGHT, 2, -0.5)
+    b.flip = 1
+    b.box(0.32, 0.5, -0.48, 0.48, 0.12, 0.78, Role.BODY, 3)
+    b.decal("x", -0.42, 0.42, 0.48, 0.74, Role.GLASS, 4, 0.5)
+    b.lamps(0.5, 0.3, 0.44, 0.18, 0.26, Role.HEADLAMP, 4)
+    for side in (0.5, -0.5):
+        b.decal("y", 0.38, 0.48, 0.48, 0.72, Role.GLASS, 4, side)
+    return b.build()
+
+
+def _bus() -> Template:
+    b = _Builder()
+    b.box(-0.5, 0.5, -0.47, 0.47, 0.0, 0.11, Role.DARK, 0, top=False, detail=True)
+    b.box(-0.5, 0.5, -0.5, 0.5, 0.1, 1.0, Role.BODY, 1)
+    for side in (0.5, -0.5):
+        b.decal("y", -0.46, 0.42, 0.5, 0.86, Role.GLASS, 2, side, detail=False)
+    b.decal("x", -0.44, 0.44, 0.42, 0.9, Role.GLASS, 2, 0.5, detail=False)
+    b.decal("x", -0.4, 0.4, 0.6, 0.88, Role.GLASS, 2, -0.5)
+    b.lamps(-0.5, 0.3, 0.45, 0.14, 0.24, Role.TAIL, 2)
+    b.decal("x", 0.2, 0.3, 0.14, 0.24, Role.IND_LEFT, 2, -0.5)
+    b.decal("x", -0.3, -0.2, 0.14, 0.24, Role.IND_RIGHT, 2, -0.5)
+    b.lamps(0.5, 0.28, 0.44, 0.14, 0.24, Role.HEADLAMP, 2)
+    return b.build()
+
+
+def _rider() -> Template:
+    """A bicycle or motorcycle with its rider (SUMO gives one box for both)."""
+    b = _Builder()
+    b.box(-0.5, 0.5, -0.12, 0.12, 0.12, 0.5, Role.DARK, 0)
+    b.decal("x", -0.1, 0.1, 0.38, 0.46, Role.TAIL, 1, -0.5)
+    b.box(-0.22, 0.1, -0.3, 0.3, 0.5, 0.84, Role.SHIRT, 2)
+    b.box(-0.14, 0.06, -0.15, 0.15, 0.85, 1.0, Role.SKIN, 3)
+    return b.build()
+
+
+def _walker() -> Template:
+    b = _Builder()
+    b.box(-0.25, 0.25, -0.3, 0.3, 0.0, 0.48, Role.TROUSERS, 0)
+    b.box(-0.35, 0.35, -0.4, 0.4, 0.48, 0.84, Role.SHIRT, 1)
+    b.box(-0.22, 0.22, -0.2, 0.2, 0.86, 1.0, Role.SKIN, 2)
+    return b.build()
+
+
+def _barrier() -> Template:
+    b = _Builder()
+    b.box(-0.5, 0.5, -0.5, 0.5, 0.0, 1.0, Role.WHITE, 0)
+    for side in (0.5, -0.5):
+        for x0 in (-0.5, -0.1, 0.3):
+            b.decal("y", x0, x0 + 0.2, 0.25, 0.95, Role.RED, 1, side, detail=False)
+    return b.build()
+
+
+def _sign() -> Template:
+    """A construction sign: two legs and an orange panel with a white bar, readable from both sides."""
+    b = _Builder()
+    for y0 in (-0.5, 0.38):
+        b.box(-0.5, 0.5, y0, y0 + 0.12, 0.0, 0.45, Role.DARK, 0)
+    b.box(-0.5, 0.5, -0.5, 0.5, 0.45, 1.0, Role.ORANGE, 1)
+    for at in (0.5, -0.5):
+        b.decal("x", -0.35, 0.35, 0.66, 0.78, Role.WHITE, 2, at, detail=False)
+    return b.build()
+
+
+def _door() -> Template:
+    """An open car door: a thin panel, paint below and a window above."""
+    b = _Builder()
+    b.box(-0.5, 0.5, -0.5, 0.5, 0.2, 0.62, Role.BODY, 0)
+    b.box(-0.5, 0.5, -0.5, 0.5, 0.62, 1.0, Role.GLASS, 1)
+    return b.build()
+
+
+def _debris() -> Template:
+    b = _Builder()
+    b.box(-0.5, 0.5, -0.5, 0.5, 0.0, 0.55, Role.BROWN, 0)
+    b.box(-0.3, 0.2, -0.35, 0.25, 0.55, 1.0, Role.GREY, 1)
+    return b.build()
+
+
+def _generic() -> Template:
+    b = _Builder()
+    b.box(-0.5, 0.5, -0.5, 0.5, 0.0, 1.0, Role.BROWN, 0, top_role=Role.GREY)
+    return b.build()
+
+
+class Model(IntEnum):
+    """The model drawn for an actor or obstacle; also the index into `TEMPLATES`."""
+
+    CAR = 0
+    TRUCK = 1
+    BUS = 2
+    RIDER = 3
+    EMERGENCY = 4
+    WALKER = 5
+    PARKED_CAR = 6
+    BARRIER = 7
+    SIGN = 8
+    DOOR = 9
+    DEBRIS = 10
+    BOX = 11
+    CONE = 12  # drawn as camera-facing billboards, no template faces
+
+
+TEMPLATES: tuple[Template, ...] = (
+    _car(),
+    _truck(),
+    _bus(),
+    _rider(),
+    _car(emergency=True),
+    _walker(),
+    _car(lit=False),
+    _barrier(),
+    _sign(),
+    _door(),
+    _debris(),
+    _generic(),
+)
+
+KIND_MODEL = {
+    ActorKind.CAR: Model.CAR,
+    ActorKind.TRUCK: Model.TRUCK,
+    ActorKind.BUS: Model.BUS,
+    ActorKind.MOTORCYCLE: Model.RIDER,
+    ActorKind.BICYCLE: Model.RIDER,
+    ActorKind.EMERGENCY: Model.EMERGENCY,
+    ActorKind.WALKER: Model.WALKER,
+}
+# StaticObstacle.kind -> model; car-like kinds are parked cars, anything unknown a plain box.
+OBSTACLE_MODEL = {
+    "cone": Model.CONE,
+    "barrier": Model.BARRIER,
+    "sign": Model.SIGN,
+    "door": Model.DOOR,
+    "debris": Model.DEBRIS,
+    "car": Model.PARKED_CAR,
+    "parked_car": Model.PARKED_CAR,
+    "vehicle": Model.PARKED_CAR,
+    "accident": Model.PARKED_CAR,
+}
+
+
+def obstacle_model(kind: str) -> Model:
+    return OBSTACLE_MODEL.get(kind.lower(), Model.BOX)
+
+
+@dataclass(frozen=True)
+class TemplateTable:
+    """All templates stacked, with each model's first face and face count, for one-shot gathers."""
+
+    verts: np.ndarray  # (sum T, K, 3)
+    role: np.ndarray
+    order: np.ndarray
+    detail: np.ndarray
+    flip: np.ndarray
+    start: np.ndarray  # (models,)
+    count: np.ndarray  # (models,)
+
+
+def _table() -> TemplateTable:
+    counts = np.array([len(t.role) for t in TEMPLATES] + [0])
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    return TemplateTable(
+        verts=np.concatenate([t.verts for t in TEMPLATES]),
+        role=np.concatenate([t.role for t in TEMPLATES]),
+        order=np.concatenate([t.order for t in TEMPLATES]),
+        detail=np.concatenate([t.detail for t in TEMPLATES]),
+        flip=np.concatenate([t.flip for t in TEMPLATES]),
+        start=start,
+        count=counts,
+    )
+
+
+TABLE = _table()
