@@ -257,5 +257,5 @@ def _route_file(rid, split, seed, rng, spec, roads, lane, start_s, end_s, route,
         end_s=round(end_s, 3),
         traffic=traffic,
         scenarios=tuple(scenarios),
-        length_m=route.length,
+        length_m=round(route.length, 1),
     )
