@@ -122,16 +122,35 @@ def test_route_that_does_not_connect_exits_2(generated, tmp_path, capsys):
 
 
 def test_routes_help_lists_every_scenario_type():
-    out = subprocess.run([sys.executable, "-m", "cli", "datagen", "routes", "--help"], capture_output=True, text=True,
-                         check=True).stdout  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-m", "cli", "datagen", "routes", "--help"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     for name, cls in SCENARIOS.items():
         assert any(line.strip().startswith(name) and cls.summary in line for line in out.splitlines())
 
 
 def test_routes_command_writes_files_and_an_index(tmp_path, capsys):
     out = tmp_path / "routes"
-    assert main(["datagen", "routes", "--out", str(out), "--scenarios", "StopSign,HardBrake", "--per-scenario", "2",
-                 "--split", "eval"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "datagen",
+                "routes",
+                "--out",
+                str(out),
+                "--scenarios",
+                "StopSign,HardBrake",
+                "--per-scenario",
+                "2",
+                "--split",
+                "eval",
+            ]
+        )
+        == 0
+    )
     index = json.loads((out / "routes.json").read_text())
     assert index["split"] == "eval" and len(index["routes"]) == 4
     for entry in index["routes"]:

@@ -240,8 +240,11 @@ def test_highway_merge_meets_mainline_traffic(routes):
         if ego_front_s(ep, view) >= passage.s_in:
             mainline = set(incoming_roads(ep.map, passage.junction)) - {ep.map.lanes[passage.entry_lane].road}
             assert mainline
-            gaps = [np.hypot(*(xy - merge)) for vid, xy in zip(view.vehicles.ids, view.vehicles.xy, strict=True)
-                    if vid.startswith("scn.")]  # fmt: skip
+            gaps = [
+                np.hypot(*(xy - merge))
+                for vid, xy in zip(view.vehicles.ids, view.vehicles.xy, strict=True)
+                if vid.startswith("scn.")
+            ]
             assert gaps and min(gaps) < 60.0
             return
     pytest.fail("the ego never reached the merge")
@@ -284,7 +287,13 @@ def test_same_route_file_gives_the_same_actor_trajectories(routes):
         track = []
         for k, view in enumerate(drive(ep, 8.0, seconds=15.0)):
             if k % 20 == 0:
-                track.append((view.vehicles.ids, view.vehicles.xy.round(6).tolist(), view.walkers.ids,
-                              view.walkers.xy.round(6).tolist()))  # fmt: skip
+                track.append(
+                    (
+                        view.vehicles.ids,
+                        view.vehicles.xy.round(6).tolist(),
+                        view.walkers.ids,
+                        view.walkers.xy.round(6).tolist(),
+                    )
+                )
         runs.append(track)
     assert runs[0] == runs[1]
