@@ -1,7 +1,8 @@
 """`drivebuckets demo`: the main job on the embedded default map, as far as the pipeline exists.
 
 Today: build the default town, run its traffic (IDM cars, walkers on sidewalks and crossings,
-cycling lights) for a simulated minute, and print what happened. It grows with each issue into
+cycling lights) for a simulated minute and print what happened, then generate one scenario-centred
+route per scenario type for the train and the eval split. It grows with each issue into
 routes -> collect -> index -> train -> eval.
 """
 
@@ -17,6 +18,8 @@ from tqdm import tqdm
 from cli.summary import map_summary, mean, table
 from datagen.camera.topdown import render_topdown
 from datagen.maps import MapSpec, build_map
+from datagen.routes.generate import GenerateConfig, generate_routes
+from datagen.scenarios import SCENARIOS
 from datagen.worlds.sumo import SumoWorld
 from datagen.worlds.traffic import TrafficSpec
 
@@ -64,7 +67,6 @@ def run_demo(out: Path, seconds: float = 60.0) -> int:
         "walked_km": round(walker_metres / 1000, 2),
         "signal_changes": light_changes,
     }
-    (out / "demo_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"\nTraffic, {summary['simulated_s']:.0f} simulated seconds")
     print(table([
         ("vehicles", f"{summary['mean_vehicles']} on the map on average, {summary['vehicles_seen']} in all"),
@@ -74,5 +76,17 @@ def run_demo(out: Path, seconds: float = 60.0) -> int:
         ("signal changes", str(light_changes)),
         ("speed", f"{summary['steps_per_s']} steps/s ({wall:.1f} s wall)"),
     ]))  # fmt: skip
+    print("\nRoutes (one per scenario type, train and eval splits)")
+    for split in ("train", "eval"):
+        cfg = GenerateConfig(scenarios=tuple(SCENARIOS), per_scenario=1, split=split)
+        routes = generate_routes(cfg, out / "maps")
+        folder = out / "routes" / split
+        folder.mkdir(parents=True, exist_ok=True)
+        for route in routes:
+            route.save(folder / f"{route.id}.toml")
+        summary[f"routes_{split}"] = len(routes)
+        mean_length = sum(r.length_m for r in routes) / len(routes)
+        print(f"  {split:5s}  {len(routes)} routes in {folder}, {mean_length:.0f} m long on average")
+    (out / "demo_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"\nWrote {out / 'demo_summary.json'} and {out / 'town.png'}")
     return 0
