@@ -12,6 +12,8 @@ from enum import Enum
 
 import numpy as np
 
+from expert.world import RoadMap
+
 ROUTE_SPACING = 0.5  # metres between route points; the expert densifies further where it needs to
 
 
@@ -85,3 +87,44 @@ class Route:
         k = int(np.searchsorted(self.target_s, s, side="right"))
         idx = np.minimum(np.arange(k, k + count), len(self.target_s) - 1)
         return self.target_points[idx]
+
+
+@dataclass(frozen=True)
+class JunctionPassage:
+    """Where a route goes through a junction: entering at `s_in` (the stop line), leaving at `s_out`."""
+
+    junction: str
+    s_in: float
+    s_out: float
+    entry_lane: str  # the incoming lane, which owns the stop line
+    via_lane: str  # the first junction lane
+    exit_lane: str
+    command: Command
+
+
+def junction_passages(route: Route, roadmap: RoadMap) -> list[JunctionPassage]:
+    """Every junction the route goes through, in order."""
+    passages = []
+    i, n = 0, len(route.lanes)
+    while i < n:
+        lane = roadmap.lanes[route.lanes[i]]
+        if lane.junction is None:
+            i += 1
+            continue
+        j = i
+        while j < n and roadmap.lanes[route.lanes[j]].junction == lane.junction:
+            j += 1
+        if i > 0 and j < n:
+            passages.append(
+                JunctionPassage(
+                    junction=lane.junction,
+                    s_in=float(route.s[i - 1]),
+                    s_out=float(route.s[j]),
+                    entry_lane=route.lanes[i - 1],
+                    via_lane=route.lanes[i],
+                    exit_lane=route.lanes[j],
+                    command=route.commands[i],
+                )
+            )
+        i = j
+    return passages

@@ -12,8 +12,9 @@ import pytest
 from datagen.episode import Episode
 from datagen.routes.generate import route_seed, single_route
 from datagen.scenarios import SCENARIOS
-from datagen.scenarios.base import incoming_roads, junction_passages
+from datagen.scenarios.base import incoming_roads
 from expert.controllers import RouteFollower
+from expert.route import junction_passages
 from expert.world import Signal
 
 

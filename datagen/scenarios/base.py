@@ -37,19 +37,6 @@ class ScenarioSpec:
     params: dict[str, float] = field(default_factory=dict)
 
 
-@dataclass(frozen=True)
-class JunctionPassage:
-    """Where a route goes through a junction: entering at `s_in` (the stop line), leaving at `s_out`."""
-
-    junction: str
-    s_in: float
-    s_out: float
-    entry_lane: str  # the incoming lane, which owns the stop line
-    via_lane: str  # the first junction lane
-    exit_lane: str
-    command: Command
-
-
 class Scenario:
     """Base of the scenario types. Subclasses set the class attributes and implement the hooks."""
 
@@ -130,34 +117,6 @@ class Scenario:
 
 
 # Route features the candidate finders look for -------------------------------------------------
-
-
-def junction_passages(route: Route, roadmap: RoadMap) -> list[JunctionPassage]:
-    """Every junction the route goes through, in order."""
-    passages = []
-    i, n = 0, len(route.lanes)
-    while i < n:
-        lane = roadmap.lanes[route.lanes[i]]
-        if lane.junction is None:
-            i += 1
-            continue
-        j = i
-        while j < n and roadmap.lanes[route.lanes[j]].junction == lane.junction:
-            j += 1
-        if i > 0 and j < n:
-            passages.append(
-                JunctionPassage(
-                    junction=lane.junction,
-                    s_in=float(route.s[i - 1]),
-                    s_out=float(route.s[j]),
-                    entry_lane=route.lanes[i - 1],
-                    via_lane=route.lanes[i],
-                    exit_lane=route.lanes[j],
-                    command=route.commands[i],
-                )
-            )
-        i = j
-    return passages
 
 
 def stretch_intervals(route: Route, roadmap: RoadMap, before: float, after: float,

@@ -4,15 +4,8 @@ from __future__ import annotations
 
 from datagen.routes.plan import turn_of
 from datagen.scenarios.actors import IGNORE_RULES
-from datagen.scenarios.base import (
-    JunctionPassage,
-    Scenario,
-    incoming_roads,
-    junction_passages,
-    road_lanes,
-    straight_on,
-)
-from expert.route import Command, Route
+from datagen.scenarios.base import Scenario, incoming_roads, road_lanes, straight_on
+from expert.route import Command, JunctionPassage, Route, junction_passages
 from expert.world import RoadMap, TrafficLight, WorldView
 
 

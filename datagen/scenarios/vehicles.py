@@ -9,12 +9,11 @@ from datagen.scenarios.actors import IGNORE_RULES, add_vehicle, block_lane, free
 from datagen.scenarios.base import (
     Scenario,
     incoming_roads,
-    junction_passages,
     lane_position,
     pose_on_lane,
     stretch_intervals,
 )
-from expert.route import Route
+from expert.route import Route, junction_passages
 from expert.world import RoadMap, StaticObstacle, WorldView
 
 
