@@ -37,12 +37,17 @@ class PID:
 
 @dataclass(frozen=True)
 class LateralParams:
-    kp: float = 3.12
-    ki: float = 0.64
-    kd: float = 1.38
+    """Gains for the ego's bicycle model. PDM-Lite's (kp 3.12, ki 0.64, kd 1.38) are tuned for CARLA's
+    normalised steering and overshoot by more than a metre here; these keep the tracking error
+    under 0.3 m on circles of 6 to 100 m radius at 2 to 18 m/s and under 0.8 m through a lane
+    change (tests/test_controllers.py)."""
+
+    kp: float = 1.6
+    ki: float = 0.0
+    kd: float = 0.0
     min_lookahead: float = 2.4
     max_lookahead: float = 10.5
-    lookahead_per_mps: float = 0.6  # lookahead = min + this * speed, capped at max
+    lookahead_per_mps: float = 0.2  # lookahead = min + this * speed, capped at max
 
 
 class LateralController:

@@ -45,6 +45,19 @@ def boxes_overlap(box: np.ndarray, others: np.ndarray) -> np.ndarray:
     return ~separated.any(axis=1)
 
 
+def pairwise_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether box a[k] overlaps box b[k] for each k; a and b are (K, 4, 2). Separating axes, as
+    `boxes_overlap`, but pairing boxes one to one (the ego at time t with an actor at time t)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if len(a) == 0:
+        return np.zeros(0, dtype=bool)
+    axes = np.concatenate([_edge_normals(a), _edge_normals(b)], axis=1)  # (K, 4, 2)
+    pa = np.einsum("kcd,kad->kac", a, axes)
+    pb = np.einsum("kcd,kad->kac", b, axes)
+    separated = (pa.max(axis=2) < pb.min(axis=2)) | (pb.max(axis=2) < pa.min(axis=2))
+    return ~separated.any(axis=1)
+
+
 def _edge_normals(boxes: np.ndarray) -> np.ndarray:
     """Two unit edge normals per rectangle (N, 2, 2); the other two are their opposites."""
     edges = boxes[:, 1:3] - boxes[:, 0:2]  # edges 0->1 and 1->2

@@ -82,7 +82,7 @@ class ParkingExit(Scenario):
     summary = "the ego starts parked at the kerb between two cars and joins the traffic in the next lane"
     pre_distance = (0.0, 0.0)  # the trigger is the start
     post_distance = (150.0, 300.0)
-    defaults = {"front_gap": 2.2, "rear_gap": 2.2}
+    defaults = {"front_gap": 4.0, "rear_gap": 2.5}
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:

@@ -26,6 +26,8 @@ VEHICLE_TYPES: dict[str, tuple[str, float, float, float, float]] = {
     "bg_bicycle": ("bicycle", 1.8, 0.65, 1.7, 6.0),
 }
 WALKER_SIZE = (0.5, 0.6, 1.75)  # length, width, height
+BACKGROUND_PREFIX = "bg."  # ids of background vehicles (scenario actors have their own)
+TRAFFIC_SPEED_FACTOR = 0.75  # background vehicles' mean speed as a share of the limit
 
 
 @dataclass(frozen=True)
@@ -77,6 +79,9 @@ class Traffic:
             vt.setWidth(tid, width)
             vt.setHeight(tid, height)
             vt.setMaxSpeed(tid, vmax)
+            # CARLA's traffic manager drives 30 % under the limit by default; PDM-Lite's 0.72 x limit
+            # is tuned to that flow, so the town's traffic keeps to it too.
+            vt.setSpeedFactor(tid, TRAFFIC_SPEED_FACTOR)
             vt.setSpeedDeviation(tid, 0.1)
         length, width, height = WALKER_SIZE
         vt.setLength("DEFAULT_PEDTYPE", length)
@@ -92,8 +97,8 @@ class Traffic:
 
     def _top_up(self, ego_xy, spread: bool) -> None:
         v = self.sim.vehicle
-        background = sum(1 for vid in v.getIDList() if vid.startswith("bg.")) + sum(
-            1 for vid in self.sim.simulation.getPendingVehicles() if vid.startswith("bg.")
+        background = sum(1 for vid in v.getIDList() if vid.startswith(BACKGROUND_PREFIX)) + sum(
+            1 for vid in self.sim.simulation.getPendingVehicles() if vid.startswith(BACKGROUND_PREFIX)
         )
         for _ in range(max(0, self.spec.vehicles - background)):
             self._add_vehicle(ego_xy, spread)
@@ -128,7 +133,7 @@ class Traffic:
             if ego_xy is not None and np.hypot(x - ego_xy[0], y - ego_xy[1]) < 15.0:
                 return  # never start a car on top of the ego; the next top-up adds it elsewhere
             pos = f"{s:.1f}"
-        vid = f"bg.{self._next_vehicle}"
+        vid = f"{BACKGROUND_PREFIX}{self._next_vehicle}"
         self._next_vehicle += 1
         sim.route.add(f"route.{vid}", list(route))
         sim.vehicle.add(

@@ -1,0 +1,147 @@
+"""CARLA Leaderboard 2.0 scoring, in one place: route completion (RC), the multiplicative infraction
+penalty (IS), the driving score DS = RC x IS per route, and the summary over routes.
+
+Penalties per event: collision with a pedestrian x0.5, a vehicle x0.6, static layout x0.65; red
+light x0.7; stop sign x0.8; scenario timeout x0.7; yield to emergency vehicle x0.7; min speed
+x(1 - 0.3 (1 - pct/100)) per checkpoint; outside route lanes x(1 - pct/100) once for the route.
+Route deviation and a blocked agent end the route (they cost route completion, not a factor).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from datagen.worlds.events import Event, EventKind
+
+PENALTY = {
+    "collisions_pedestrian": 0.5,
+    "collisions_vehicle": 0.6,
+    "collisions_layout": 0.65,
+    "red_light": 0.7,
+    "stop_infraction": 0.8,
+    "scenario_timeout": 0.7,
+    "yield_emergency_vehicle_infraction": 0.7,
+}
+EVENT_INFRACTION = {
+    EventKind.COLLISION_WALKER: "collisions_pedestrian",
+    EventKind.COLLISION_VEHICLE: "collisions_vehicle",
+    EventKind.COLLISION_LAYOUT: "collisions_layout",
+    EventKind.RED_LIGHT: "red_light",
+    EventKind.STOP_SIGN: "stop_infraction",
+}
+COLLISIONS = ("collisions_pedestrian", "collisions_vehicle", "collisions_layout")
+# Infractions that do not stop a route counting as a success (Bench2Drive's rule) or as usable data.
+MINOR = ("min_speed_infraction", "outside_route_lanes")
+
+
+@dataclass
+class Infraction:
+    type: str
+    time: float
+    x: float
+    y: float
+    detail: str = ""
+    value: float = 0.0  # the percentage for min speed and outside route lanes
+
+    @property
+    def factor(self) -> float:
+        if self.type == "min_speed_infraction":
+            return 1.0 - 0.3 * (1.0 - self.value / 100.0)
+        if self.type == "outside_route_lanes":
+            return 1.0 - self.value / 100.0
+        return PENALTY[self.type]
+
+
+@dataclass
+class RouteScore:
+    route_id: str
+    scenarios: list[str]
+    status: str  # Completed | Failed - Agent collided | Failed - Route deviation | Failed - Agent got blocked | Failed - Route timeout
+    route_completion: float  # percent
+    infraction_penalty: float
+    driving_score: float
+    length_m: float
+    driven_m: float
+    duration_s: float
+    infractions: list[Infraction] = field(default_factory=list)
+    comfort: float = 1.0  # Bench2Drive: share of 2 s windows within nuPlan's comfort bounds
+
+    @property
+    def success(self) -> bool:
+        """Bench2Drive: the route completed with no infraction but the minor ones."""
+        return self.status == "Completed" and all(i.type in MINOR for i in self.infractions)
+
+    def counts(self) -> Counter:
+        return Counter(i.type for i in self.infractions)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["success"] = self.success
+        return d
+
+
+def infractions_from_events(events: list[Event]) -> list[Infraction]:
+    return [
+        Infraction(EVENT_INFRACTION[e.kind], e.time, e.x, e.y, f"{e.other} {e.detail}".strip())
+        for e in events
+    ]
+
+
+def score_route(route_id: str, scenarios: list[str], status: str, completion: float, infractions: list[Infraction],
+                length_m: float, driven_m: float, duration_s: float, comfort: float = 1.0) -> RouteScore:  # fmt: skip
+    penalty = float(np.prod([i.factor for i in infractions])) if infractions else 1.0
+    completion = float(np.clip(completion, 0.0, 100.0))
+    return RouteScore(route_id, scenarios, status, completion, penalty, max(completion * penalty, 0.0), length_m,
+                      driven_m, duration_s, infractions, comfort)  # fmt: skip
+
+
+def summarise(scores: list[RouteScore]) -> dict:
+    """Means over routes, infractions per km driven, success rate, per scenario type."""
+    if not scores:
+        return {"routes": 0}
+    km = max(sum(s.driven_m for s in scores) / 1000.0, 1e-9)
+    counts = Counter()
+    for s in scores:
+        counts.update(s.counts())
+    out = {
+        "routes": len(scores),
+        "driving_score": float(np.mean([s.driving_score for s in scores])),
+        "route_completion": float(np.mean([s.route_completion for s in scores])),
+        "infraction_penalty": float(np.mean([s.infraction_penalty for s in scores])),
+        "success_rate": 100.0 * float(np.mean([s.success for s in scores])),
+        "collision_free": 100.0
+        * float(np.mean([not any(i.type in COLLISIONS for i in s.infractions) for s in scores])),
+        "comfort": 100.0 * float(np.mean([s.comfort for s in scores])),
+        "km_driven": km,
+        "infractions": dict(sorted(counts.items())),
+        "infractions_per_km": {k: v / km for k, v in sorted(counts.items())},
+        "statuses": dict(Counter(s.status for s in scores)),
+    }
+    by_type: dict[str, list[RouteScore]] = {}
+    for s in scores:
+        for t in set(s.scenarios) or {"(none)"}:
+            by_type.setdefault(t, []).append(s)
+    out["per_scenario"] = {t: summarise_flat(group) for t, group in sorted(by_type.items())}
+    return out
+
+
+def summarise_flat(scores: list[RouteScore]) -> dict:
+    counts = Counter()
+    for s in scores:
+        counts.update(s.counts())
+    return {
+        "routes": len(scores),
+        "driving_score": float(np.mean([s.driving_score for s in scores])),
+        "route_completion": float(np.mean([s.route_completion for s in scores])),
+        "infraction_penalty": float(np.mean([s.infraction_penalty for s in scores])),
+        "collisions": sum(counts[c] for c in COLLISIONS),
+        "red_lights": counts["red_light"],
+        "stop_signs": counts["stop_infraction"],
+        "timeouts": sum(
+            s.status == "Failed - Route timeout" or s.status == "Failed - Agent got blocked" for s in scores
+        )
+        + counts["scenario_timeout"],
+    }

@@ -1,0 +1,54 @@
+"""Agents that drive a route through `datagen.drive.drive_route`: the expert, and a naive baseline.
+
+The naive agent is the expert with everything but lane following and the car ahead switched off:
+it ignores lights, stop signs, walkers, obstacles and right of way. Its scores show what the
+scenarios demand (an expert that scored like it would be testing nothing).
+"""
+
+from __future__ import annotations
+
+from expert.driver import Expert, ExpertConfig
+from expert.plan import Plan
+from expert.world import Control, WorldView
+
+
+class ExpertAgent:
+    def __init__(self, config: ExpertConfig | None = None, expert_class: type[Expert] = Expert) -> None:
+        self.config = config
+        self.expert_class = expert_class
+        self.expert: Expert | None = None
+        self.plan: Plan | None = None
+
+    def reset(self, episode) -> None:
+        self.expert = self.expert_class(episode.route, episode.map, self.config, dt=episode.world.dt)
+
+    def act(self, view: WorldView) -> Control:
+        control, self.plan = self.expert.step(view)
+        return control
+
+
+class _NaiveExpert(Expert):
+    def _vehicle_hazards(self, view, tracks, lead):
+        return []
+
+    def _walker_hazards(self, view, tracks):
+        return []
+
+    def _signals(self, view):
+        return []
+
+    def _stop_signs(self, view, tracks):
+        return []
+
+    def _yield(self, view, tracks):
+        return []
+
+    def _update_swerve(self, view, tracks):
+        self.swerve = None
+
+
+def naive_agent() -> ExpertAgent:
+    return ExpertAgent(expert_class=_NaiveExpert)
+
+
+AGENTS = {"expert": ExpertAgent, "naive": naive_agent}

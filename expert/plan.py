@@ -1,0 +1,55 @@
+"""What the expert decides each tick besides its controls: the records the labels are made from."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from expert.route import Command
+
+LEADING_TYPES = ("vehicle", "walker", "red_light", "stop_sign", "obstacle", "none")
+
+
+@dataclass(frozen=True)
+class LeadingObject:
+    """The object that lowered the target speed most. `relative_yaw` is its heading minus the ego's
+    (for lights and signs, 0); distance is bumper to object along the path, metres."""
+
+    type: str = "none"
+    id: str = ""
+    distance: float = 0.0
+    relative_yaw: float = 0.0
+    speed: float = 0.0
+
+
+@dataclass(frozen=True)
+class Hazards:
+    """Which kinds of hazard shaped the plan this tick (one flag each, as the buckets use them)."""
+
+    vehicle_leading: bool = False  # a vehicle ahead on the path within 30 m
+    vehicle_oncoming: bool = False  # a forecast conflict with a vehicle heading towards the ego
+    vehicle_crossing: bool = False  # a forecast conflict with a vehicle crossing the ego's path
+    walker: bool = False
+    red_light: bool = False
+    stop_sign: bool = False
+    obstacle: bool = False
+    emergency: bool = False
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The expert's plan at one tick. Points are in the ego frame (x forward, y left)."""
+
+    path: np.ndarray  # (20, 2) at 1 m along the adjusted (possibly swerved) path; path[0] is the origin
+    path_original: np.ndarray  # (20, 2) the same along the unswerved route
+    changed_route: bool
+    target_speed: float
+    speed_limit: float
+    leading: LeadingObject
+    hazards: Hazards
+    command: Command
+    next_command: Command
+    commentary: str
+    route_s: float
+    candidates: dict[str, float] = field(default_factory=dict)  # kind -> target speed it asked for
