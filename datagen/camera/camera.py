@@ -104,10 +104,9 @@ class CameraPose:
     def looking(position: np.ndarray, yaw: float, pitch: float) -> CameraPose:
         """The pose of a camera at `position` whose optical axis points along `yaw`, tilted up by `pitch`."""
         cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
-        forward = np.array([cy * cp, sy * cp, sp])
-        left = np.array([-sy, cy, 0.0])
-        up = np.cross(forward, left)
-        return CameraPose(np.stack([-left, -up, forward]), np.asarray(position, dtype=float))
+        # Rows: camera x (right = -left), camera y (down = -up), camera z (forward); up = forward x left.
+        rotation = np.array([[sy, -cy, 0.0], [cy * sp, sy * sp, -cp], [cy * cp, sy * cp, sp]])
+        return CameraPose(rotation, np.asarray(position, dtype=float))
 
     @property
     def forward(self) -> np.ndarray:

@@ -23,7 +23,7 @@ import numpy as np
 
 from expert.world import ActorKind
 
-K = 8  # vertices per face slot (quads padded, octagons full)
+K = 4  # vertices per face row: quads, and triangles padded (octagons are cut into three quads)
 
 
 class Role(IntEnum):
@@ -143,33 +143,66 @@ def actor_palette(actor_id: str, kind: ActorKind) -> np.ndarray:
     return np.stack([first, TROUSERS[(h >> 8) % len(TROUSERS)], SKINS[(h >> 16) % len(SKINS)]])
 
 
+SHADOW = -2  # the layer of a template's shadow: a dark ground quad under the actor
+
+
+class Emit(IntEnum):
+    """Which actor state lights a lamp face (per frame, per actor)."""
+
+    NONE = 0
+    TAIL = 1
+    HEADLAMP = 2
+    IND_LEFT = 3
+    IND_RIGHT = 4
+    BAR_RED = 5
+    BAR_BLUE = 6
+
+
+EMIT_OF_ROLE = {
+    Role.TAIL: Emit.TAIL,
+    Role.HEADLAMP: Emit.HEADLAMP,
+    Role.IND_LEFT: Emit.IND_LEFT,
+    Role.IND_RIGHT: Emit.IND_RIGHT,
+    Role.BAR_RED: Emit.BAR_RED,
+    Role.BAR_BLUE: Emit.BAR_BLUE,
+}
+
+
 @dataclass(frozen=True)
 class Template:
-    """Faces of one model in the unit frame: verts (T, K, 3), role, order, detail (T,).
+    """Faces of one model in the unit frame: verts (T, K, 3), outward normals (T, 3) and per face
+    role, order, detail, flip and layer (-1 upright, SHADOW for the shadow quad).
 
     `detail` faces are drawn only near the camera (small things: lamps, tyres), unless lit.
     """
 
     verts: np.ndarray
+    normal: np.ndarray
     role: np.ndarray
     order: np.ndarray
     detail: np.ndarray
     flip: np.ndarray
+    layer: np.ndarray
 
 
 class _Builder:
     """Collects faces; every face is stored counter-clockwise seen from outside."""
 
     def __init__(self) -> None:
-        self.faces: list[tuple[np.ndarray, int, int, bool, int]] = []
+        self.faces: list[tuple] = []
         self.flip = 0  # the part being built: 0 none, +1 front, -1 rear
 
-    def face(self, pts, outward, role: Role, order: int, detail: bool = False) -> None:
+    def face(self, pts, outward, role: Role, order: int, detail: bool = False, layer: int = -1) -> None:
         p = np.asarray(pts, dtype=float)
         n = np.cross(p[1] - p[0], p[2] - p[0])
         if n @ np.asarray(outward, dtype=float) < 0:
-            p = p[::-1].copy()
-        self.faces.append((p, int(role), order, detail, self.flip))
+            p, n = p[::-1].copy(), -n
+        self.faces.append((p, n / np.linalg.norm(n), int(role), order, detail, self.flip, layer))
+
+    def shadow(self, grow: float = 0.04) -> None:
+        """The actor's shadow: its footprint, a little larger, on the ground."""
+        h = 0.5 + grow
+        self.face([(h, -h, 0), (h, h, 0), (-h, h, 0), (-h, -h, 0)], (0, 0, 1), Role.DARK, 0, layer=SHADOW)
 
     def box(
         self, x0, x1, y0, y1, z0, z1, role: Role, order: int, *, top=True, sides=None, top_role=None,
@@ -181,7 +214,7 @@ class _Builder:
                      detail=detail)  # fmt: skip
 
     def frustum(self, bottom, upper, z0, z1, sides: Role, roof: Role, order: int, *, top=True, detail=False):
-        """A box whose top rectangle differs from its bottom one (a car's cabin)."""
+        """A box whose top rectangle differs from its bottom one (a car's cabin, a cone)."""
         bx0, bx1, by0, by1 = bottom
         tx0, tx1, ty0, ty1 = upper
         lo = [(bx1, by0, z0), (bx1, by1, z0), (bx0, by1, z0), (bx0, by0, z0)]
@@ -211,18 +244,21 @@ class _Builder:
         self.decal("x", -y1, -y0, z0, z1, role, order, axis_at)
 
     def build(self) -> Template:
-        verts = np.empty((len(self.faces), K, 3))
-        for i, (p, *_rest) in enumerate(self.faces):
-            verts[i, : len(p)] = p
-            verts[i, len(p) :] = p[-1]
-        role, order, detail, flip = (np.array(col) for col in list(zip(*self.faces, strict=True))[1:])
+        cols = list(zip(*self.faces, strict=True))
         return Template(
-            verts, role.astype(np.int16), order.astype(np.int16), detail.astype(bool), flip.astype(np.int8)
+            verts=np.array(cols[0], dtype=np.float32),
+            normal=np.array(cols[1], dtype=np.float32),
+            role=np.array(cols[2], dtype=np.int16),
+            order=np.array(cols[3], dtype=np.int16),
+            detail=np.array(cols[4], dtype=bool),
+            flip=np.array(cols[5], dtype=np.int8),
+            layer=np.array(cols[6], dtype=np.int16),
         )
 
 
 def _car(emergency: bool = False, lit: bool = True) -> Template:
     b = _Builder()
+    b.shadow()
     b.box(-0.5, 0.5, -0.47, 0.47, 0.0, 0.22, Role.DARK, 0, top=False, detail=True)
     b.box(-0.5, 0.5, -0.5, 0.5, 0.2, 0.56, Role.BODY, 1)
     if lit:
@@ -245,6 +281,7 @@ def _car(emergency: bool = False, lit: bool = True) -> Template:
 
 def _truck() -> Template:
     b = _Builder()
+    b.shadow()
     b.box(-0.5, 0.5, -0.46, 0.46, 0.0, 0.13, Role.DARK, 0, top=False, detail=True)
     b.flip = -1
     b.box(-0.5, 0.3, -0.5, 0.5, 0.12, 1.0, Role.CARGO, 1)
@@ -262,6 +299,7 @@ def _truck() -> Template:
 
 def _bus() -> Template:
     b = _Builder()
+    b.shadow()
     b.box(-0.5, 0.5, -0.47, 0.47, 0.0, 0.11, Role.DARK, 0, top=False, detail=True)
     b.box(-0.5, 0.5, -0.5, 0.5, 0.1, 1.0, Role.BODY, 1)
     for side in (0.5, -0.5):
@@ -278,6 +316,7 @@ def _bus() -> Template:
 def _rider() -> Template:
     """A bicycle or motorcycle with its rider (SUMO gives one box for both)."""
     b = _Builder()
+    b.shadow(0.0)
     b.box(-0.5, 0.5, -0.12, 0.12, 0.12, 0.5, Role.DARK, 0)
     b.decal("x", -0.1, 0.1, 0.38, 0.46, Role.TAIL, 1, -0.5)
     b.box(-0.22, 0.1, -0.3, 0.3, 0.5, 0.84, Role.SHIRT, 2)
@@ -287,7 +326,7 @@ def _rider() -> Template:
 
 def _walker() -> Template:
     b = _Builder()
-    b.box(-0.25, 0.25, -0.3, 0.3, 0.0, 0.48, Role.TROUSERS, 0)
+    b.box(-0.25, 0.25, -0.3, 0.3, 0.0, 0.48, Role.TROUSERS, 0, top=False)
     b.box(-0.35, 0.35, -0.4, 0.4, 0.48, 0.84, Role.SHIRT, 1)
     b.box(-0.22, 0.22, -0.2, 0.2, 0.86, 1.0, Role.SKIN, 2)
     return b.build()
@@ -295,6 +334,7 @@ def _walker() -> Template:
 
 def _barrier() -> Template:
     b = _Builder()
+    b.shadow()
     b.box(-0.5, 0.5, -0.5, 0.5, 0.0, 1.0, Role.WHITE, 0)
     for side in (0.5, -0.5):
         for x0 in (-0.5, -0.1, 0.3):
@@ -323,13 +363,41 @@ def _door() -> Template:
 
 def _debris() -> Template:
     b = _Builder()
+    b.shadow()
     b.box(-0.5, 0.5, -0.5, 0.5, 0.0, 0.55, Role.BROWN, 0)
     b.box(-0.3, 0.2, -0.35, 0.25, 0.55, 1.0, Role.GREY, 1)
     return b.build()
 
 
+def _cone() -> Template:
+    """A traffic cone: an orange tapered body with a white band, on a dark foot."""
+    b = _Builder()
+    b.box(-0.5, 0.5, -0.5, 0.5, 0.0, 0.06, Role.DARK, 0)
+    b.frustum((-0.4, 0.4, -0.4, 0.4), (-0.07, 0.07, -0.07, 0.07), 0.06, 1.0, Role.ORANGE, Role.ORANGE, 1)
+    b.frustum((-0.27, 0.27, -0.27, 0.27), (-0.19, 0.19, -0.19, 0.19), 0.42, 0.66, Role.WHITE, Role.WHITE, 2,
+              top=False)  # fmt: skip
+    return b.build()
+
+
+def _far_car() -> Template:
+    """A car far away, where its parts are a pixel or two: one box, lamps only when lit."""
+    b = _Builder()
+    b.shadow()
+    b.box(-0.5, 0.5, -0.5, 0.5, 0.0, 0.8, Role.BODY, 0)
+    b.lamps(-0.5, 0.28, 0.46, 0.42, 0.53, Role.TAIL, 1)
+    b.lamps(0.5, 0.26, 0.44, 0.38, 0.5, Role.HEADLAMP, 1)
+    return b.build()
+
+
+def _far_walker() -> Template:
+    b = _Builder()
+    b.box(-0.3, 0.3, -0.35, 0.35, 0.0, 1.0, Role.SHIRT, 0)
+    return b.build()
+
+
 def _generic() -> Template:
     b = _Builder()
+    b.shadow()
     b.box(-0.5, 0.5, -0.5, 0.5, 0.0, 1.0, Role.BROWN, 0, top_role=Role.GREY)
     return b.build()
 
@@ -349,7 +417,9 @@ class Model(IntEnum):
     DOOR = 9
     DEBRIS = 10
     BOX = 11
-    CONE = 12  # drawn as camera-facing billboards, no template faces
+    CONE = 12
+    FAR_CAR = 13  # level-of-detail stand-ins beyond ACTOR_LOD_DISTANCE
+    FAR_WALKER = 14
 
 
 TEMPLATES: tuple[Template, ...] = (
@@ -365,7 +435,15 @@ TEMPLATES: tuple[Template, ...] = (
     _door(),
     _debris(),
     _generic(),
+    _cone(),
+    _far_car(),
+    _far_walker(),
 )
+ACTOR_LOD_DISTANCE = 50.0
+# The model drawn instead beyond ACTOR_LOD_DISTANCE (itself where there is no simpler one).
+FAR_MODEL = np.arange(len(TEMPLATES))
+FAR_MODEL[[Model.CAR, Model.EMERGENCY, Model.PARKED_CAR]] = Model.FAR_CAR
+FAR_MODEL[Model.WALKER] = Model.FAR_WALKER
 
 KIND_MODEL = {
     ActorKind.CAR: Model.CAR,
@@ -396,26 +474,45 @@ def obstacle_model(kind: str) -> Model:
 
 @dataclass(frozen=True)
 class TemplateTable:
-    """All templates stacked, with each model's first face and face count, for one-shot gathers."""
+    """All templates stacked, with each model's first face and face count, for one-shot gathers.
+
+    `slot` is the palette slot a face's colour comes from (-1: its role's fixed colour), `emit`
+    the actor state that lights it (Emit).
+    """
 
     verts: np.ndarray  # (sum T, K, 3)
+    normal: np.ndarray
     role: np.ndarray
     order: np.ndarray
     detail: np.ndarray
     flip: np.ndarray
+    layer: np.ndarray
+    slot: np.ndarray
+    emit: np.ndarray
+    colour: np.ndarray  # (sum T, 3) the role's fixed colour
     start: np.ndarray  # (models,)
     count: np.ndarray  # (models,)
 
 
 def _table() -> TemplateTable:
-    counts = np.array([len(t.role) for t in TEMPLATES] + [0])
+    counts = np.array([len(t.role) for t in TEMPLATES])
     start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(t, name) for t in TEMPLATES])
+
+    role = cat("role").astype(int)
     return TemplateTable(
-        verts=np.concatenate([t.verts for t in TEMPLATES]),
-        role=np.concatenate([t.role for t in TEMPLATES]),
-        order=np.concatenate([t.order for t in TEMPLATES]),
-        detail=np.concatenate([t.detail for t in TEMPLATES]),
-        flip=np.concatenate([t.flip for t in TEMPLATES]),
+        verts=cat("verts"),
+        normal=cat("normal"),
+        role=role,
+        order=cat("order").astype(int),
+        detail=cat("detail"),
+        flip=cat("flip"),
+        layer=cat("layer").astype(int),
+        slot=np.array([PALETTE_ROLES.get(Role(r), -1) for r in role]),
+        emit=np.array([EMIT_OF_ROLE.get(Role(r), Emit.NONE) for r in role], dtype=int),
+        colour=ROLE_COLOUR[role].astype(np.float32),
         start=start,
         count=counts,
     )

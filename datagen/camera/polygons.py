@@ -61,15 +61,66 @@ def cull_circles(
     )
 
 
+def occluded(
+    centre: np.ndarray,
+    radius: np.ndarray,
+    top: np.ndarray,
+    foot: np.ndarray,
+    height: np.ndarray,
+    pose: CameraPose,
+) -> np.ndarray:
+    """Which items (ground circles centre (M, 2), radius, top height) are hidden behind a building.
+
+    Conservative: an item is hidden only when one building (footprint (B, 4, 2), height) lies
+    wholly in front of the camera, covers the item's whole angular extent as seen from above,
+    ends nearer than the item begins, and is at least as tall as both the item and the camera.
+    Every sight line to the item then passes through the building: from the camera's height
+    down to the ground in front, and up to the item's top, all below the building's roof.
+    """
+    hidden = np.zeros(len(centre), dtype=bool)
+    if not len(foot) or not len(centre):
+        return hidden
+    fwd = pose.forward[:2]
+    norm = math.hypot(float(fwd[0]), float(fwd[1]))
+    if norm < 1e-6:
+        return hidden
+    fx, fy = fwd / norm
+    cam = pose.position[:2]
+    eye = float(pose.position[2])
+    bx, by = foot[..., 0] - cam[0], foot[..., 1] - cam[1]
+    bz, bs = bx * fx + by * fy, bx * fy - by * fx  # ahead, to the right
+    ang = np.arctan2(bs, bz)
+    usable = (_min4(bz) > 0.5) & (height >= eye)
+    if not usable.any():
+        return hidden
+    lo_b, hi_b = _min4(ang)[usable], _max4(ang)[usable]
+    far_b = np.sqrt(_max4(bz * bz + bs * bs))[usable]
+    top_b = height[usable]
+    dx, dy = centre[:, 0] - cam[0], centre[:, 1] - cam[1]
+    dist = np.sqrt(dx * dx + dy * dy)
+    a = np.arctan2(dx * fy - dy * fx, dx * fx + dy * fy)
+    half = np.arcsin(np.clip(radius / np.maximum(dist, 1e-6), 0.0, 1.0))
+    testable = dist > radius + 0.5
+    occ = (
+        ((a - half)[:, None] >= lo_b[None])
+        & ((a + half)[:, None] <= hi_b[None])
+        & ((dist - radius)[:, None] > far_b[None])
+        & (top[:, None] <= top_b[None])
+    )
+    return testable & occ.any(axis=1)
+
+
 def clip_near(cam: np.ndarray, near: float) -> np.ndarray:
     """Clip camera-frame polygons (N, K, 3) to z >= near: (N, 2K, 3), padded with repeated vertices.
+
+    Only the few polygons that cross the plane come here, so clarity wins over speed.
 
     Per input vertex i two output slots: the vertex itself where it is in front of the plane, and
     the crossing of edge i -> i+1 where that edge crosses it; empty slots repeat the last filled
     one (cyclically), so the output is the exact clipped polygon with zero-length edges.
     """
     n, k, _ = cam.shape
-    nxt = np.roll(cam, -1, axis=1)
+    nxt = cam[:, (np.arange(k) + 1) % k]
     z0, z1 = cam[..., 2], nxt[..., 2]
     in0, in1 = z0 >= near, z1 >= near
     dz = z1 - z0
@@ -86,7 +137,7 @@ def clip_near(cam: np.ndarray, near: float) -> np.ndarray:
     # Leading empty slots take the row's last filled slot: the polygon is cyclic.
     tail = (2 * k - 1) - np.argmax(valid[:, ::-1], axis=1)
     last = np.where(last < 0, tail[:, None], last)
-    out = np.take_along_axis(out, last[..., None], axis=1)
+    out = out[np.arange(n)[:, None], last]
     out[..., 2] = np.maximum(out[..., 2], near)  # rounding must not put a vertex behind the plane
     return out
 
@@ -94,47 +145,61 @@ def clip_near(cam: np.ndarray, near: float) -> np.ndarray:
 def project(cam: np.ndarray, spec: CameraSpec) -> np.ndarray:
     """Camera-frame points (..., 3) with z > 0 to fixed-point pixels (..., 2) int32 (SHIFT bits)."""
     f = spec.focal * _SCALE
-    inv = 1.0 / cam[..., 2]
+    inv = f / cam[..., 2]
     uv = np.empty(cam.shape[:-1] + (2,))
-    uv[..., 0] = cam[..., 0] * inv * f + spec.cx * _SCALE
-    uv[..., 1] = cam[..., 1] * inv * f + spec.cy * _SCALE
+    uv[..., 0] = cam[..., 0] * inv + (spec.cx * _SCALE + 0.5)
+    uv[..., 1] = cam[..., 1] * inv + (spec.cy * _SCALE + 0.5)
     np.clip(uv, -_LIMIT, _LIMIT, out=uv)
-    return np.rint(uv).astype(np.int32)
+    return np.floor(uv).astype(np.int32)
 
 
 def camera_polygons(
     world: np.ndarray, pose: CameraPose, spec: CameraSpec
 ) -> tuple[list[np.ndarray], np.ndarray]:
-    """Project world polygons (N, K, 3): fixed-point pixel polygons and the input index of each.
+    """Project world quads (N, 4, 3): fixed-point pixel polygons and the input index of each.
 
-    Polygons wholly behind the near plane or wholly off one side of the image are dropped; those
-    crossing the near plane are clipped. The result lists the unclipped ones first.
+    Quads wholly behind the near plane or wholly off one side of the image are dropped; those
+    crossing the near plane are clipped (up to 8 vertices). Unclipped ones come first. Written
+    with explicit per-vertex column operations: numpy's reductions over a 4-long axis cost ten
+    times more than the arithmetic here.
     """
-    if len(world) == 0:
+    n = len(world)
+    if n == 0:
         return [], np.zeros(0, dtype=np.intp)
-    cam = (world - pose.position) @ pose.rotation.T
-    front = cam[..., 2] >= spec.near
-    all_in = front.all(axis=1)
-    some = front.any(axis=1) & ~all_in
-    idx_in = np.flatnonzero(all_in)
-    idx_some = np.flatnonzero(some)
-    polys: list[np.ndarray] = []
-    kept: list[np.ndarray] = []
-    for idx, pts in (
-        (idx_in, cam[idx_in]),
-        (idx_some, clip_near(cam[idx_some], spec.near) if len(idx_some) else None),
-    ):
-        if not len(idx):
-            continue
-        px = project(pts, spec)
-        on = _on_screen(px, spec)
-        polys.extend(px[on])
-        kept.append(idx[on])
-    return polys, (np.concatenate(kept) if kept else np.zeros(0, dtype=np.intp))
-
-
-def _on_screen(px: np.ndarray, spec: CameraSpec) -> np.ndarray:
-    """Polygons (N, K, 2) not wholly beyond one edge of the image."""
-    u, v = px[..., 0], px[..., 1]
+    rot = pose.rotation.astype(np.float32)
+    shift = (-pose.rotation @ pose.position).astype(np.float32)
+    cam = (world.reshape(-1, 3) @ rot.T + shift).reshape(n, 4, 3)
+    z = cam[..., 2]
+    near = spec.near
+    zmin = _min4(z)
+    all_in = zmin >= near
+    some = ~all_in & (_max4(z) >= near)
+    f = spec.focal * _SCALE
+    inv = f / np.maximum(z, near)
+    u = cam[..., 0] * inv
+    u += spec.cx * _SCALE + 0.5
+    v = cam[..., 1] * inv
+    v += spec.cy * _SCALE + 0.5
     w, h = spec.width * _SCALE, spec.height * _SCALE
-    return ~((u.max(axis=1) < 0) | (u.min(axis=1) >= w) | (v.max(axis=1) < 0) | (v.min(axis=1) >= h))
+    on = all_in & (_max4(u) >= 0) & (_min4(u) < w) & (_max4(v) >= 0) & (_min4(v) < h)
+    idx = np.flatnonzero(on)
+    px = np.empty((len(idx), 4, 2), dtype=np.int32)
+    np.clip(u[idx], -_LIMIT, _LIMIT, out=px[..., 0], casting="unsafe")
+    np.clip(v[idx], -_LIMIT, _LIMIT, out=px[..., 1], casting="unsafe")
+    polys = list(px)
+    clipped = np.flatnonzero(some)
+    if len(clipped):
+        cpx = project(clip_near(cam[clipped].astype(np.float64), near), spec)
+        cu, cv = cpx[..., 0], cpx[..., 1]
+        con = (cu.max(axis=1) >= 0) & (cu.min(axis=1) < w) & (cv.max(axis=1) >= 0) & (cv.min(axis=1) < h)
+        polys.extend(cpx[con])
+        idx = np.concatenate([idx, clipped[con]])
+    return polys, idx
+
+
+def _min4(a: np.ndarray) -> np.ndarray:
+    return np.minimum(np.minimum(a[:, 0], a[:, 1]), np.minimum(a[:, 2], a[:, 3]))
+
+
+def _max4(a: np.ndarray) -> np.ndarray:
+    return np.maximum(np.maximum(a[:, 0], a[:, 1]), np.maximum(a[:, 2], a[:, 3]))

@@ -3,51 +3,61 @@
 Per frame, in this order:
 
 1. the sky and the bare ground, a gradient image precomputed per camera and weather, copied in;
-2. the ground layers of the static scene (roads, sidewalks, markings...), culled by bounding
-   circle, transformed in one matrix product, clipped to the near plane and filled one layer per
-   cv2 call;
-3. shadows under vehicles and obstacles;
-4. for fog and night, one multiply-add over the ground rows with two precomputed images: on flat
+2. one face table for the whole frame: the static scene's faces whose item survives a bounding-
+   circle cull (roads, markings, buildings, trees, poles, lights...), billboards turned to the
+   camera, and the visible actors' faces (one template gather for all of them), their shadows and
+   cones; back faces and far-away small parts dropped;
+3. one projection of the whole table: a matrix product, near-plane clipping of the faces that
+   cross it (clipped, never dropped or flipped), fixed-point pixels;
+4. the ground faces, one cv2 fill per layer (roads, sidewalks, markings, shadows...);
+5. for fog and night, one multiply-add over the ground rows with two precomputed images: on flat
    ground the distance of a pixel is fixed by the camera, so fog (contrast falling with distance)
    and the headlight cone are per-pixel constants of the camera;
-5. everything that stands up, static scenery and actors alike, sorted far to near by object
-   (painter's algorithm) and drawn face by face; each object's fog, shading and headlight term
-   are computed per object or per face in numpy, so no per-pixel pass is needed for them;
-6. rain streaks.
+6. the upright faces sorted far to near by item (painter's algorithm), each coloured in numpy by
+   the sun, the headlights and the item's fog; runs of faces of one item, order and colour filled
+   in one call;
+7. rain streaks.
 
-Colours come out of `Weather` (weather.py); shapes out of `models.py` and `scene.py`.
+Doing the per-frame work in a few dozen numpy calls over whole tables, never a Python loop per
+polygon except the fills themselves, is what keeps a frame around a millisecond.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from datagen.camera.camera import FRONT_CAMERA, CameraPose, CameraSpec
 from datagen.camera.models import (
+    ACTOR_LOD_DISTANCE,
+    FAR_MODEL,
     KIND_MODEL,
     LIT,
-    PALETTE_ROLES,
-    ROLE_COLOUR,
+    SHADOW,
     TABLE,
+    Emit,
     K,
     Model,
     Role,
     actor_palette,
     obstacle_model,
 )
-from datagen.camera.polygons import SHIFT, camera_polygons, cull_circles
+from datagen.camera.polygons import SHIFT, camera_polygons, cull_circles, occluded
 from datagen.camera.scene import (
-    BOARD_OCTAGON,
+    BUILDING,
+    DETAIL,
+    GROUND,
     GROUND_LAYERS,
+    HALO,
+    LAYER,
+    NEAR,
     OBJECT_NAMES,
-    Boards,
+    OCTAGON,
+    TWO_SIDED,
     Faces,
-    GroundBatch,
-    StaticScene,
     static_scene,
 )
 from datagen.camera.weather import Weather
@@ -59,41 +69,52 @@ GROUND_BASE = {
     "kerb": (190, 190, 190),
     "yellow": (40, 180, 225),
     "white": (222, 222, 222),
+    "shadow": (34, 34, 36),
 }
-WET = {"road": 0.6, "sidewalk": 0.8, "kerb": 0.85, "yellow": 0.85, "white": 0.82}
-SHADOW = (34, 34, 36)
+WET = {"road": 0.6, "sidewalk": 0.8, "kerb": 0.85, "yellow": 0.85, "white": 0.82, "shadow": 1.0}
 RAIN = (175, 175, 172)
-DETAIL_DISTANCE = 45.0  # small parts (lamps off, tyres, windows) are left out beyond this
+DETAIL_DISTANCE = 45.0  # small parts (unlit lamps, tyres, tree tops) are left out beyond this
+WINDOW_DISTANCE = 60.0  # building windows beyond this
 # SUMO's vehicle signal bits (Actors.signals); another backend maps its own onto these.
 BLINK_RIGHT, BLINK_LEFT, BLINK_BOTH = 1, 2, 4
+_LAYER_MATERIALS = [material for _, material in GROUND_LAYERS]
 
 _LIT_TABLE = np.zeros((len(Role), 3))
 for _role, _bgr in LIT.items():
     _LIT_TABLE[_role] = _bgr
-_PALETTE_SLOT = np.full(len(Role), -1)
-for _role, _slot in PALETTE_ROLES.items():
-    _PALETTE_SLOT[_role] = _slot
-_LAMP_STATE = {Role.LAMP_RED: "r", Role.LAMP_YELLOW: "y", Role.LAMP_GREEN: "g"}
-_HALO_LAMP = {
-    Role.HALO_RED: Role.LAMP_RED,
-    Role.HALO_YELLOW: Role.LAMP_YELLOW,
-    Role.HALO_GREEN: Role.LAMP_GREEN,
-}
-# Which lamp a signal letter lights: green lamp for both greens; none when off.
+_LIT_FAR = _LIT_TABLE.copy()
+for _halo, _lamp in ((Role.HALO_RED, Role.LAMP_RED), (Role.HALO_YELLOW, Role.LAMP_YELLOW),
+                     (Role.HALO_GREEN, Role.LAMP_GREEN)):  # fmt: skip
+    _LIT_FAR[_halo] = LIT[_lamp]
+# The lamp (0 red, 1 yellow, 2 green) a lamp or halo face belongs to; -3 for other faces.
+_ROLE_LAMP = np.full(len(Role), -3)
+for _k, _roles in enumerate(((Role.LAMP_RED, Role.HALO_RED), (Role.LAMP_YELLOW, Role.HALO_YELLOW),
+                             (Role.LAMP_GREEN, Role.HALO_GREEN))):  # fmt: skip
+    _ROLE_LAMP[list(_roles)] = _k
+# Which lamp (0 red, 1 yellow, 2 green) a signal lights; none when off.
 _SIGNAL_LAMP = {Signal.RED: 0, Signal.YELLOW: 1, Signal.GREEN: 2, Signal.GREEN_PRIORITY: 2, Signal.OFF: -1}
 
-# Object categories for statistics: static classes first, then the dynamic ones.
+# Item categories for statistics: static object classes, then the dynamic ones.
 CATEGORIES = (*OBJECT_NAMES, "vehicle", "walker", "obstacle")
 _VEHICLE, _WALKER, _OBSTACLE = len(OBJECT_NAMES), len(OBJECT_NAMES) + 1, len(OBJECT_NAMES) + 2
 
 
-@dataclass
 class RenderStats:
-    """What the last frame drew: objects per category (at least one face on screen), faces, fill calls."""
+    """What the last frame drew: faces on screen, cv2 fill calls, and (computed on demand) the items
+    per category with at least one face drawn, hidden behind others or not."""
 
-    objects: dict[str, int] = field(default_factory=dict)
-    faces: int = 0
-    calls: int = 0
+    def __init__(self, faces: int = 0, calls: int = 0, items=None, category=None) -> None:
+        self.faces = faces
+        self.calls = calls
+        self._items = items
+        self._category = category
+
+    @property
+    def objects(self) -> dict[str, int]:
+        if self._items is None or not len(self._items):
+            return {}
+        counts = np.bincount(self._category[np.unique(self._items)], minlength=len(CATEGORIES))
+        return {c: int(k) for c, k in zip(CATEGORIES, counts, strict=True) if k}
 
     @property
     def visible(self) -> int:
@@ -103,10 +124,13 @@ class RenderStats:
     def dynamic(self) -> int:
         return sum(self.objects.get(c, 0) for c in ("vehicle", "walker", "obstacle"))
 
+    def __repr__(self) -> str:
+        return f"RenderStats(faces={self.faces}, calls={self.calls}, objects={self.objects})"
+
 
 @dataclass
 class _Actors:
-    """The visible actors and obstacles of one frame, as columns."""
+    """The actors and obstacles of one frame that may be in view, as columns."""
 
     model: np.ndarray
     xy: np.ndarray
@@ -116,6 +140,7 @@ class _Actors:
     braking: np.ndarray
     signals: np.ndarray
     category: np.ndarray
+    index: np.ndarray  # each actor's row in the frame's item table, less the static items
 
     def __len__(self) -> int:
         return len(self.model)
@@ -132,81 +157,301 @@ class Renderer:
         self, roadmap: RoadMap, camera: CameraSpec = FRONT_CAMERA, *, antialias: bool = True
     ) -> None:
         self.map = roadmap
-        self.scene: StaticScene = static_scene(roadmap)
+        self.scene = static_scene(roadmap)
         self.camera = camera
         self.line = cv2.LINE_AA if antialias else cv2.LINE_8
         self.stats = RenderStats()
         self._backgrounds: dict[tuple[CameraSpec, Weather], np.ndarray] = {}
         self._passes: dict[tuple[CameraSpec, Weather], tuple[int, np.ndarray, np.ndarray] | None] = {}
-        self._palettes: dict[tuple[str, ActorKind], np.ndarray] = {}
-
-    # --- public ---------------------------------------------------------------------------------
+        self._ground_colours: dict[Weather, list[tuple[float, float, float]]] = {}
+        self._palette_rows: dict[tuple[str, ActorKind], int] = {}
+        self._palette_list: list[np.ndarray] = []
+        self._palette_array = np.zeros((0, 3, 3), np.float32)
+        self._signal_cache: tuple[object, dict[int, int]] = (None, {})
+        self._upright: np.ndarray | None = None
+        self._static_category = np.where(
+            self.scene.kind == GROUND, 0, self.scene.kind
+        )  # ground: never counted
 
     def render(
         self, view: WorldView, weather: Weather | str = "clear", camera: CameraSpec | None = None
     ) -> np.ndarray:
         """The camera image (H, W, 3) BGR uint8 of `view` from the ego's camera."""
+        w = weather if isinstance(weather, Weather) else Weather.preset(weather)
+        return self._render(view, w, camera or self.camera, ids=False)
+
+    def visible_objects(
+        self, view: WorldView, camera: CameraSpec | None = None, min_pixels: int = 4
+    ) -> dict[str, int]:
+        """Objects per category that show at least `min_pixels` pixels in the image, occlusion counted.
+
+        Renders the frame once more with each item's index as its colour (no shading, no ground);
+        for statistics (the benchmark's object count), not for every frame.
+        """
+        ids = self._render(view, Weather.preset("clear"), camera or self.camera, ids=True)
+        code = (
+            ids[..., 0].astype(np.int64)
+            | ids[..., 1].astype(np.int64) << 8
+            | ids[..., 2].astype(np.int64) << 16
+        )
+        found, pixels = np.unique(code[code > 0], return_counts=True)
+        found = found[pixels >= min_pixels] - 1
+        counts = np.bincount(self._category[found], minlength=len(CATEGORIES)) if len(found) else []
+        return {c: int(k) for c, k in zip(CATEGORIES, counts, strict=False) if k}
+
+    def _render(self, view: WorldView, w: Weather, spec: CameraSpec, ids: bool) -> np.ndarray:
         if view.ego is None:
             raise ValueError("cannot render a camera view of a world without an ego")
         if view.map is not self.map:
             raise ValueError(f"this renderer draws map {self.map.name!r}, the view is of {view.map.name!r}")
-        spec = camera or self.camera
-        w = weather if isinstance(weather, Weather) else Weather.preset(weather)
         ego = view.ego
         pose = spec.pose(ego.x, ego.y, ego.yaw)
-        img = self._background(spec, w, pose).copy()
-        calls = self._sun(img, spec, pose, w)
-        calls += self._draw_ground(img, spec, pose, w)
-        actors = self._visible_actors(view, spec, pose)
-        calls += self._draw_shadows(img, spec, pose, actors)
-        ground_pass = self._ground_pass(spec, w)
-        if ground_pass is not None:
-            row0, mul, add = ground_pass
-            rows = img[row0:]
-            cv2.multiply(rows, mul, dst=rows, scale=1.0 / 255.0)
-            cv2.add(rows, add, dst=rows)
-        faces, calls_objects = self._draw_objects(img, view, spec, pose, w, actors)
-        calls += calls_objects
-        if w.rain > 0:
+        if ids:
+            img = np.zeros((spec.height, spec.width, 3), np.uint8)
+            calls = 0
+        else:
+            img = self._background(spec, w, pose).copy()
+            calls = self._sun(img, spec, pose, w)
+
+        faces, emit, centres, self._category = self._frame_faces(view, spec, pose, w)
+        cam = pose.position
+        rel = centres - cam
+        dist = np.sqrt(rel[:, 0] ** 2 + rel[:, 1] ** 2 + rel[:, 2] ** 2)
+        item = faces.item
+        n_static = len(self.scene.kind)
+        detail_ok = dist < DETAIL_DISTANCE
+        detail_ok[:n_static] |= (self.scene.kind == BUILDING) & (dist[:n_static] < WINDOW_DISTANCE)
+        f = faces.f
+        facing = (
+            f[:, 12] * (cam[0] - f[:, 0]) + f[:, 13] * (cam[1] - f[:, 1]) + f[:, 14] * (cam[2] - f[:, 2])
+        ) > 0
+        flags = faces.flags
+        lit = emit > 0
+        keep = (facing | ((flags & TWO_SIDED) > 0)) & (((flags & DETAIL) == 0) | detail_ok[item] | lit)
+        keep &= (((flags & HALO) == 0) | lit) & (((flags & NEAR) == 0) | detail_ok[item])
+        idx = np.flatnonzero(keep)
+        polys, on = camera_polygons(f[idx, :12].reshape(-1, K, 3), pose, spec)
+        sel = idx[on]
+        ground = faces.layer[sel] >= 0
+        if not ids:
+            calls += self._draw_ground(img, polys, faces.layer[sel], ground, w)
+            ground_pass = self._ground_pass(spec, w)
+            if ground_pass is not None:
+                row0, mul, add = ground_pass
+                rows = img[row0:]
+                cv2.multiply(rows, mul, dst=rows, scale=1.0 / 255.0)
+                cv2.add(rows, add, dst=rows)
+        upright = np.flatnonzero(~ground)
+        up_sel = sel[upright]
+        if ids:
+            code = item[up_sel] + 1
+            colours = np.stack([code & 255, (code >> 8) & 255, (code >> 16) & 255], axis=1).astype(np.uint8)
+        else:
+            near = detail_ok[item[up_sel]]
+            colours = _face_colours(faces, up_sel, emit[up_sel], item[up_sel], near, dist, centres, view, w)
+        calls += self._draw_upright(
+            img, polys, upright, faces, up_sel, colours, dist, cv2.LINE_8 if ids else self.line
+        )
+        if w.rain > 0 and not ids:
             calls += self._rain(img, spec, w, view.step)
-        self.stats.faces = faces
-        self.stats.calls = calls
+        self.stats = RenderStats(len(sel), calls, item[up_sel], self._category)
         return img
 
-    # --- background and ground ------------------------------------------------------------------
+    # --- the frame's face table --------------------------------------------------------------------
+
+    def _frame_faces(self, view: WorldView, spec: CameraSpec, pose: CameraPose, w: Weather):
+        """All faces that may be in view, their emission, and per item a centre and a category.
+
+        Static items and actors are culled together: one bounding-circle test against the view, then
+        one occlusion test of everything upright against the buildings in view.
+        """
+        scene = self.scene
+        n_static = len(scene.kind)
+        cols = _actor_columns(view)
+        n_act = len(cols[0])
+        centre = np.concatenate([scene.centre, cols[1]]) if n_act else scene.centre
+        radius = np.concatenate([scene.radius, cols[3]]) if n_act else scene.radius
+        top = np.concatenate([scene.top, cols[1][:, 2] * 2]) if n_act else scene.top
+        keep = cull_circles(centre[:, :2], radius, pose, spec)
+        occ = scene.occluders
+        blockers = keep[occ.item]
+        upright = np.flatnonzero(keep & self._upright_mask(n_act))
+        foot, height = occ.foot[blockers], occ.top[blockers]
+        hidden = occluded(centre[upright, :2], radius[upright], top[upright], foot, height, pose)
+        keep[upright[hidden]] = False
+
+        sel = np.flatnonzero(keep[:n_static][scene.faces.item])
+        static = scene.faces.take(sel)
+        boards = scene.board_index[sel]
+        rows = np.flatnonzero(boards >= 0)
+        if len(rows):
+            b = boards[rows]
+            verts = _billboards(scene.board_base[b], scene.board_a[b], scene.board_b[b], pose.position)
+            static.f[rows, :12] = verts.reshape(-1, 12)
+        parts, emits = [static], [self._static_emission(static, view, w)]
+        category = self._static_category
+        if n_act:
+            kept = np.flatnonzero(keep[n_static:])
+            rel = cols[1][kept, :2] - pose.position[:2]
+            far = rel[:, 0] ** 2 + rel[:, 1] ** 2 > ACTOR_LOD_DISTANCE**2
+            actors = self._actors(view, cols, kept, far)
+            if len(actors):
+                faces, actor_emit = self._actor_faces(actors, pose, view, w, n_static)
+                parts.append(faces)
+                emits.append(actor_emit)
+            category = np.concatenate([category, cols[4]])
+        return Faces.concat(parts), np.concatenate(emits), centre, category
+
+    def _upright_mask(self, n_actors: int) -> np.ndarray:
+        """Items that stand up (may be hidden by a building): static non-ground items, then actors."""
+        if self._upright is None or len(self._upright) != len(self.scene.kind) + n_actors:
+            self._upright = np.concatenate([self.scene.kind != GROUND, np.ones(n_actors, dtype=bool)])
+        return self._upright
+
+    def _static_emission(self, faces: Faces, view: WorldView, w: Weather) -> np.ndarray:
+        """Signal lamps and their halos light by their head's state; windows and street lamps at night."""
+        emit = np.zeros(len(faces))
+        lamp = faces.head >= 0
+        if lamp.any():
+            heads = np.unique(faces.head[lamp]).tolist()
+            shows = np.full(len(self.scene.heads), -2)
+            shows[heads] = self._head_lamps(view, heads)
+            emit[lamp & (shows[faces.head] == _ROLE_LAMP[faces.role])] = 1.0
+        if w.night:
+            emit[faces.role == Role.WINDOW_LIT] = 0.85
+            emit[faces.role == Role.STREETLAMP] = 1.0
+        return emit
+
+    def _head_lamps(self, view: WorldView, heads: list[int]) -> list[int]:
+        """Which lamp each signal head lights (0 red, 1 yellow, 2 green, -1 none), cached per view's
+        signal states so that the front, augmented and rear views of a frame ask once."""
+        if self._signal_cache[0] is not view.signals:
+            self._signal_cache = (view.signals, {})
+        cache = self._signal_cache[1]
+        out = []
+        for h in heads:
+            lamp = cache.get(h)
+            if lamp is None:
+                state = view.lane_signal(self.scene.heads[h].lane)
+                lamp = cache[h] = _SIGNAL_LAMP[state] if state is not None else -1
+            out.append(lamp)
+        return out
+
+    def _palette_index(self, actor_id: str, kind: ActorKind) -> int:
+        """The row of an actor's colours in `_palette_table`, computed once per actor."""
+        key = (actor_id, kind)
+        row = self._palette_rows.get(key)
+        if row is None:
+            if len(self._palette_rows) >= 50000:  # a very long run: start over rather than grow
+                self._palette_rows.clear()
+                self._palette_list.clear()
+            row = self._palette_rows[key] = len(self._palette_list)
+            self._palette_list.append(actor_palette(actor_id, kind))
+        return row
+
+    def _palette_table(self) -> np.ndarray:
+        if len(self._palette_array) != len(self._palette_list):
+            self._palette_array = np.array(self._palette_list, dtype=np.float32).reshape(-1, 3, 3)
+        return self._palette_array
+
+    def _actors(self, view: WorldView, cols, keep: np.ndarray, far: np.ndarray) -> _Actors:
+        """The kept rows (indices into vehicles, then walkers, then obstacles) as model columns; those
+        `far` away get their model's simpler stand-in."""
+        if not len(keep):
+            return _EMPTY_ACTORS
+        veh, walk, obs = view.vehicles, view.walkers, view.obstacles
+        ids, kinds = cols[5], cols[6]
+        n_veh, n_moving = len(veh), len(veh) + len(walk)
+        rows, model = [], []
+        for i in keep.tolist():
+            rows.append(self._palette_index(ids[i], kinds[i]))
+            model.append(
+                KIND_MODEL.get(kinds[i], Model.CAR)
+                if i < n_moving
+                else obstacle_model(obs[i - n_moving].kind)
+            )
+        braking = np.zeros(len(keep), dtype=bool)
+        signals = np.zeros(len(keep), dtype=int)
+        vk = keep < n_veh
+        if vk.any():
+            braking[vk] = veh.braking[keep[vk]]
+            signals[vk] = veh.signals[keep[vk]]
+        model = np.array(model, dtype=int)
+        return _Actors(
+            model=np.where(far, FAR_MODEL[model], model),
+            xy=cols[1][keep, :2],
+            yaw=cols[0][keep],
+            dims=cols[2][keep],
+            palette=self._palette_table()[rows],
+            braking=braking,
+            signals=signals,
+            category=cols[4][keep],
+            index=keep,
+        )
+
+    def _actor_faces(self, actors: _Actors, pose: CameraPose, view: WorldView, w: Weather, item0: int):
+        """World faces of the actors (one template gather for all of them, shadows included) and
+        their emission."""
+        n = len(actors)
+        model = actors.model
+        counts = TABLE.count[model]
+        total = int(counts.sum())
+        actor = np.repeat(np.arange(n), counts)
+        tmpl = np.repeat(TABLE.start[model] - (np.cumsum(counts) - counts), counts) + np.arange(total)
+        dims = np.maximum(actors.dims, 1e-3).astype(np.float32)[actor]
+        local = TABLE.verts[tmpl] * dims[:, None, :]
+        yaw = actors.yaw.astype(np.float32)
+        c, s = np.cos(yaw)[actor], np.sin(yaw)[actor]
+        xy = actors.xy.astype(np.float32)[actor]
+        verts = np.empty_like(local)
+        verts[..., 0] = local[..., 0] * c[:, None] - local[..., 1] * s[:, None] + xy[:, 0:1]
+        verts[..., 1] = local[..., 0] * s[:, None] + local[..., 1] * c[:, None] + xy[:, 1:2]
+        verts[..., 2] = local[..., 2]
+        nl = TABLE.normal[tmpl] / dims  # normals take the inverse of the scale
+        normal = np.empty_like(nl)
+        normal[:, 0] = nl[:, 0] * c - nl[:, 1] * s
+        normal[:, 1] = nl[:, 0] * s + nl[:, 1] * c
+        normal[:, 2] = nl[:, 2]
+        normal /= np.sqrt(normal[:, 0] ** 2 + normal[:, 1] ** 2 + normal[:, 2] ** 2)[:, None]
+        slot = TABLE.slot[tmpl]
+        colour = np.where(
+            (slot >= 0)[:, None], actors.palette[actor, np.maximum(slot, 0)], TABLE.colour[tmpl]
+        )
+        # A part on the camera's side of a two-part actor (a truck's cab or box) is drawn last.
+        order = TABLE.order[tmpl]
+        flip = TABLE.flip[tmpl]
+        if flip.any():
+            to_cam = pose.position[:2] - actors.xy
+            side = np.sign(to_cam[:, 0] * np.cos(actors.yaw) + to_cam[:, 1] * np.sin(actors.yaw))
+            order = order + 20 * (flip * side[actor] > 0)
+        layer = np.where(TABLE.layer[tmpl] == SHADOW, LAYER["shadow"], -1)
+        faces = Faces.build(verts, normal, colour, TABLE.role[tmpl], order, actors.index[actor] + item0,
+                            TABLE.detail[tmpl] * DETAIL, -1, layer)  # fmt: skip
+        return faces, self._actor_emission(actors, view, w)[actor, TABLE.emit[tmpl]]
+
+    @staticmethod
+    def _actor_emission(actors: _Actors, view: WorldView, w: Weather) -> np.ndarray:
+        """Per actor, how brightly each kind of lamp (Emit) glows this frame."""
+        state = np.zeros((len(actors), len(Emit)))
+        state[:, Emit.TAIL] = np.where(actors.braking, 1.0, 0.55 if w.night else 0.0)
+        state[:, Emit.HEADLAMP] = 1.0 if w.night else 0.0
+        if int(view.time * 3.0) % 2 == 0:  # indicators and light bars at 1.5 Hz
+            sig = actors.signals
+            state[:, Emit.IND_LEFT] = (sig & (BLINK_LEFT | BLINK_BOTH)) > 0
+            state[:, Emit.IND_RIGHT] = (sig & (BLINK_RIGHT | BLINK_BOTH)) > 0
+            state[:, Emit.BAR_RED], state[:, Emit.BAR_BLUE] = 1.0, 0.35
+        else:
+            state[:, Emit.BAR_RED], state[:, Emit.BAR_BLUE] = 0.35, 1.0
+        return state
+
+    # --- drawing -----------------------------------------------------------------------------------
 
     def _background(self, spec: CameraSpec, w: Weather, pose: CameraPose) -> np.ndarray:
         key = (spec, w)
         img = self._backgrounds.get(key)
         if img is None:
-            img = self._backgrounds[key] = _background(spec, w, pose.horizon_row(spec), self._ground_light(w))
+            img = self._backgrounds[key] = _background(spec, w, pose.horizon_row(spec), _ground_light(w))
         return img
-
-    @staticmethod
-    def _ground_light(w: Weather) -> float:
-        """The light on an upward face; at night the ground pass applies it per pixel instead."""
-        return 1.0 if w.night else w.ambient + w.sun_strength * max(0.0, w.sun[2]) + 0.05
-
-    def _ground_colours(self, w: Weather) -> dict[str, tuple[float, float, float]]:
-        light = self._ground_light(w)
-        out = {}
-        for material, base in GROUND_BASE.items():
-            c = np.array(base) * np.array(w.tint) * light * (WET[material] if w.wet else 1.0)
-            out[material] = tuple(float(v) for v in np.clip(c, 0, 255))
-        return out
-
-    def _draw_ground(self, img: np.ndarray, spec: CameraSpec, pose: CameraPose, w: Weather) -> int:
-        colours = self._ground_colours(w)
-        by_layer: list[list[np.ndarray]] = [[] for _ in GROUND_LAYERS]
-        for batch in (self.scene.quads, self.scene.polys):
-            _project_batch(batch, pose, spec, by_layer)
-        calls = 0
-        for (name, material), polys in zip(GROUND_LAYERS, by_layer, strict=True):
-            if polys:
-                line = self.line if material in ("white", "yellow") else cv2.LINE_8
-                cv2.fillPoly(img, polys, colours[material], line, SHIFT)
-                calls += 1
-        return calls
 
     def _ground_pass(self, spec: CameraSpec, w: Weather) -> tuple[int, np.ndarray, np.ndarray] | None:
         key = (spec, w)
@@ -214,350 +459,199 @@ class Renderer:
             self._passes[key] = _ground_pass(spec, w)
         return self._passes[key]
 
+    def _draw_ground(
+        self, img, polys: list[np.ndarray], layer: np.ndarray, ground: np.ndarray, w: Weather
+    ) -> int:
+        """Ground faces, one fill per layer in the layers' order."""
+        colours = self._ground_colours.get(w)
+        if colours is None:
+            colours = self._ground_colours[w] = _ground_colours(w)
+        g = np.flatnonzero(ground)
+        if not len(g):
+            return 0
+        g = g[np.argsort(layer[g], kind="stable")]
+        layers = layer[g]
+        cuts = [0, *(np.flatnonzero(layers[1:] != layers[:-1]) + 1).tolist(), len(g)]
+        order = g.tolist()
+        lays = layers.tolist()
+        for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+            lay = lays[a]
+            line = self.line if _LAYER_MATERIALS[lay] in ("white", "yellow") else cv2.LINE_8
+            cv2.fillPoly(img, [polys[i] for i in order[a:b]], colours[lay], line, SHIFT)
+        return len(cuts) - 1
+
+    def _draw_upright(self, img, polys, pos, faces: Faces, sel, colours, dist, line) -> int:
+        """Upright faces far to near by item, then by order within an item; an octagon's three quads
+        filled as one polygon."""
+        if not len(pos):
+            return 0
+        item = faces.item[sel]
+        order = np.lexsort((faces.order[sel], item, -dist[item]))
+        it, od, col = item[order], faces.order[sel][order], colours[order]
+        plist = [polys[i] for i in pos[order].tolist()]
+        col_list = col.tolist()
+        # Octagon triples: three sorted faces of one item and order, flagged, of one colour.
+        octo = (od & OCTAGON) > 0
+        if octo.any():
+            same = (it[1:] == it[:-1]) & (od[1:] == od[:-1]) & octo[1:] & octo[:-1]
+            for ch in range(3):
+                same &= col[1:, ch] == col[:-1, ch]
+            first = np.flatnonzero(octo[:-2] & same[:-1] & same[1:] & ~np.concatenate([[False], same[:-2]]))
+            merged = []
+            for a in first.tolist():
+                p0, p2 = plist[a], plist[a + 2]
+                if len(p0) == 4 and len(p2) == 4:  # unclipped: the whole octagon is convex
+                    plist[a] = np.concatenate([p0, p2])
+                    merged += [a + 1, a + 2]
+            if merged:
+                drop = set(merged)
+                keep = [i for i in range(len(plist)) if i not in drop]
+                plist = [plist[i] for i in keep]
+                col_list = [col_list[i] for i in keep]
+        fill = cv2.fillConvexPoly
+        for p, c in zip(plist, col_list, strict=True):
+            fill(img, p, c, line, SHIFT)
+        return len(plist)
+
     def _sun(self, img: np.ndarray, spec: CameraSpec, pose: CameraPose, w: Weather) -> int:
         """A glowing sun disc where the low sun of a sunset is in view."""
         if w.name != "sunset":
             return 0
-        far = pose.position + np.asarray(w.sun) * 1000.0
-        uv, z = pose.project(spec, far[None])
-        if z[0] <= 0:
-            return 0
-        u, v = uv[0]
+        uv, z = pose.project(spec, (pose.position + np.asarray(w.sun) * 1000.0)[None])
         r = spec.focal * 0.035
-        if not (-4 * r < u < spec.width + 4 * r and -4 * r < v < spec.height + 4 * r):
+        u, v = uv[0]
+        if z[0] <= 0 or not (-4 * r < u < spec.width + 4 * r and -4 * r < v < spec.height + 4 * r):
             return 0
         centre = (int(u * 16), int(v * 16))
         for scale, colour in ((3.2, (110, 170, 245)), (2.0, (140, 205, 252)), (1.0, (215, 245, 255))):
             cv2.circle(img, centre, int(r * scale * 16), colour, -1, self.line, SHIFT)
         return 3
 
-    # --- actors -----------------------------------------------------------------------------------
-
-    def _palette(self, actor_id: str, kind: ActorKind) -> np.ndarray:
-        key = (actor_id, kind)
-        p = self._palettes.get(key)
-        if p is None:
-            if len(self._palettes) > 20000:
-                self._palettes.clear()
-            p = self._palettes[key] = actor_palette(actor_id, kind)
-        return p
-
-    def _visible_actors(self, view: WorldView, spec: CameraSpec, pose: CameraPose) -> _Actors:
-        parts = []
-        for actors, category in ((view.vehicles, _VEHICLE), (view.walkers, _WALKER)):
-            if not len(actors):
-                continue
-            radius = np.hypot(actors.length, actors.width) / 2
-            keep = np.flatnonzero(cull_circles(actors.xy, radius, pose, spec))
-            if not len(keep):
-                continue
-            kinds = [actors.kinds[i] for i in keep]
-            parts.append(_Actors(
-                model=np.array([KIND_MODEL.get(k, Model.CAR) for k in kinds], dtype=int),
-                xy=actors.xy[keep],
-                yaw=actors.yaw[keep],
-                dims=np.stack([actors.length[keep], actors.width[keep], actors.height[keep]], axis=1),
-                palette=np.stack([self._palette(actors.ids[i], actors.kinds[i]) for i in keep]),
-                braking=actors.braking[keep].astype(bool),
-                signals=actors.signals[keep].astype(int),
-                category=np.full(len(keep), category),
-            ))  # fmt: skip
-        if view.obstacles:
-            obs = view.obstacles
-            xy = np.array([[o.x, o.y] for o in obs])
-            dims = np.array([[o.length, o.width, o.height] for o in obs])
-            keep = np.flatnonzero(cull_circles(xy, np.hypot(dims[:, 0], dims[:, 1]) / 2, pose, spec))
-            if len(keep):
-                parts.append(_Actors(
-                    model=np.array([obstacle_model(obs[i].kind) for i in keep], dtype=int),
-                    xy=xy[keep],
-                    yaw=np.array([obs[i].yaw for i in keep]),
-                    dims=dims[keep],
-                    palette=np.stack([self._palette(obs[i].id, ActorKind.CAR) for i in keep]),
-                    braking=np.zeros(len(keep), dtype=bool),
-                    signals=np.zeros(len(keep), dtype=int),
-                    category=np.full(len(keep), _OBSTACLE),
-                ))  # fmt: skip
-        if not parts:
-            z = np.zeros(0)
-            return _Actors(z.astype(int), np.zeros((0, 2)), z, np.zeros((0, 3)), np.zeros((0, 3, 3)),
-                           z.astype(bool), z.astype(int), z.astype(int))  # fmt: skip
-        if len(parts) == 1:
-            return parts[0]
-        return _Actors(*(np.concatenate([getattr(p, f) for p in parts]) for f in _ACTOR_FIELDS))
-
-    def _draw_shadows(self, img: np.ndarray, spec: CameraSpec, pose: CameraPose, actors: _Actors) -> int:
-        """A dark footprint under every vehicle and obstacle: it grounds them on the road."""
-        solid = (actors.category != _WALKER) & (actors.model != Model.CONE)
-        if not solid.any():
-            return 0
-        xy, yaw, dims = actors.xy[solid], actors.yaw[solid], actors.dims[solid]
-        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-        ux = np.array([0.52, -0.52, -0.52, 0.52])[None] * dims[:, :1]
-        uy = np.array([0.54, 0.54, -0.54, -0.54])[None] * dims[:, 1:2]
-        verts = np.zeros((len(xy), 4, 3))
-        verts[..., 0] = xy[:, :1] + ux * c - uy * s
-        verts[..., 1] = xy[:, 1:] + ux * s + uy * c
-        polys, _ = camera_polygons(verts, pose, spec)
-        if not polys:
-            return 0
-        cv2.fillPoly(img, polys, SHADOW, cv2.LINE_8, SHIFT)
-        return 1
-
-    def _actor_faces(self, actors: _Actors, pose: CameraPose, view: WorldView, w: Weather, obj0: int):
-        """World faces of the visible actors (one template gather for all) and their emission."""
-        model = actors.model
-        counts = TABLE.count[model]
-        total = int(counts.sum())
-        if total == 0:
-            return Faces.empty(), np.zeros(0)
-        actor = np.repeat(np.arange(len(actors)), counts)
-        first = np.cumsum(counts) - counts
-        tmpl = TABLE.start[model][actor] + (np.arange(total) - first[actor])
-        local = TABLE.verts[tmpl] * actors.dims[actor][:, None, :]
-        c, s = np.cos(actors.yaw)[actor][:, None], np.sin(actors.yaw)[actor][:, None]
-        verts = np.empty_like(local)
-        verts[..., 0] = local[..., 0] * c - local[..., 1] * s + actors.xy[actor, 0][:, None]
-        verts[..., 1] = local[..., 0] * s + local[..., 1] * c + actors.xy[actor, 1][:, None]
-        verts[..., 2] = local[..., 2]
-        normal = np.cross(verts[:, 1] - verts[:, 0], verts[:, 2] - verts[:, 0])
-        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
-        role = TABLE.role[tmpl].astype(int)
-        slot = _PALETTE_SLOT[role]
-        colour = np.where(slot[:, None] >= 0, actors.palette[actor, np.maximum(slot, 0)], ROLE_COLOUR[role])
-        # A part on the camera's side of a two-part actor (a truck's cab or box) is drawn last.
-        order = TABLE.order[tmpl].astype(int)
-        flip = TABLE.flip[tmpl]
-        if flip.any():
-            to_cam = pose.position[:2] - actors.xy
-            side = np.sign(to_cam[:, 0] * np.cos(actors.yaw) + to_cam[:, 1] * np.sin(actors.yaw))
-            order = order + 20 * (flip * side[actor] > 0)
-        emit = np.zeros(total)
-        phase = int(view.time * 3.0) % 2  # indicators and light bars at 1.5 Hz
-        emit[role == Role.TAIL] = np.where(
-            actors.braking[actor[role == Role.TAIL]], 1.0, 0.55 if w.night else 0.0
-        )
-        if w.night:
-            emit[role == Role.HEADLAMP] = 1.0
-        sig = actors.signals[actor]
-        left = ((sig & BLINK_LEFT) > 0) | ((sig & BLINK_BOTH) > 0)
-        right = ((sig & BLINK_RIGHT) > 0) | ((sig & BLINK_BOTH) > 0)
-        emit[(role == Role.IND_LEFT) & left & (phase == 0)] = 1.0
-        emit[(role == Role.IND_RIGHT) & right & (phase == 0)] = 1.0
-        emit[role == Role.BAR_RED] = 1.0 if phase == 0 else 0.35
-        emit[role == Role.BAR_BLUE] = 0.35 if phase == 0 else 1.0
-        faces = Faces(
-            verts, normal, colour, role, order, actor + obj0, TABLE.detail[tmpl], np.full(total, -1)
-        )
-        return faces, emit
-
-    def _cone_boards(self, actors: _Actors, obj0: int) -> Boards | None:
-        cones = np.flatnonzero(actors.model == Model.CONE)
-        if not len(cones):
-            return None
-        n = len(cones)
-        base = np.concatenate([actors.xy[cones], np.zeros((n, 1))], axis=1)
-        wdt, hgt = actors.dims[cones, 1], actors.dims[cones, 2]
-        band = base.copy()
-        band[:, 2] = hgt * 0.45
-        return Boards(
-            base=np.concatenate([base, band]),
-            height=np.concatenate([hgt, hgt * 0.2]),
-            w0=np.concatenate([wdt, wdt * 0.6]),
-            w1=np.concatenate([wdt * 0.12, wdt * 0.42]),
-            shape=np.zeros(2 * n, dtype=int),
-            colour=np.concatenate(
-                [np.tile(ROLE_COLOUR[Role.ORANGE], (n, 1)), np.tile(ROLE_COLOUR[Role.WHITE], (n, 1))]
-            ),
-            role=np.full(2 * n, int(Role.FIXED)),
-            order=np.repeat([0, 1], n),
-            obj=np.tile(cones + obj0, 2),
-            detail=np.zeros(2 * n, dtype=bool),
-        )
-
-    # --- objects -----------------------------------------------------------------------------------
-
-    def _draw_objects(self, img, view, spec: CameraSpec, pose: CameraPose, w: Weather, actors: _Actors):
-        scene = self.scene
-        cam = pose.position
-        n_static = len(scene.radius)
-        keep_obj = cull_circles(scene.centre[:, :2], scene.radius, pose, spec)
-        # Per-object depth (for the painter's sort, fog, headlights), static objects then actors.
-        centres = np.concatenate([scene.centre, np.concatenate([actors.xy, actors.dims[:, 2:] / 2], axis=1)])
-        dist = np.linalg.norm(centres - cam, axis=1)
-        detail_ok = dist < DETAIL_DISTANCE
-        detail_ok[:n_static] |= (scene.kind == 0) & (dist[:n_static] < DETAIL_DISTANCE * 1.6)
-
-        static = scene.faces.take(np.flatnonzero(keep_obj[scene.faces.obj]))
-        static_emit = self._static_emission(static, view, w)
-        boards = scene.boards.take(np.flatnonzero(keep_obj[scene.boards.obj]))
-        board_emit = np.where(boards.role == Role.STREETLAMP, 1.0 if w.night else 0.0, 0.0)
-        dyn, dyn_emit = self._actor_faces(actors, pose, view, w, n_static)
-        cone_boards = self._cone_boards(actors, n_static)
-        parts, emits = [static, _board_faces(boards, cam)], [static_emit, board_emit]
-        parts.append(dyn)
-        emits.append(dyn_emit)
-        if cone_boards is not None:
-            parts.append(_board_faces(cone_boards, cam))
-            emits.append(np.zeros(len(cone_boards)))
-        faces = Faces.concat(parts)
-        emit = np.concatenate(emits)
-        if not len(faces):
-            self.stats.objects = {}
-            return 0, 0
-
-        # Back faces, far small parts and unlit halos go before any projection work.
-        facing = np.einsum("fd,fd->f", faces.normal, cam - faces.verts[:, 0]) > 0
-        two_sided = ~faces.normal.any(axis=1)
-        halo = (faces.role >= Role.HALO_RED) & (faces.role <= Role.HALO_GREEN)
-        keep = (
-            (facing | two_sided) & (~faces.detail | detail_ok[faces.obj] | (emit > 0)) & (~halo | (emit > 0))
-        )
-        idx = np.flatnonzero(keep)
-        polys, on = camera_polygons(faces.verts[idx], pose, spec)
-        if not polys:
-            self.stats.objects = {}
-            return 0, 0
-        sel = idx[on]
-        obj = faces.obj[sel]
-        colours = self._face_colours(faces, sel, emit[sel], obj, dist, centres, view, w)
-        order = np.lexsort((faces.order[sel], obj, -dist[obj]))
-        obj_s, ord_s, col_s = obj[order], faces.order[sel][order], colours[order]
-        same = (obj_s[1:] == obj_s[:-1]) & (ord_s[1:] == ord_s[:-1]) & np.all(col_s[1:] == col_s[:-1], axis=1)
-        starts = np.flatnonzero(np.concatenate([[True], ~same]))
-        ends = np.append(starts[1:], len(order))
-        col_list = col_s.tolist()
-        line = self.line
-        for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
-            if b - a == 1:
-                cv2.fillConvexPoly(img, polys[order[a]], col_list[a], line, SHIFT)
-            else:
-                cv2.fillPoly(img, [polys[i] for i in order[a:b]], col_list[a], line, SHIFT)
-        self._count(obj, n_static, actors.category)
-        return len(sel), len(starts)
-
-    def _count(self, obj: np.ndarray, n_static: int, actor_category: np.ndarray) -> None:
-        seen = np.unique(obj)
-        static = seen[seen < n_static]
-        cats = np.concatenate([self.scene.kind[static], actor_category[seen[seen >= n_static] - n_static]])
-        counts = np.bincount(cats, minlength=len(CATEGORIES))
-        self.stats.objects = {name: int(n) for name, n in zip(CATEGORIES, counts, strict=True) if n}
-
-    def _static_emission(self, faces: Faces, view: WorldView, w: Weather) -> np.ndarray:
-        """Signal lamps light by their head's state; windows and street lamps at night."""
-        emit = np.zeros(len(faces))
-        lamp = faces.head >= 0
-        if lamp.any():
-            heads = np.unique(faces.head[lamp])
-            lit = np.full(len(self.scene.heads), -1)
-            for h in heads.tolist():
-                state = view.lane_signal(self.scene.heads[h].lane)
-                lit[h] = _SIGNAL_LAMP[state] if state is not None else -1
-            role = faces.role
-            for k, (lamp_role, halo_role) in enumerate(
-                ((Role.LAMP_RED, Role.HALO_RED), (Role.LAMP_YELLOW, Role.HALO_YELLOW),
-                 (Role.LAMP_GREEN, Role.HALO_GREEN))
-            ):  # fmt: skip
-                on = lamp & (lit[np.maximum(faces.head, 0)] == k)
-                emit[on & ((role == lamp_role) | (role == halo_role))] = 1.0
-        if w.night:
-            emit[faces.role == Role.WINDOW_LIT] = 0.85
-        return emit
-
-    def _face_colours(self, faces, sel, emit, obj, dist, centres, view, w: Weather) -> np.ndarray:
-        """Final BGR per face: shaded by the sun and sky, lit by the headlights at night, lamps glowing,
-        then faded into the fog by the object's distance."""
-        n = faces.normal[sel]
-        sun = np.asarray(w.sun) / np.linalg.norm(w.sun)
-        two_sided = ~n.any(axis=1)
-        shade = w.ambient + w.sun_strength * np.maximum(n @ sun, 0.0) + 0.08 * n[:, 2]
-        shade = np.where(two_sided, w.ambient + 0.45 * w.sun_strength, shade)
-        if w.night:
-            ego = view.ego
-            fwd = np.array([math.cos(ego.yaw), math.sin(ego.yaw), 0.0])
-            rel = centres[obj, :2] - (ego.x, ego.y)
-            local = np.stack([rel @ fwd[:2], rel[:, 0] * -fwd[1] + rel[:, 1] * fwd[0]], axis=1)
-            toward = np.where(two_sided, 0.7, np.maximum(-(n @ fwd), 0.0))
-            shade = shade + 1.1 * headlight(local) * (0.3 + 0.7 * toward)
-        base = faces.colour[sel] * np.asarray(w.tint)
-        lit = base * shade[:, None]
-        e = emit[:, None]
-        col = lit * (1 - e) + _LIT_TABLE[faces.role[sel]] * e
-        if w.fog_distance:
-            alpha = 1.0 - np.exp(-3.0 * dist[obj] / w.fog_distance)
-            alpha = np.where(emit > 0, alpha * 0.6, alpha)[:, None]
-            col = col * (1 - alpha) + np.asarray(w.fog_colour) * alpha
-        return np.clip(col, 0, 255).astype(np.uint8)
-
     def _rain(self, img: np.ndarray, spec: CameraSpec, w: Weather, step: int) -> int:
         """Streaks: short slanted light lines, fresh every frame."""
         rng = np.random.default_rng(step)
-        n = int(w.rain * spec.width * spec.height / 420)
-        length = rng.uniform(0.03, 0.08, n) * spec.height
+        n = int(w.rain * spec.width * spec.height / 300)
+        length = rng.uniform(0.02, 0.05, n) * spec.height
         x0 = rng.uniform(0, spec.width, n)
-        y0 = rng.uniform(-0.1 * spec.height, spec.height, n)
-        seg = np.stack([np.stack([x0, y0], 1), np.stack([x0 + 0.18 * length, y0 + length], 1)], axis=1)
+        y0 = rng.uniform(-0.05 * spec.height, spec.height, n)
+        seg = np.stack([np.stack([x0, y0], 1), np.stack([x0 + 0.15 * length, y0 + length], 1)], axis=1)
         cv2.polylines(img, list(np.rint(seg * 16).astype(np.int32)), False, RAIN, 1, cv2.LINE_AA, SHIFT)
         return 1
 
 
-_ACTOR_FIELDS = ("model", "xy", "yaw", "dims", "palette", "braking", "signals", "category")
+_NONE = np.zeros(0, int)
+_EMPTY_ACTORS = _Actors(_NONE, np.zeros((0, 2)), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3, 3)),
+                        _NONE.astype(bool), _NONE, _NONE, _NONE)  # fmt: skip
 
 
-def _project_batch(batch: GroundBatch, pose: CameraPose, spec: CameraSpec, by_layer: list[list]) -> None:
-    """Cull, clip and project a ground batch; append each polygon to its layer's list."""
-    if not len(batch.layer):
-        return
-    keep = np.flatnonzero(cull_circles(batch.centre, batch.radius, pose, spec))
-    polys, on = camera_polygons(batch.verts[keep], pose, spec)
-    if not polys:
-        return
-    layers = batch.layer[keep[on]].tolist()
-    for layer, poly in zip(layers, polys, strict=True):
-        by_layer[layer].append(poly)
+def _actor_columns(view: WorldView):
+    """Every vehicle, walker and obstacle of a view as columns: yaw, centre (x, y, half height), dims,
+    bounding radius, category, ids, kinds."""
+    veh, walk, obs = view.vehicles, view.walkers, view.obstacles
+    parts = [a for a in (veh, walk) if len(a)]
+    yaw = [a.yaw for a in parts]
+    dims = [np.column_stack([a.length, a.width, a.height]) for a in parts]
+    xy = [a.xy for a in parts]
+    cat = [np.full(len(veh), _VEHICLE), np.full(len(walk), _WALKER)]
+    if obs:
+        yaw.append(np.array([o.yaw for o in obs]))
+        dims.append(np.array([[o.length, o.width, o.height] for o in obs]))
+        xy.append(np.array([[o.x, o.y] for o in obs]))
+        cat.append(np.full(len(obs), _OBSTACLE))
+    if not xy:
+        z = np.zeros(0)
+        return z, np.zeros((0, 3)), np.zeros((0, 3)), z, z.astype(int), (), ()
+    dims_a = np.concatenate(dims)
+    centre = np.column_stack([np.concatenate(xy), dims_a[:, 2] / 2])
+    radius = np.sqrt(dims_a[:, 0] ** 2 + dims_a[:, 1] ** 2) / 2
+    ids = veh.ids + walk.ids + tuple(o.id for o in obs)
+    kinds = veh.kinds + walk.kinds + (ActorKind.CAR,) * len(obs)
+    return np.concatenate(yaw), centre, dims_a, radius, np.concatenate(cat), ids, kinds
 
 
-def _board_faces(boards: Boards, cam: np.ndarray) -> Faces:
-    """Billboards as two-sided faces turned towards the camera."""
-    n = len(boards)
-    if n == 0:
-        return Faces.empty()
-    d = boards.base[:, :2] - cam[:2]
-    norm = np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-6)
-    side = np.concatenate([np.stack([d[:, 1], -d[:, 0]], axis=1) / norm, np.zeros((n, 1))], axis=1)
-    up = np.array([0.0, 0.0, 1.0])
-    verts = np.empty((n, K, 3))
-    b, h = boards.base, boards.height[:, None]
-    w0, w1 = boards.w0[:, None] / 2, boards.w1[:, None] / 2
-    verts[:, 0] = b - side * w0
-    verts[:, 1] = b + side * w0
-    verts[:, 2] = b + side * w1 + up * h
-    verts[:, 3:] = (b - side * w1 + up * h)[:, None]
-    octagon = boards.shape == BOARD_OCTAGON
-    if octagon.any():
-        ang = np.pi / 8 + np.arange(K) * np.pi / 4
-        r = boards.w0[octagon][:, None, None]
-        verts[octagon] = b[octagon][:, None] + r * (
-            np.cos(ang)[None, :, None] * side[octagon][:, None] + np.sin(ang)[None, :, None] * up
-        )
-    return Faces(verts, np.zeros((n, 3)), boards.colour, boards.role, boards.order, boards.obj, boards.detail,
-                 np.full(n, -1))  # fmt: skip
+def _normals(verts: np.ndarray) -> np.ndarray:
+    """Unit normals of faces (F, K, 3) from their first three vertices (counter-clockwise outside)."""
+    e1 = verts[:, 1] - verts[:, 0]
+    e2 = verts[:, 2] - verts[:, 0]
+    n = np.empty((len(verts), 3), dtype=np.float32)
+    n[:, 0] = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
+    n[:, 1] = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
+    n[:, 2] = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    n /= np.maximum(np.sqrt(n[:, 0] ** 2 + n[:, 1] ** 2 + n[:, 2] ** 2), 1e-12)[:, None]
+    return n
+
+
+def _billboards(base: np.ndarray, a: np.ndarray, b: np.ndarray, cam: np.ndarray) -> np.ndarray:
+    """Vertices (B, K, 3) base + a * side + b * up, side horizontal and across the line of sight."""
+    d = base[:, :2] - cam[:2]
+    norm = np.maximum(np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2), 1e-6)
+    verts = np.empty((len(base), K, 3), dtype=np.float32)
+    verts[..., 0] = base[:, 0:1] + a * (d[:, 1] / norm)[:, None]
+    verts[..., 1] = base[:, 1:2] - a * (d[:, 0] / norm)[:, None]
+    verts[..., 2] = base[:, 2:3] + b
+    return verts
+
+
+def _ground_light(w: Weather) -> float:
+    """The light on an upward face; at night the ground pass applies it per pixel instead."""
+    return 1.0 if w.night else w.ambient + w.sun_strength * max(0.0, w.sun[2]) + 0.05
+
+
+def _ground_colours(w: Weather) -> list[tuple[float, float, float]]:
+    """One BGR colour per ground layer (GROUND_LAYERS, then shadows) in this weather."""
+    light = _ground_light(w)
+    out = []
+    for material in _LAYER_MATERIALS:
+        c = np.array(GROUND_BASE[material]) * np.array(w.tint) * light * (WET[material] if w.wet else 1.0)
+        out.append(tuple(float(v) for v in np.clip(c, 0, 255)))
+    return out
+
+
+def _face_colours(
+    faces: Faces, sel, emit, item, near, dist, centres, view: WorldView, w: Weather
+) -> np.ndarray:
+    """Final BGR per upright face: shaded by the sun and the sky, lit by the headlights at night,
+    glowing where it is a lit lamp (far away, where a signal's lamp is left out, its halo takes
+    the lamp's colour), and faded into the fog by its item's distance."""
+    rows = faces.f[sel]
+    n = rows[:, 12:15]
+    sun = np.asarray(w.sun) / math.sqrt(sum(c * c for c in w.sun))
+    two_sided = (faces.flags[sel] & TWO_SIDED) > 0
+    shade = w.ambient + w.sun_strength * np.maximum(n @ sun, 0.0) + 0.08 * n[:, 2]
+    shade[two_sided] = w.ambient + 0.45 * w.sun_strength
+    if w.night:
+        ego = view.ego
+        fx, fy = math.cos(ego.yaw), math.sin(ego.yaw)
+        rel = centres[item, :2] - (ego.x, ego.y)
+        local = np.column_stack([rel[:, 0] * fx + rel[:, 1] * fy, rel[:, 1] * fx - rel[:, 0] * fy])
+        toward = np.where(two_sided, 0.7, np.maximum(-(n[:, 0] * fx + n[:, 1] * fy), 0.0))
+        shade = shade + 1.1 * headlight(local) * (0.3 + 0.7 * toward)
+    col = rows[:, 15:18] * (np.asarray(w.tint) * shade[:, None])
+    if emit.any():
+        e = emit[:, None]
+        role = faces.role[sel]
+        glow = np.where(near[:, None], _LIT_TABLE[role], _LIT_FAR[role])
+        col = col * (1 - e) + glow * e
+    if w.fog_distance:
+        alpha = 1.0 - np.exp(-3.0 * dist[item] / w.fog_distance)
+        alpha = np.where(emit > 0, alpha * 0.6, alpha)[:, None]
+        col = col * (1 - alpha) + np.asarray(w.fog_colour) * alpha
+    return np.clip(col, 0, 255).astype(np.uint8)
 
 
 def headlight(points: np.ndarray) -> np.ndarray:
-    """The ego's headlight on ground points (N, 2) in the ego frame: 1 in the beam close ahead,
-    falling off with distance and outside a cone of about 25 degrees either side."""
-    dx = points[..., 0] - 2.0
-    dy = points[..., 1]
-    ang = np.abs(np.arctan2(dy, np.maximum(dx, 1e-6)))
-    cone = np.clip((0.55 - ang) / 0.2, 0.0, 1.0)
-    dist = np.hypot(dx, dy)
-    fall = 1.0 / (1.0 + (dist / 24.0) ** 2)
-    return np.where(dx > 0, cone * fall, 0.0)
+    """The ego's headlights on ground points (N, 2) in the ego frame: a beam from the front bumper,
+    about 4 m wide there and spreading at some 18 degrees either side, fading with distance."""
+    x, y = points[..., 0], points[..., 1]
+    ang = np.abs(np.arctan2(y, np.maximum(x + 4.0, 1e-6)))
+    cone = np.clip((0.36 - ang) / 0.14, 0.0, 1.0)
+    dist = np.hypot(x - 2.2, y)
+    fall = 1.0 / (1.0 + (dist / 26.0) ** 2)
+    return np.where(x > 2.2, cone * fall, 0.0)
 
 
 def _background(spec: CameraSpec, w: Weather, horizon: float, ground_light: float) -> np.ndarray:
-    """The sky gradient above the horizon and the bare ground below it."""
+    """The sky gradient above the horizon and the bare ground below it (stars at night)."""
     h, width = spec.height, spec.width
     rows = np.arange(h, dtype=float)
     t = np.clip(rows / max(horizon, 1.0), 0.0, 1.0)[:, None] ** 0.7
@@ -565,12 +659,11 @@ def _background(spec: CameraSpec, w: Weather, horizon: float, ground_light: floa
     ground = np.clip(np.asarray(w.ground) * np.asarray(w.tint) * ground_light, 0, 255)
     col = np.where((rows >= horizon)[:, None], ground, sky)
     img = np.repeat(col[:, None, :], width, axis=1).astype(np.uint8)
-    if w.night:  # a few stars
+    if w.night:
         rng = np.random.default_rng(spec.width * 7 + spec.height)
         n = spec.width * spec.height // 900
         ys = rng.integers(0, max(1, int(horizon * 0.8)), n)
-        xs = rng.integers(0, width, n)
-        img[ys, xs] = rng.integers(90, 200, (n, 1))
+        img[ys, rng.integers(0, width, n)] = rng.integers(90, 200, (n, 1))
     return img
 
 
@@ -587,17 +680,16 @@ def _ground_pass(spec: CameraSpec, w: Weather) -> tuple[int, np.ndarray, np.ndar
     f = spec.focal
     rays = np.stack([(u - spec.cx) / f, (v - spec.cy) / f, np.ones_like(u)], axis=-1) @ pose.rotation
     down = rays[..., 2] < -1e-6
-    t = np.where(down, -pose.position[2] / np.where(down, rays[..., 2], -1.0), np.inf)
-    hit = pose.position[:2] + rays[..., :2] * np.where(down, t, 0.0)[..., None]
-    dist = np.where(down, t * np.linalg.norm(rays, axis=-1), np.inf)
+    t = np.where(down, -pose.position[2] / np.where(down, rays[..., 2], -1.0), 0.0)
+    hit = pose.position[:2] + rays[..., :2] * t[..., None]
     mul = np.ones(u.shape)
     if w.night:
         light = w.ambient + w.sun_strength * max(0.0, w.sun[2]) + 1.1 * np.where(down, headlight(hit), 0.0)
         mul = np.clip(light, 0.0, 1.0)
+    alpha = np.zeros(u.shape)
     if w.fog_distance:
+        dist = t * np.linalg.norm(rays, axis=-1)
         alpha = np.where(down, 1.0 - np.exp(-3.0 * dist / w.fog_distance), 1.0)
-    else:
-        alpha = np.zeros(u.shape)
     m = np.clip(255.0 * (mul * (1 - alpha))[..., None] * np.ones(3), 0, 255).astype(np.uint8)
     a = np.clip(alpha[..., None] * np.asarray(w.fog_colour), 0, 255).astype(np.uint8)
     return row0, m, a

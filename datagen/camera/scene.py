@@ -43,6 +43,7 @@ GROUND_LAYERS: tuple[tuple[str, str], ...] = (
     ("marking", "white"),
     ("stopline", "white"),
     ("crosswalk", "white"),
+    ("shadow", "shadow"),  # under actors; their templates carry these faces
 )
 LAYER = {name: i for i, (name, _) in enumerate(GROUND_LAYERS)}
 
@@ -51,42 +52,57 @@ DASH, GAP = 3.0, 6.0
 STOP_LINE_WIDTH = 0.45
 KERB_WIDTH = 0.3
 
+_OCT_ANGLES = np.pi / 8 + np.arange(8) * np.pi / 4
+OCT_QUADS = ([0, 1, 2, 3], [0, 3, 4, 7], [4, 5, 6, 7])  # an octagon as three quads, all counter-clockwise
+# Order flag of an octagon's three quads: the renderer fills such a run as one convex octagon (the
+# first quad's vertices then the last's), one fill instead of three.
+OCTAGON = 64
+_Z = np.array([0.0, 0.0, 1.0])
+
 # Item classes: ground polygons, then the static objects (for statistics and level of detail).
 GROUND = -1
 BUILDING, TREE, LAMP, SIGNAL, STOP_SIGN = range(5)
 OBJECT_NAMES = ("building", "tree", "street lamp", "traffic light", "stop sign")
 
 
-@dataclass
 class Faces:
-    """Polygons (F, K, 3) of many items, one row per face, attributes as columns.
+    """Polygons (F, K, 3) of many items, one row per face, packed into two arrays so that a frame
+    selects or joins whole tables in two numpy calls instead of one per attribute.
 
-    Ground polygons have `layer` >= 0 (their index in GROUND_LAYERS) and are filled per layer in
-    one call; upright faces have layer -1 and are sorted by their item's depth. `normal` is zero
-    for two-sided faces (billboards); `head` is the signal head a lamp belongs to, else -1; `item`
-    indexes the bounding circles the frame culls by.
+    `f` (float32): 12 vertex coordinates, the unit normal (zero for two-sided billboards), the base
+    colour. `i` (int32): role, order, item, flags (DETAIL, TWO_SIDED, HALO), signal head (-1 none),
+    ground layer (-1 upright). Ground polygons (layer >= 0, their index in GROUND_LAYERS) are filled
+    per layer; upright faces are sorted by their item's depth; `item` indexes the bounding circles
+    a frame culls by.
     """
 
-    verts: np.ndarray
-    normal: np.ndarray
-    colour: np.ndarray
-    role: np.ndarray
-    order: np.ndarray
-    item: np.ndarray
-    detail: np.ndarray
-    head: np.ndarray
-    layer: np.ndarray
+    __slots__ = ("f", "i")
+
+    def __init__(self, f: np.ndarray, i: np.ndarray) -> None:
+        self.f = f
+        self.i = i
+
+    @staticmethod
+    def build(verts, normal, colour, role, order, item, flags, head, layer) -> Faces:
+        n = len(verts)
+        f = np.empty((n, 18), dtype=np.float32)
+        f[:, :12] = np.asarray(verts).reshape(n, 12)
+        f[:, 12:15] = normal
+        f[:, 15:18] = colour
+        i = np.empty((n, 6), dtype=np.int32)
+        for col, values in enumerate((role, order, item, flags, head, layer)):
+            i[:, col] = values
+        return Faces(f, i)
 
     @staticmethod
     def empty() -> Faces:
-        z = np.zeros(0, dtype=int)
-        return Faces(np.zeros((0, K, 3)), np.zeros((0, 3)), np.zeros((0, 3)), z, z, z, z.astype(bool), z, z)
+        return Faces(np.zeros((0, 18), np.float32), np.zeros((0, 6), np.int32))
 
     def __len__(self) -> int:
-        return len(self.role)
+        return len(self.i)
 
     def take(self, index: np.ndarray) -> Faces:
-        return Faces(*(getattr(self, f)[index] for f in FACE_FIELDS))
+        return Faces(self.f[index], self.i[index])
 
     @staticmethod
     def concat(parts: list[Faces]) -> Faces:
@@ -95,10 +111,33 @@ class Faces:
             return Faces.empty()
         if len(parts) == 1:
             return parts[0]
-        return Faces(*(np.concatenate([getattr(p, f) for p in parts]) for f in FACE_FIELDS))
+        return Faces(np.concatenate([p.f for p in parts]), np.concatenate([p.i for p in parts]))
+
+    @property
+    def verts(self) -> np.ndarray:
+        return self.f[:, :12].reshape(-1, K, 3)
+
+    @property
+    def normal(self) -> np.ndarray:
+        return self.f[:, 12:15]
+
+    @property
+    def colour(self) -> np.ndarray:
+        return self.f[:, 15:18]
+
+    role = property(lambda self: self.i[:, 0])
+    order = property(lambda self: self.i[:, 1])
+    item = property(lambda self: self.i[:, 2])
+    flags = property(lambda self: self.i[:, 3])
+    head = property(lambda self: self.i[:, 4])
+    layer = property(lambda self: self.i[:, 5])
 
 
-FACE_FIELDS = ("verts", "normal", "colour", "role", "order", "item", "detail", "head", "layer")
+# Face flags.
+DETAIL = 1  # drawn only near the camera, unless lit
+TWO_SIDED = 2  # a billboard or a thin panel: never back-face culled
+HALO = 4  # the glow around a signal lamp: drawn only while lit
+NEAR = 8  # drawn only near the camera, lit or not (a signal's lamp; beyond, its halo shows the colour)
 
 
 @dataclass(frozen=True)
@@ -107,6 +146,16 @@ class SignalHead:
 
     lane: str
     item: int
+
+
+@dataclass(frozen=True)
+class Occluders:
+    """Buildings as occluders: their item, footprint (B, 4, 2) and height. Something wholly behind a
+    building, as seen from the camera, and no taller than it is hidden and need not be drawn."""
+
+    item: np.ndarray
+    foot: np.ndarray
+    top: np.ndarray
 
 
 @dataclass
@@ -128,6 +177,8 @@ class StaticScene:
     board_a: np.ndarray  # (B, K)
     board_b: np.ndarray  # (B, K)
     heads: list[SignalHead]
+    top: np.ndarray  # (I,) the highest point of each item
+    occluders: Occluders
     counts: dict[str, int] = field(default_factory=dict)
 
 
@@ -189,14 +240,54 @@ def dash_quads(points: np.ndarray, width: float, dash: float = DASH, gap: float 
     return np.stack([a - nrm, b - nrm, b + nrm, a + nrm], axis=1)
 
 
-def _ground(polys: np.ndarray) -> np.ndarray:
-    """Planar polygons (N, K, 2) on z = 0: (N, K, 3)."""
-    return np.concatenate([polys, np.zeros(polys.shape[:-1] + (1,))], axis=-1)
+def _lift(points: np.ndarray) -> np.ndarray:
+    """Ground points (m, 2) on z = 0: (m, 3)."""
+    return np.concatenate([points, np.zeros((len(points), 1))], axis=1)
 
 
-def _circles(verts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    lo, hi = verts[..., :2].min(axis=1), verts[..., :2].max(axis=1)
-    return (lo + hi) / 2, np.linalg.norm(hi - lo, axis=1) / 2
+def _circle(points: np.ndarray) -> tuple[list[float], float]:
+    """A bounding circle (centre on the ground, radius) of ground points (m, 2)."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    return [*((lo + hi) / 2), 0.0], float(np.linalg.norm(hi - lo)) / 2
+
+
+def triangulate(poly: np.ndarray) -> list[tuple[int, int, int]]:
+    """Ear-clipping triangulation of a simple polygon (m, 2), either orientation.
+
+    Junction and walking-area outlines have up to a few dozen vertices and some are not convex;
+    cut into triangles they fit the renderer's fixed K-vertex rows. A degenerate outline that
+    has no ear left is finished as a fan, which at worst overdraws a sliver of the same colour.
+    """
+    pts = np.asarray(poly, dtype=float)
+    idx = list(range(len(pts)))
+    if _area(pts) < 0:
+        idx.reverse()
+    out: list[tuple[int, int, int]] = []
+    guard = 0
+    while len(idx) > 3 and guard < 4 * len(pts) ** 2:
+        guard += 1
+        m = len(idx)
+        for k in range(m):
+            i0, i1, i2 = idx[k - 1], idx[k], idx[(k + 1) % m]
+            a, b, c = pts[i0], pts[i1], pts[i2]
+            if (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]) <= 1e-12:
+                continue  # reflex or flat corner
+            if any(_inside(pts[j], a, b, c) for j in idx if j not in (i0, i1, i2)):
+                continue
+            out.append((i0, i1, i2))
+            del idx[k]
+            break
+        else:
+            break
+    out.extend((idx[0], idx[k], idx[k + 1]) for k in range(1, len(idx) - 1))
+    return out
+
+
+def _inside(p, a, b, c) -> bool:
+    d1 = (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0])
+    d2 = (c[0] - b[0]) * (p[1] - b[1]) - (c[1] - b[1]) * (p[0] - b[0])
+    d3 = (a[0] - c[0]) * (p[1] - c[1]) - (a[1] - c[1]) * (p[0] - c[0])
+    return d1 >= 0 and d2 >= 0 and d3 >= 0
 
 
 def _unit(v) -> np.ndarray:
@@ -230,12 +321,13 @@ class _SceneBuilder:
 
     def __init__(self, roadmap: RoadMap) -> None:
         self.map = roadmap
-        self.quads: list[tuple[int, np.ndarray]] = []  # (layer, (N, 4, 2))
-        self.polys: list[tuple[int, np.ndarray]] = []  # (layer, (M, 2)) single polygons
-        self.faces: list[tuple] = []  # (verts (m, 3), normal, colour, role, order, obj, detail, head)
-        self.boards: list[tuple] = []  # (base, height, w0, w1, shape, colour, role, order, obj, detail)
-        self.objects: list[tuple[np.ndarray, float, int]] = []  # (centre, radius, kind)
+        self.quads: list[tuple[int, np.ndarray]] = []  # (layer, (N, 4, 2)) ground quads
+        self.polys: list[tuple[int, np.ndarray]] = []  # (layer, (M, 2)) ground polygons
+        self.items: list[tuple[np.ndarray, float, int]] = []  # (centre (3,), radius, kind)
+        self.rows: list[tuple] = []  # (verts (m, 3), normal, colour, role, order, item, detail, head, layer)
+        self.boards: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # row -> (base, a, b)
         self.heads: list[SignalHead] = []
+        self.occluders: list[tuple[int, np.ndarray, float]] = []  # (item, footprint, height)
         self.lanes = {lid: ln for lid, ln in roadmap.lanes.items() if ln.junction is None}
 
     def build(self) -> StaticScene:
@@ -246,31 +338,62 @@ class _SceneBuilder:
         self._traffic_lights()
         self._stop_signs()
         self._scenery()
-        quads = self._batch([(layer, q) for layer, qs in self.quads for q in qs], 4)
-        polys = self._batch(self.polys, None)
-        return StaticScene(
-            quads=quads,
-            polys=polys,
-            centre=np.array([o[0] for o in self.objects]).reshape(-1, 3),
-            radius=np.array([o[1] for o in self.objects], dtype=float),
-            kind=np.array([o[2] for o in self.objects], dtype=int),
-            faces=self._faces(),
-            boards=self._boards(),
-            heads=self.heads,
-            head_obj=np.array([h.obj for h in self.heads], dtype=int),
-            counts={name: sum(o[2] == i for o in self.objects) for i, name in enumerate(OBJECT_NAMES)},
-        )
+        self._ground_rows()
+        return self._pack()
 
-    @staticmethod
-    def _batch(items: list[tuple[int, np.ndarray]], k: int | None) -> GroundBatch:
-        if not items:
-            return GroundBatch(
-                np.zeros((0, k or 4, 3)), np.zeros(0, dtype=int), np.zeros((0, 2)), np.zeros(0)
-            )
-        items = sorted(items, key=lambda it: it[0])
-        verts = _ground(pad([p for _, p in items], k))
-        centre, radius = _circles(verts)
-        return GroundBatch(verts, np.array([layer for layer, _ in items]), centre, radius)
+    def _ground_rows(self) -> None:
+        """Every ground quad its own item; polygons with more than K vertices cut into triangles."""
+        up = np.array([0.0, 0.0, 1.0])
+        for layer, quads in self.quads:
+            for quad in quads:
+                item = self._item(*_circle(quad), GROUND)
+                self.rows.append((_lift(quad), up, None, int(Role.FIXED), 0, item, False, -1, layer))
+        for layer, poly in self.polys:
+            item = self._item(*_circle(poly), GROUND)
+            pieces = [poly] if len(poly) <= K else [poly[list(t)] for t in triangulate(poly)]
+            for piece in pieces:
+                self.rows.append((_lift(piece), up, None, int(Role.FIXED), 0, item, False, -1, layer))
+
+    def _pack(self) -> StaticScene:
+        cols = list(zip(*self.rows, strict=True))
+        role = np.array(cols[3], dtype=int)
+        # A face without a colour of its own wears its role's (glass, lamps, a signal's housing).
+        colour = np.array([ROLE_COLOUR[r] if c is None else c for c, r in zip(cols[2], role, strict=True)])
+        normal = np.array(cols[1], dtype=np.float32)
+        flags = (np.array(cols[6], dtype=int)
+                 + (~normal.any(axis=1)) * TWO_SIDED
+                 + np.isin(role, [Role.HALO_RED, Role.HALO_YELLOW, Role.HALO_GREEN]) * HALO)  # fmt: skip
+        verts = pad(list(cols[0]), K).astype(np.float32)
+        faces = Faces.build(verts, normal, colour, role, cols[4], cols[5], flags, cols[7], cols[8])
+        rows = sorted(self.boards)
+        board_index = np.full(len(role), -1)
+        board_index[rows] = np.arange(len(rows))
+        order = np.argsort(faces.item, kind="stable")
+        kind = np.array([it[2] for it in self.items], dtype=int)
+        top = np.zeros(len(self.items))
+        row_top = verts[..., 2].max(axis=1).astype(float)
+        for r, (_base, _a, b) in self.boards.items():
+            row_top[r] += float(np.max(b))
+        np.maximum.at(top, np.array(cols[5]), row_top)
+        occ = self.occluders
+        return StaticScene(
+            centre=np.array([it[0] for it in self.items], dtype=float),
+            radius=np.array([it[1] for it in self.items], dtype=float),
+            kind=kind,
+            faces=faces.take(order),
+            board_index=board_index[order],
+            board_base=np.array([self.boards[r][0] for r in rows], dtype=np.float32).reshape(-1, 3),
+            board_a=np.array([self.boards[r][1] for r in rows], dtype=np.float32).reshape(-1, K),
+            board_b=np.array([self.boards[r][2] for r in rows], dtype=np.float32).reshape(-1, K),
+            heads=self.heads,
+            top=top,
+            occluders=Occluders(
+                item=np.array([o[0] for o in occ], dtype=int),
+                foot=np.array([o[1] for o in occ], dtype=float).reshape(-1, 4, 2),
+                top=np.array([o[2] for o in occ], dtype=float),
+            ),
+            counts={name: int(np.sum(kind == i)) for i, name in enumerate(OBJECT_NAMES)},
+        )
 
     # --- ground ------------------------------------------------------------------------------
 
@@ -361,20 +484,38 @@ class _SceneBuilder:
 
     # --- upright objects -----------------------------------------------------------------------
 
+    def _item(self, centre, radius: float, kind: int) -> int:
+        self.items.append((np.asarray(centre, dtype=float), float(radius), kind))
+        return len(self.items) - 1
+
     def _object(self, centre, radius: float, kind: int) -> int:
-        self.objects.append((np.asarray(centre, dtype=float), float(radius), kind))
-        return len(self.objects) - 1
+        return self._item(centre, radius, kind)
 
     def _face(self, verts, colour, role: Role, order: int, obj: int, *, two_sided=False, detail=False,
               head=-1) -> None:  # fmt: skip
         v = np.asarray(verts, dtype=float)
         n = np.zeros(3) if two_sided else _unit(np.cross(v[1] - v[0], v[2] - v[0]))
-        self.faces.append((v, n, colour, int(role), order, obj, detail, head))
+        self.rows.append((v, n, colour, int(role), order, obj, detail, head, -1))
 
-    def _board(self, base, height, w0, w1, colour, obj, order=0, *, shape=BOARD_QUAD, role=Role.FIXED,
+    def _board(self, base, height, w0, w1, colour, obj, order=0, *, octagon=None, role=Role.FIXED,
                detail=False) -> None:  # fmt: skip
-        self.boards.append((np.asarray(base, dtype=float), height, w0, w1, shape, colour, int(role), order,
-                            obj, detail))  # fmt: skip
+        """A camera-facing billboard: a quad from `base` up `height`, w0 wide at its foot and w1 at its
+        top; or, with `octagon` (8 radii), a disc centred at `base` cut into three quads."""
+        base = np.asarray(base, dtype=float)
+        if octagon is not None:
+            a_all, b_all = (
+                np.asarray(octagon) * np.cos(_OCT_ANGLES),
+                np.asarray(octagon) * np.sin(_OCT_ANGLES),
+            )
+            pieces = [(a_all[q], b_all[q]) for q in OCT_QUADS]
+        else:
+            pieces = [(np.array([-w0 / 2, w0 / 2, w1 / 2, -w1 / 2]), np.array([0.0, 0.0, height, height]))]
+        if octagon is not None:
+            order |= OCTAGON
+        for a, b in pieces:
+            self.boards[len(self.rows)] = (base, a, b)
+            verts = np.repeat(base[None], K, axis=0)
+            self.rows.append((verts, np.zeros(3), colour, int(role), order, obj, detail, -1, -1))
 
     def _box(self, footprint: np.ndarray, z0: float, z1: float, colour, obj: int, order: int,
              roof=None, role=Role.FIXED, detail=False) -> None:  # fmt: skip
@@ -386,15 +527,15 @@ class _SceneBuilder:
             self._face([lo[i], lo[j], hi[j], hi[i]], colour, role, order, obj, detail=detail)
         self._face(hi, roof if roof is not None else colour, role, order, obj, detail=detail)
 
-    def _octagon(self, centre, normal, radius: float, colour, role, order, obj, head=-1) -> None:
-        """A flat octagon facing `normal` (horizontal), e.g. a lamp or a stop sign."""
+    def _octagon(self, centre, normal, radius: float, colour, role, order, obj, head=-1, detail=0) -> None:
+        """A flat octagon facing `normal` (horizontal), e.g. a lamp or a stop sign: three quads."""
         n = _unit(normal)
         side = np.array([-n[1], n[0], 0.0])
-        ang = np.pi / 8 + np.arange(8) * np.pi / 4
-        pts = centre + radius * (np.cos(ang)[:, None] * side + np.sin(ang)[:, None] * np.array([0, 0, 1.0]))
+        pts = centre + radius * (np.cos(_OCT_ANGLES)[:, None] * side + np.sin(_OCT_ANGLES)[:, None] * _Z)
         if np.cross(pts[1] - pts[0], pts[2] - pts[0]) @ n < 0:
             pts = pts[::-1]
-        self._face(pts, colour, role, order, obj, head=head)
+        for quad in OCT_QUADS:
+            self._face(pts[quad], colour, role, order | OCTAGON, obj, head=head, detail=detail)
 
     def _approaches(self, lines: list[StopLine]) -> list[list[StopLine]]:
         """Stop lines grouped by road, each group from the right-most lane to the left-most."""
@@ -452,7 +593,7 @@ class _SceneBuilder:
         ):  # fmt: skip
             centre = front + np.array([0, 0, 0.82 - 0.29 * k])
             self._octagon(centre - d3 * 0.004, -d3, 0.26, None, halo, 3, obj, head)
-            self._octagon(centre - d3 * 0.008, -d3, 0.13, None, lamp, 4, obj, head)
+            self._octagon(centre - d3 * 0.008, -d3, 0.13, None, lamp, 4, obj, head, detail=NEAR)
 
     def _stop_signs(self) -> None:
         lines = [sign.stop_line for sign in self.map.stop_signs.values()]
@@ -507,9 +648,9 @@ class _SceneBuilder:
             obj = self._object([*((base + head) / 2), 3.5], 2.0, LAMP)
             self._board([*base, 0.0], 6.2, 0.14, 0.1, POLE, obj)
             self._face([[*base, 6.05], [*head, 6.05], [*head, 6.2], [*base, 6.2]], POLE, Role.FIXED, 1, obj,
-                       two_sided=True)  # fmt: skip
-            self._board([*head, 5.95], 0.0, 0.22, 0.0, ROLE_COLOUR[Role.STREETLAMP], obj, 2, shape=BOARD_OCTAGON,
-                        role=Role.STREETLAMP)  # fmt: skip
+                       two_sided=True, detail=True)  # fmt: skip
+            self._board([*head, 5.82], 0.22, 0.34, 0.3, ROLE_COLOUR[Role.STREETLAMP], obj, 2,
+                        role=Role.STREETLAMP, detail=True)  # fmt: skip
 
     def _trees(self, edge: np.ndarray, rng: np.random.Generator, grid: _PavedGrid, spacing: float) -> None:
         total = float(np.sum(np.linalg.norm(np.diff(edge, axis=0), axis=1)))
@@ -526,10 +667,11 @@ class _SceneBuilder:
             colour = LEAVES[rng.integers(len(LEAVES))] * rng.uniform(0.85, 1.1)
             obj = self._object([*centre, trunk + crown * 0.6], crown + 0.5, TREE)
             self._board([*centre, 0.0], trunk + crown * 0.3, 0.34, 0.26, TRUNK, obj)
-            self._board([*centre, trunk + crown * 0.8], 0.0, crown, 0.0, colour, obj, 1, shape=BOARD_OCTAGON)
+            radii = crown * rng.uniform(0.85, 1.12, 8)  # a little irregular, like foliage
+            self._board([*centre, trunk + crown * 0.8], 0.0, 0.0, 0.0, colour, obj, 1, octagon=radii)
             top = np.array([*centre, trunk + crown * 1.25])
-            self._board(top, 0.0, crown * 0.65, 0.0, np.minimum(colour * 1.15, 255), obj, 2,
-                        shape=BOARD_OCTAGON, detail=True)  # fmt: skip
+            self._board(top, 0.0, 0.0, 0.0, np.minimum(colour * 1.15, 255), obj, 2, octagon=radii * 0.62,
+                        detail=True)  # fmt: skip
 
     def _buildings(self, edge: np.ndarray, rng: np.random.Generator, grid: _PavedGrid) -> None:
         total = float(np.sum(np.linalg.norm(np.diff(edge, axis=0), axis=1)))
@@ -543,8 +685,8 @@ class _SceneBuilder:
                 continue
             setback = rng.uniform(4.5, 8.0)
             c = p + out * (setback + depth / 2)
-            foot = np.array([c - t * front / 2 - out * depth / 2, c + t * front / 2 - out * depth / 2,
-                             c + t * front / 2 + out * depth / 2, c - t * front / 2 + out * depth / 2])  # fmt: skip
+            along, across = t * front / 2, out * depth / 2
+            foot = np.array([c - along - across, c + along - across, c + along + across, c - along + across])
             if _area(foot) < 0:
                 foot = foot[::-1]
             if not grid.free_polygon(foot, margin=1.0):
@@ -558,67 +700,26 @@ class _SceneBuilder:
             colour = FACADES[rng.integers(len(FACADES))] * rng.uniform(0.9, 1.05)
             obj = self._object([*c, height / 2], float(np.hypot(front, depth)) / 2, BUILDING)
             self._box(foot, 0.0, height, colour, obj, 0, roof=ROOF)
+            self.occluders.append((obj, foot, height))
             self._windows(foot, floors, obj, rng)
 
     def _windows(self, foot: np.ndarray, floors: int, obj: int, rng: np.random.Generator) -> None:
-        """Window bands per floor and wall, split into panes; some lit at night (WINDOW_LIT)."""
+        """A window band per floor and wall (one face each, to keep the face count low); a third of
+        them lit at night (WINDOW_LIT)."""
         centre = foot.mean(axis=0)
         for i in range(4):
             a, b = foot[i], foot[(i + 1) % 4]
             wall = float(np.linalg.norm(b - a))
+            if wall < 3.0:
+                continue
             t = (b - a) / wall
-            out = _unit((a + b) / 2 - centre)
-            lift = out * 0.03
-            panes = max(1, int(wall // 4.5))
-            width = (wall - 1.2) / panes
+            lift = _unit((a + b) / 2 - centre) * 0.03
+            p0, p1 = a + t * 0.9 + lift, b - t * 0.9 + lift
             for f in range(floors):
                 z0 = 1.0 + f * 3.2
-                for k in range(panes):
-                    u0, u1 = 0.6 + k * width + 0.35, 0.6 + (k + 1) * width - 0.35
-                    p0, p1 = a + t * u0 + lift, a + t * u1 + lift
-                    role = Role.WINDOW_LIT if rng.random() < 0.35 else Role.WINDOW
-                    self._face([[*p0, z0], [*p1, z0], [*p1, z0 + 1.5], [*p0, z0 + 1.5]], None, role, 1, obj,
-                               detail=True)  # fmt: skip
-
-    # --- packing -----------------------------------------------------------------------------------
-
-    def _faces(self) -> Faces:
-        if not self.faces:
-            return Faces.empty()
-        cols = list(zip(*self.faces, strict=True))
-        role = np.array(cols[3], dtype=int)
-        # A face without a colour of its own wears its role's (glass, lamps, a signal's housing).
-        colour = np.array([ROLE_COLOUR[r] if c is None else c for c, r in zip(cols[2], role, strict=True)])
-        faces = Faces(
-            verts=pad(list(cols[0]), K),
-            normal=np.array(cols[1]),
-            colour=colour,
-            role=role,
-            order=np.array(cols[4], dtype=int),
-            obj=np.array(cols[5], dtype=int),
-            detail=np.array(cols[6], dtype=bool),
-            head=np.array(cols[7], dtype=int),
-        )
-        return faces.take(np.argsort(faces.obj, kind="stable"))
-
-    def _boards(self) -> Boards:
-        if not self.boards:
-            z = np.zeros(0)
-            return Boards(np.zeros((0, 3)), z, z, z, z.astype(int), np.zeros((0, 3)), z.astype(int),
-                          z.astype(int), z.astype(int), z.astype(bool))  # fmt: skip
-        cols = list(zip(*self.boards, strict=True))
-        return Boards(
-            base=np.array(cols[0]),
-            height=np.array(cols[1], dtype=float),
-            w0=np.array(cols[2], dtype=float),
-            w1=np.array(cols[3], dtype=float),
-            shape=np.array(cols[4], dtype=int),
-            colour=np.array(cols[5], dtype=float),
-            role=np.array(cols[6], dtype=int),
-            order=np.array(cols[7], dtype=int),
-            obj=np.array(cols[8], dtype=int),
-            detail=np.array(cols[9], dtype=bool),
-        )
+                role = Role.WINDOW_LIT if rng.random() < 0.35 else Role.WINDOW
+                self._face([[*p0, z0], [*p1, z0], [*p1, z0 + 1.5], [*p0, z0 + 1.5]], None, role, 1, obj,
+                           detail=True)  # fmt: skip
 
 
 def _area(poly: np.ndarray) -> float:
