@@ -19,7 +19,6 @@ PENDING = {
     ("buckets", "build"): "issue 7 (the bucket index)",
     ("buckets", "stats"): "issue 7 (the bucket index)",
     ("train",): "issue 8 (the model and the trainer)",
-    ("eval",): "issue 9 (closed-loop evaluation)",
     ("view",): "issue 6 (MCAP shards and collect)",
 }
 
@@ -79,7 +78,12 @@ def build_parser() -> argparse.ArgumentParser:
     _pending(
         groups.add_parser("train", help="train the CarLLaVA-style model on weighted buckets"), ("train",)
     )
-    _pending(groups.add_parser("eval", help="drive routes closed-loop and score them"), ("eval",))
+    ev = groups.add_parser("eval", help="drive routes closed-loop and score them (CARLA Leaderboard 2.0)")
+    ev.add_argument("routes", type=Path, nargs="+", help="route files or folders of them")
+    ev.add_argument("--agent", default="expert", help="expert, naive, or RUN/checkpoint.pt")
+    ev.add_argument("--out", type=Path, required=True)
+    ev.add_argument("--workers", type=int, default=1, help="parallel worker processes (one simulation each)")
+    ev.set_defaults(run=_eval)
     _pending(groups.add_parser("view", help="render a shard to a preview video or contact sheet"), ("view",))
 
     demo = groups.add_parser("demo", help="the main job on the embedded default, end to end")
@@ -126,6 +130,12 @@ def _datagen_check(args: argparse.Namespace) -> int:
     from cli.routes import check
 
     return check(args)
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from cli.evaluate import run
+
+    return run(args)
 
 
 def _demo(args: argparse.Namespace) -> int:

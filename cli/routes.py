@@ -75,7 +75,7 @@ def summary(routes: list[RouteFile]) -> str:
     return table(rows) if rows else "  (no routes)"
 
 
-def _route_paths(paths: list[Path]) -> list[Path]:
+def route_paths(paths: list[Path]) -> list[Path]:
     files = []
     for p in paths:
         if p.is_dir():
@@ -92,7 +92,7 @@ def _route_paths(paths: list[Path]) -> list[Path]:
 def check(args: argparse.Namespace) -> int:
     from datagen.episode import Episode
 
-    files = _route_paths(args.routes)
+    files = route_paths(args.routes)
     maps = args.maps or (files[0].parent / "maps")
     rows = []
     for path in files:

@@ -5,6 +5,10 @@ Penalties per event: collision with a pedestrian x0.5, a vehicle x0.6, static la
 light x0.7; stop sign x0.8; scenario timeout x0.7; yield to emergency vehicle x0.7; min speed
 x(1 - 0.3 (1 - pct/100)) per checkpoint; outside route lanes x(1 - pct/100) once for the route.
 Route deviation and a blocked agent end the route (they cost route completion, not a factor).
+
+Each route also gets Bench2Drive's driving score, which is the same product without the min-speed
+factor (Bench2Drive drops it: on short scenario routes it mostly measures how long a scenario made
+the ego wait). PDM-Lite's published DS of 97 is on that scale.
 """
 
 from __future__ import annotations
@@ -63,6 +67,7 @@ class RouteScore:
     route_completion: float  # percent
     infraction_penalty: float
     driving_score: float
+    driving_score_b2d: float  # Bench2Drive's: without the min-speed factor
     length_m: float
     driven_m: float
     duration_s: float
@@ -92,56 +97,56 @@ def infractions_from_events(events: list[Event]) -> list[Infraction]:
 
 def score_route(route_id: str, scenarios: list[str], status: str, completion: float, infractions: list[Infraction],
                 length_m: float, driven_m: float, duration_s: float, comfort: float = 1.0) -> RouteScore:  # fmt: skip
-    penalty = float(np.prod([i.factor for i in infractions])) if infractions else 1.0
+    penalty = float(np.prod([i.factor for i in infractions]))
+    b2d = float(np.prod([i.factor for i in infractions if i.type != "min_speed_infraction"]))
     completion = float(np.clip(completion, 0.0, 100.0))
-    return RouteScore(route_id, scenarios, status, completion, penalty, max(completion * penalty, 0.0), length_m,
-                      driven_m, duration_s, infractions, comfort)  # fmt: skip
+    return RouteScore(route_id, scenarios, status, completion, penalty, max(completion * penalty, 0.0),
+                      max(completion * b2d, 0.0), length_m, driven_m, duration_s, infractions, comfort)  # fmt: skip
 
 
 def summarise(scores: list[RouteScore]) -> dict:
-    """Means over routes, infractions per km driven, success rate, per scenario type."""
+    """Means over routes, success and collision-free rates, comfort, infractions per km driven,
+    and the same means per scenario type."""
     if not scores:
         return {"routes": 0}
     km = max(sum(s.driven_m for s in scores) / 1000.0, 1e-9)
-    counts = Counter()
+    counts = _counts(scores)
+    by_type: dict[str, list[RouteScore]] = {}
     for s in scores:
-        counts.update(s.counts())
-    out = {
-        "routes": len(scores),
-        "driving_score": float(np.mean([s.driving_score for s in scores])),
-        "route_completion": float(np.mean([s.route_completion for s in scores])),
-        "infraction_penalty": float(np.mean([s.infraction_penalty for s in scores])),
+        for t in set(s.scenarios) or {"(none)"}:
+            by_type.setdefault(t, []).append(s)
+    return {
+        **table_row(scores),
         "success_rate": 100.0 * float(np.mean([s.success for s in scores])),
-        "collision_free": 100.0
-        * float(np.mean([not any(i.type in COLLISIONS for i in s.infractions) for s in scores])),
+        "collision_free": 100.0 * float(np.mean([not any(i.type in COLLISIONS for i in s.infractions) for s in scores])),
         "comfort": 100.0 * float(np.mean([s.comfort for s in scores])),
         "km_driven": km,
         "infractions": dict(sorted(counts.items())),
         "infractions_per_km": {k: v / km for k, v in sorted(counts.items())},
         "statuses": dict(Counter(s.status for s in scores)),
+        "per_scenario": {t: table_row(group) for t, group in sorted(by_type.items())},
     }
-    by_type: dict[str, list[RouteScore]] = {}
-    for s in scores:
-        for t in set(s.scenarios) or {"(none)"}:
-            by_type.setdefault(t, []).append(s)
-    out["per_scenario"] = {t: summarise_flat(group) for t, group in sorted(by_type.items())}
-    return out
 
 
-def summarise_flat(scores: list[RouteScore]) -> dict:
-    counts = Counter()
-    for s in scores:
-        counts.update(s.counts())
+def table_row(scores: list[RouteScore]) -> dict:
+    """The columns of the per-scenario table."""
+    counts = _counts(scores)
+    ended = ("Failed - Route timeout", "Failed - Agent got blocked")
     return {
         "routes": len(scores),
         "driving_score": float(np.mean([s.driving_score for s in scores])),
+        "driving_score_b2d": float(np.mean([s.driving_score_b2d for s in scores])),
         "route_completion": float(np.mean([s.route_completion for s in scores])),
         "infraction_penalty": float(np.mean([s.infraction_penalty for s in scores])),
         "collisions": sum(counts[c] for c in COLLISIONS),
         "red_lights": counts["red_light"],
         "stop_signs": counts["stop_infraction"],
-        "timeouts": sum(
-            s.status == "Failed - Route timeout" or s.status == "Failed - Agent got blocked" for s in scores
-        )
-        + counts["scenario_timeout"],
+        "timeouts": sum(s.status in ended for s in scores) + counts["scenario_timeout"],
     }
+
+
+def _counts(scores: list[RouteScore]) -> Counter:
+    counts: Counter = Counter()
+    for s in scores:
+        counts.update(s.counts())
+    return counts

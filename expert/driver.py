@@ -113,6 +113,7 @@ class Expert:
         self.stop_state: dict[int, tuple[str, float]] = {}  # passage index -> (state, since)
         self.stop_queue: dict[str, dict[str, float]] = {}  # junction -> vehicle -> time it stopped at a line
         self.cleared_stop_at = -1e9
+        self.waiting_since: float | None = None  # standing still since (for the gap margin)
         self.stuck = 0
         self.push_on_until = -1.0
         self.random = random.Random(self.cfg.seed)
@@ -150,7 +151,7 @@ class Expert:
         """World points of the (swerved) path at route arc lengths s."""
         i = self._index(s)
         xy = self.dxy[i]
-        if swerved and self.swerve is not None:
+        if swerved and self.swerve is not None and self.swerve.committed:
             xy = xy + self.swerve.offset(np.asarray(s))[:, None] * self.dnormal[i]
         return xy
 
@@ -206,6 +207,10 @@ class Expert:
             self.push_on_until = view.time + 2.0
             self.stuck = 0
 
+        if ego.speed < 0.1:
+            self.waiting_since = view.time if self.waiting_since is None else self.waiting_since
+        else:
+            self.waiting_since = None
         ahead = self.path_at(np.arange(s, min(s + 15.0, self.route.length) + 1e-9, 0.5))
         control = self.follower.control(ego, ahead, target)
         plan = self._plan(view, target, desired, leading, cands, asked, limit_reason)
@@ -247,6 +252,8 @@ class Expert:
         if len(allowed) and allowed.min() < desired:
             desired, reason = float(allowed.min()), "to take the curve ahead"
         sw = self.swerve
+        if sw is not None and sw.reason == "emergency" and sw.b0 > 1e8:
+            desired, reason = 0.5 * desired, "to let the emergency vehicle pass"
         if sw is not None and sw.reason == "obstacle":
             cap = cfg.door_pass_speed if "door" in sw.kinds else (cfg.two_way_pass_speed if sw.needs_gap and not
                                                                     sw.same_direction else cfg.pass_speed)  # fmt: skip
@@ -433,8 +440,11 @@ class Expert:
         if junction is None or len(tracks.ids) == 0:
             return True
         radius = float(np.max(np.hypot(*(junction.polygon - junction.centre).T))) + 1.0
-        inside = np.hypot(*(tracks.xy - junction.centre).T) < radius
-        return not (inside & (tracks.speed > 0.3)).any() and not self._priority_traffic(view, tracks, p)
+        to_centre = np.asarray(junction.centre) - tracks.xy
+        inside = np.hypot(*to_centre.T) < radius
+        entering = np.einsum("nd,nd->n", tracks.velocity, to_centre) > 0  # not already on its way out
+        busy = inside & (tracks.speed > 0.3) & entering
+        return not busy.any() and not self._priority_traffic(view, tracks, p)
 
     def _priority_traffic(self, view: WorldView, tracks, p: JunctionPassage) -> list[int]:
         """Vehicles with right of way over the ego's movement that would reach the junction before the
@@ -444,9 +454,13 @@ class Expert:
         if junction is None or len(tracks.ids) == 0:
             return []
         ego_road = self.map.lanes[p.entry_lane].road
-        distance = p.s_out - self.ego_s + 5.0
+        # Time to get through the conflict area from here, with a margin that shrinks while the ego
+        # has been waiting (a driver takes a smaller gap after a long wait, as PDM-Lite pushes on).
+        distance = 0.7 * (p.s_out - self.ego_s) + 3.0
         v = max(ego.speed, 0.1)
-        t_clear = max(distance / max(v, 4.0), math.sqrt(2 * distance / 2.0)) + 1.5
+        waited = view.time - self.waiting_since if self.waiting_since is not None else 0.0
+        margin = 1.5 if waited < 10.0 else 0.5
+        t_clear = max(distance / max(v, 4.0), math.sqrt(2 * distance / 2.5)) + margin
         out = []
         signals = self.map.lane_signals
         for road, (end, heading, priority) in self._approaches[p.junction].items():
@@ -499,6 +513,10 @@ class Expert:
             if s > self.swerve.b1 + 1.0:
                 self.swerve = None
             elif self.swerve.reason == "emergency":
+                sw = self.swerve
+                if not sw.committed and self._pass_is_clear(view, tracks, sw):
+                    sw.committed = True
+                    sw.a0, sw.a1 = self.ego_s + 2.0, self.ego_s + 14.0
                 self._update_emergency(view, tracks)
                 return
         if self.swerve is None or (self.swerve.reason == "obstacle" and not self.swerve.committed):
@@ -593,14 +611,14 @@ class Expert:
                 continue
             lane = self.map.lanes[self.route.lane_at(s)]
             if lane.right is not None and self.map.lanes[lane.right].kind.value == "driving":
-                shift = -(lane.width + self.map.lanes[lane.right].width) / 2
+                shift, other = -(lane.width + self.map.lanes[lane.right].width) / 2, True
             elif lane.left is not None:
-                shift = (lane.width + self.map.lanes[lane.left].width) / 2
+                shift, other = (lane.width + self.map.lanes[lane.left].width) / 2, True
             else:
-                shift = -0.9  # no lane to give: pull over to the right in this one
-            return Swerve(
-                shift, s + 2.0, s + 14.0, 1e9, 1e9 + 1, "emergency", view.vehicles.ids[i], committed=True
-            )
+                shift, other = -0.9, False  # no lane to give: pull over to the right in this one
+            name = view.vehicles.ids[i]
+            return Swerve(shift, s + 2.0, s + 14.0, 1e9, 1e9 + 1, "emergency", name, committed=not other,
+                          needs_gap=other, same_direction=True)  # fmt: skip
         return None
 
     def _update_emergency(self, view: WorldView, tracks) -> None:
@@ -656,11 +674,11 @@ class Expert:
             commentary.speed_action(ego.speed, target),
             commentary.reason(leading, kind, limit_reason if target >= desired - 0.5 else "", cleared),
         )
-        changed = sw is not None and bool(np.any(np.abs(sw.offset(np.array([s, s + 10.0, s + 20.0]))) > 0.1))
+        changed = sw is not None and sw.committed and bool(np.any(np.abs(sw.offset(np.array([s, s + 10.0, s + 20.0]))) > 0.1))
         return Plan(
             path=path,
             path_original=original,
-            changed_route=changed or (sw is not None and not sw.committed and sw.reason == "obstacle"),
+            changed_route=changed,
             target_speed=float(target),
             speed_limit=float(self.limit[self._index(s)]),
             leading=leading,

@@ -1,0 +1,89 @@
+"""Closed-loop evaluation of an agent over many routes, in parallel worker processes.
+
+libsumo holds one simulation per process, so each worker drives its routes one after another; the
+parent only collects scores. Every route's result is written to OUT/routes/<id>.json as soon as it
+is in, so an interrupted evaluation rerun with the same OUT drives only the routes still missing.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import traceback
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+from datagen.drive import Agent, drive_route
+from datagen.routes.file import RouteFile
+from datagen.scoring import Infraction, RouteScore
+
+
+@dataclass(frozen=True)
+class EvalJob:
+    route: Path
+    out: Path
+    map_cache: Path
+    make_agent: Callable[[], Agent]
+
+
+def result_path(out: Path, route_id: str) -> Path:
+    return out / "routes" / f"{route_id}.json"
+
+
+def _run(job: EvalJob) -> tuple[str, dict | None, str]:
+    """Drive one route in this worker; (route id, score dict or None, error text)."""
+    import cv2
+
+    cv2.setNumThreads(1)
+    route = RouteFile.load(job.route)
+    try:
+        score = drive_route(route, job.make_agent(), job.map_cache, source=str(job.route))
+    except Exception:  # a crash in one route must not lose the others: report it and go on
+        return route.id, None, traceback.format_exc(limit=3)
+    record = score.to_dict()
+    path = result_path(job.out, route.id)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(record, indent=1))
+    os.replace(tmp, path)
+    return route.id, record, ""
+
+
+def load_score(record: dict) -> RouteScore:
+    fields = {k: v for k, v in record.items() if k != "success"}
+    fields["infractions"] = [Infraction(**i) for i in record["infractions"]]
+    return RouteScore(**fields)
+
+
+def evaluate(routes: list[Path], make_agent: Callable[[], Agent], out: Path, workers: int = 1,
+             progress: Callable[[str], None] | None = None) -> tuple[list[RouteScore], dict[str, str]]:  # fmt: skip
+    """Scores of all `routes` (from earlier runs where OUT already has them) and the errors by route."""
+    (out / "routes").mkdir(parents=True, exist_ok=True)
+    jobs, scores, errors = [], [], {}
+    for path in routes:
+        route_id = RouteFile.load(path).id
+        done = result_path(out, route_id)
+        if done.exists():
+            scores.append(load_score(json.loads(done.read_text())))
+            if progress:
+                progress(route_id)
+            continue
+        jobs.append(EvalJob(path, out, out / "maps", make_agent))
+    for route_id, record, error in _map(jobs, workers):
+        if record is None:
+            errors[route_id] = error
+        else:
+            scores.append(load_score(record))
+        if progress:
+            progress(route_id)
+    scores.sort(key=lambda s: s.route_id)
+    return scores, errors
+
+
+def _map(jobs: list[EvalJob], workers: int) -> Iterable[tuple[str, dict | None, str]]:
+    if workers <= 1 or len(jobs) <= 1:
+        yield from map(_run, jobs)
+        return
+    with mp.get_context("spawn").Pool(workers, maxtasksperchild=50) as pool:
+        yield from pool.imap_unordered(_run, jobs)
