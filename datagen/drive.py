@@ -24,8 +24,8 @@ from datagen.worlds.traffic import BACKGROUND_PREFIX
 from expert.world import ActorKind, Control, WorldView
 
 DEVIATION_M = 15.0  # farther than this from the route for a second ends it (route deviation)
-BLOCKED_S = 60.0  # not moving for this long ends it (agent blocked)
-SCENARIO_TIMEOUT_S = 60.0  # longer than this to get through a scenario's stretch: scenario timeout
+BLOCKED_S = 180.0  # not moving for this long ends it (agent blocked; the leaderboard's ActorBlockedTest)
+SCENARIO_TIMEOUT_S = 120.0  # longer than this to get through a scenario's stretch: scenario timeout
 CHECKPOINTS = 4  # min-speed checkpoints per route
 ALLOWED_OUT = 0.5  # metres a wheel may be over the route lanes' edge (the kerb) without counting
 COMFORT = {"lon_accel": (-4.05, 2.40), "lat_accel": 4.89, "jerk": 8.37, "lon_jerk": 4.13, "yaw_accel": 1.93,
@@ -58,7 +58,7 @@ class RouteMonitor:
         self.ep = episode
         route, roadmap = episode.route, episode.map
         self.bands = _lane_bands(route, roadmap)
-        self.time_limit = 30.0 + route.length / 2.0
+        self.time_limit = 60.0 + route.length / 1.5  # as slow as 1.5 m/s on average, plus a minute
         self.driven = 0.0
         self.outside = 0.0
         self.last_xy: np.ndarray | None = None

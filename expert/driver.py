@@ -21,7 +21,7 @@ from expert.forecast import Tracker, forecast_vehicles, forecast_walkers
 from expert.geometry import boxes_corners, pairwise_overlap
 from expert.idm import comfortable_decel, idm_target_speed
 from expert.plan import Hazards, LeadingObject, Plan
-from expert.route import Command, JunctionPassage, Route, junction_passages
+from expert.route import Command, JunctionPassage, Route, junction_passages, route_crossings
 from expert.world import ActorKind, Control, RoadMap, Signal, WorldView
 
 DENSE = 0.1  # metres between points of the internal path
@@ -96,6 +96,7 @@ class Expert:
         self.rng = np.random.default_rng(self.cfg.seed)
         self._densify()
         self.passages = junction_passages(route, roadmap)
+        self.crossings = [(cs, roadmap.lanes[lane]) for cs, lane in route_crossings(route, roadmap)]
         self._approaches = {p.junction: _approaches(roadmap, p.junction) for p in self.passages}
         self.follower = RouteFollower(dt)
         noise = max(self.cfg.observation_noise, 0.05)
@@ -302,12 +303,12 @@ class Expert:
         boxes = boxes_corners(xy, yaw, np.full(n, ego.length + pad_length), np.full(n, ego.width + pad_width))
         return boxes, travelled
 
-    def _conflicts(self, view, xy, yaw, length, width, pad_width) -> tuple[np.ndarray, np.ndarray]:
+    def _conflicts(self, view, xy, yaw, length, width, pad_width, growth=0.5) -> tuple[np.ndarray, np.ndarray]:
         """First forecast time index at which each actor's box meets the ego's (or -1), and the ego's
         travel to it."""
         n, t = xy.shape[:2]
         ego_boxes, travelled = self._ego_boxes(view, 1.0, pad_width)
-        grow = self.times[None, :] * 0.5
+        grow = self.times[None, :] * growth  # uncertainty grows with the horizon
         boxes = boxes_corners(xy.reshape(-1, 2), yaw.reshape(-1),
                               (length[:, None] + 0.5 + grow).reshape(-1), (width[:, None] + 0.3 + grow).reshape(-1))  # fmt: skip
         hit = pairwise_overlap(np.tile(ego_boxes, (n, 1, 1)), boxes).reshape(n, t)
@@ -347,10 +348,11 @@ class Expert:
         out = []
         xy, yaw = forecast_walkers(tracks, idx, self.times)
         first, travelled = self._conflicts(
-            view, xy, yaw, view.walkers.length[idx], view.walkers.width[idx], 1.0
+            view, xy, yaw, view.walkers.length[idx], view.walkers.width[idx], 0.6, growth=0.2
         )
         for j in np.flatnonzero(first >= 0):
             out.append(_Candidate("walker", "walker", view.walkers.ids[idx[j]], travelled[first[j]] - 1.0))
+        out += self._crosswalks(view, tracks, idx)
         # Walkers standing or walking in the corridor ahead, beyond the forecast's reach.
         arc = np.arange(0.0, min(30.0, self.route.length - s) + 1e-9, 1.0)
         if len(arc) > 1:
@@ -359,11 +361,38 @@ class Expert:
                 tracks.xy[idx, None, 0] - path[None, :, 0], tracks.xy[idx, None, 1] - path[None, :, 1]
             )
             k = d.argmin(axis=1)
-            inside = (d[np.arange(len(idx)), k] < ego.width / 2 + 0.8) & (arc[k] > ego.length / 2)
+            # In the lane itself (a walker waiting on the kerb is 1.75 m from the lane centre: not in it).
+            inside = (d[np.arange(len(idx)), k] < ego.width / 2 + 0.3) & (arc[k] > ego.length / 2)
             for j in np.flatnonzero(inside):
                 out.append(
                     _Candidate("walker", "walker", view.walkers.ids[idx[j]], arc[k[j]] - ego.length / 2 - 0.3)
                 )
+        return out
+
+    def _crosswalks(self, view: WorldView, tracks, idx: np.ndarray) -> list[_Candidate]:
+        """Give way at a crosswalk ahead while someone is walking on it: stop before it, never on it
+        (a walker walks into a car standing on the crossing)."""
+        front = self.ego_s + view.ego.length / 2
+        out = []
+        for cs, lane in self.crossings:
+            edge = cs - lane.width / 2 - 1.0  # where the ego's front must stop
+            if not -0.5 < edge - front < 25.0:
+                continue
+            a, b = lane.centre[0], lane.centre[-1]
+            ab = b - a
+            length = max(float(np.hypot(*ab)), 1e-6)
+            rel = tracks.xy[idx] - a
+            t = np.clip(rel @ ab / length**2, 0.0, 1.0)
+            dist = np.hypot(*(rel - t[:, None] * ab).T)
+            along = np.abs(tracks.velocity[idx] @ (ab / length))
+            using = (dist < lane.width / 2 + 0.8) & (along > 0.3)
+            # Someone standing at the kerb of it may step on as we arrive: wait for them too, unless
+            # they have stood there while we waited (they are waiting for us).
+            waited = view.time - self.waiting_since if self.waiting_since is not None else 0.0
+            if waited < 4.0:
+                at_kerb = np.minimum(np.hypot(*(tracks.xy[idx] - a).T), np.hypot(*(tracks.xy[idx] - b).T)) < 1.5
+                using |= at_kerb & (edge - front > 3.0)
+            out += [_Candidate("walker", "walker", view.walkers.ids[idx[j]], edge - front) for j in np.flatnonzero(using)]
         return out
 
     def _next_passages(self, lookahead: float = 100.0) -> list[tuple[int, JunctionPassage]]:
@@ -405,11 +434,10 @@ class Expert:
                 return [_Candidate("stop_sign", "stop_sign", sign.id, gap)]
             if state == "stopped":
                 mine = self.stop_queue.get(p.junction, {}).get("__ego__", since)
-                earlier = [
-                    v
-                    for v, t in self.stop_queue.get(p.junction, {}).items()
-                    if v != "__ego__" and t < mine - 0.2
-                ]
+                # All-way order: who stopped first goes first. A car that stopped earlier but still
+                # stands 4 s after we stopped is giving way to us (SUMO's drivers do): then go.
+                queue = self.stop_queue.get(p.junction, {})
+                earlier = [v for v, t in queue.items() if v != "__ego__" and t < mine - 0.2 and view.time - mine < 4.0]
                 if view.time - since >= 0.5 and not earlier and self._junction_clear(view, tracks, p):
                     self.stop_state[k] = ("cleared", view.time)
                     self.stop_queue.get(p.junction, {}).pop("__ego__", None)
@@ -585,15 +613,20 @@ class Expert:
         in_lane = np.abs(lateral - sw.shift) < 2.2
         rel = (view.vehicles.yaw - self.dyaw[self._index(along)] + np.pi) % (2 * np.pi) - np.pi
         oncoming = np.abs(rel) > math.pi / 2
-        v_pass = max(min(self.cfg.pass_speed, 8.0), ego.speed)
-        t_pass = (sw.b1 + 10.0 - s) / v_pass + 0.2
+        # Time to be back in lane 10 m past the site, accelerating at 2.5 m/s² to the passing speed.
+        v_pass, accel = self.cfg.two_way_pass_speed, 2.5
+        d = max(sw.b1 + 10.0 - s, 0.0)
+        v0 = min(ego.speed, v_pass)
+        ramp = (v_pass**2 - v0**2) / (2 * accel)
+        t_pass = ((v_pass - v0) / accel + (d - ramp) / v_pass if d > ramp else
+                  (math.sqrt(v0**2 + 2 * accel * d) - v0) / accel) + 0.2  # fmt: skip
         speed = tracks.speed
         for i in np.flatnonzero(in_lane):
             if oncoming[i]:
                 if along[i] < s - 5.0:
                     continue  # already behind the ego
-                t_vehicle = (along[i] - (sw.b1 + 10.0)) / max(speed[i], 0.1)
-                if t_vehicle < t_pass + 1.0:
+                t_vehicle = (along[i] - sw.b1) / max(speed[i], 0.1)  # until it enters the stretch we use
+                if t_vehicle < t_pass + 0.5:
                     return False
             else:  # same direction in the next lane: keep a gap ahead and behind
                 gap = along[i] - s

@@ -12,7 +12,8 @@ from enum import Enum
 
 import numpy as np
 
-from expert.world import RoadMap
+from expert.geometry import crosses_left_to_right
+from expert.world import LaneKind, RoadMap
 
 ROUTE_SPACING = 0.5  # metres between route points; the expert densifies further where it needs to
 
@@ -128,3 +129,16 @@ def junction_passages(route: Route, roadmap: RoadMap) -> list[JunctionPassage]:
             )
         i = j
     return passages
+
+
+def route_crossings(route: Route, roadmap: RoadMap) -> list[tuple[float, str]]:
+    """(route s, crossing lane) wherever the route runs over a crosswalk, in order."""
+    a, b = route.points[:-1], route.points[1:]
+    out = []
+    for lane in roadmap.lanes.values():
+        if lane.kind is not LaneKind.CROSSING:
+            continue
+        c0, c1 = lane.centre[0], lane.centre[-1]
+        hit = np.flatnonzero(crosses_left_to_right(c0, c1, a, b) | crosses_left_to_right(c1, c0, a, b))
+        out += [(float(route.s[i]), lane.id) for i in hit[:1]]
+    return sorted(out)

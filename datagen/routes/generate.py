@@ -29,6 +29,7 @@ SINGLE_LENGTH = (150.0, 400.0)
 MULTI_LENGTH = (500.0, 1000.0)
 MULTI_SPACING = 100.0  # metres between the triggers of a multi-scenario route
 ATTEMPTS = 400
+END_BEFORE_LINE = 12.0  # metres a route ends before the end of its last lane
 SPLIT_MAP_SEED = {"train": 0, "eval": 1000}
 
 
@@ -221,7 +222,9 @@ def _cut(roadmap: RoadMap, walk: Route, s0: float, s1: float, marks: list[float]
         i1 -= 1
     start_lane, end_lane = walk.lanes[i0], walk.lanes[i1]
     start_s = lane_position(roadmap, start_lane, walk.points[i0])
-    end_s = lane_position(roadmap, end_lane, walk.points[i1])
+    # End well before the stop line at the lane's end: the route must not finish with the ego's
+    # front over a line it had no reason to stop at.
+    end_s = min(lane_position(roadmap, end_lane, walk.points[i1]), roadmap.lanes[end_lane].length - END_BEFORE_LINE)
     if start_s >= roadmap.lanes[start_lane].length - 1.0 or end_s < 1.0:
         return None
     roads: list[str] = []

@@ -55,9 +55,22 @@ class _LightScenario(Scenario):
                 letters[link.from_lane] = "g" if permissive_left and turn is Command.LEFT else "G"
         return letters
 
+    def give_back(self, green_for_ego: bool) -> None:
+        """Hand the light back to its own program, at a phase that is green for the ego if asked
+        (so the ego is not held for a whole cycle after the scenario's red)."""
+        tl = self.sim.trafficlight
+        tl.setProgram(self.light.id, "0")
+        if green_for_ego:
+            ego_links = [lk.index for lk in self.light.links if self.map.lanes[lk.from_lane].road == self.ego_road]
+            phases = tl.getAllProgramLogics(self.light.id)[0].phases
+            for k, phase in enumerate(phases):
+                if ego_links and all(phase.state[i] in "Gg" for i in ego_links):
+                    tl.setPhase(self.light.id, k)
+                    break
+
     def release_after_passage(self, ego_s: float) -> None:
         if not self.released and ego_s > self.passage.s_out + 5.0:
-            self.sim.trafficlight.setProgram(self.light.id, "0")
+            self.give_back(green_for_ego=False)
             self.released = True
 
 
@@ -90,7 +103,7 @@ class SignalizedJunctionStraight(_LightScenario):
             _set_signals(self.sim, self.light, self.green_for(self.crossing))
             self.phase, self.phase_since = "red", view.time
         elif self.phase == "red" and view.time - self.phase_since >= p["red_time"]:
-            self.sim.trafficlight.setProgram(self.light.id, "0")
+            self.give_back(green_for_ego=True)
             self.phase = "released"
 
 

@@ -6,8 +6,8 @@ import numpy as np
 
 from datagen.scenarios.actors import ScriptedWalker
 from datagen.scenarios.base import Scenario, stretch_intervals
-from expert.geometry import cross2, crosses_left_to_right
-from expert.route import Route
+from expert.geometry import cross2
+from expert.route import Route, route_crossings
 from expert.world import LaneKind, RoadMap, StaticObstacle, WorldView
 
 
@@ -18,19 +18,6 @@ def _route_frame(route: Route, s: float) -> tuple[np.ndarray, np.ndarray, np.nda
     return route.point_at(s), forward, np.array([-forward[1], forward[0]])
 
 
-def _crossings_on(route: Route, roadmap: RoadMap) -> list[tuple[float, str]]:
-    """(route s, crossing lane) wherever the route runs over a crosswalk."""
-    a, b = route.points[:-1], route.points[1:]
-    out = []
-    for lane in roadmap.lanes.values():
-        if lane.kind is not LaneKind.CROSSING:
-            continue
-        c0, c1 = lane.centre[0], lane.centre[-1]
-        hit = np.flatnonzero(crosses_left_to_right(c0, c1, a, b) | crosses_left_to_right(c1, c0, a, b))
-        out += [(float(route.s[i]), lane.id) for i in hit[:1]]
-    return sorted(out)
-
-
 class PedestrianCrossing(Scenario):
     name = "PedestrianCrossing"
     summary = "walkers cross at a crosswalk the ego is about to drive over"
@@ -38,10 +25,10 @@ class PedestrianCrossing(Scenario):
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
-        return [(s, s) for s, _ in _crossings_on(route, roadmap)]
+        return [(s, s) for s, _ in route_crossings(route, roadmap)]
 
     def setup(self) -> None:
-        s, lane_id = min(_crossings_on(self.route, self.map), key=lambda c: abs(c[0] - self.trigger_s))
+        s, lane_id = min(route_crossings(self.route, self.map), key=lambda c: abs(c[0] - self.trigger_s))
         self.crossing_s = s
         crossing = self.map.lanes[lane_id]
         point, forward, _ = _route_frame(self.route, s)
