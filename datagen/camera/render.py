@@ -75,6 +75,7 @@ WET = {"road": 0.6, "sidewalk": 0.8, "kerb": 0.85, "yellow": 0.85, "white": 0.82
 RAIN = (175, 175, 172)
 DETAIL_DISTANCE = 45.0  # small parts (unlit lamps, tyres, tree tops) are left out beyond this
 WINDOW_DISTANCE = 60.0  # building windows beyond this
+MARKING_PIXELS = 2.5  # markings wider than this on screen are filled without anti-aliasing
 # SUMO's vehicle signal bits (Actors.signals); another backend maps its own onto these.
 BLINK_RIGHT, BLINK_LEFT, BLINK_BOTH = 1, 2, 4
 _LAYER_MATERIALS = [material for _, material in GROUND_LAYERS]
@@ -230,11 +231,11 @@ class Renderer:
         keep = (facing | ((flags & TWO_SIDED) > 0)) & (((flags & DETAIL) == 0) | detail_ok[item] | lit)
         keep &= (((flags & HALO) == 0) | lit) & (((flags & NEAR) == 0) | detail_ok[item])
         idx = np.flatnonzero(keep)
-        polys, on = camera_polygons(f[idx, :12].reshape(-1, K, 3), pose, spec)
+        polys, on, depth = camera_polygons(f[idx, :12].reshape(-1, K, 3), pose, spec)
         sel = idx[on]
         ground = faces.layer[sel] >= 0
         if not ids:
-            calls += self._draw_ground(img, polys, faces.layer[sel], ground, w)
+            calls += self._draw_ground(img, polys, faces.layer[sel], ground, depth, spec, w)
             ground_pass = self._ground_pass(spec, w)
             if ground_pass is not None:
                 row0, mul, add = ground_pass
@@ -459,10 +460,8 @@ class Renderer:
             self._passes[key] = _ground_pass(spec, w)
         return self._passes[key]
 
-    def _draw_ground(
-        self, img, polys: list[np.ndarray], layer: np.ndarray, ground: np.ndarray, w: Weather
-    ) -> int:
-        """Ground faces, one fill per layer in the layers' order."""
+    def _draw_ground(self, img, polys, layer, ground, depth, spec: CameraSpec, w: Weather) -> int:
+        """Ground faces, one fill per layer in the layers' order (two for markings)."""
         colours = self._ground_colours.get(w)
         if colours is None:
             colours = self._ground_colours[w] = _ground_colours(w)
@@ -474,11 +473,24 @@ class Renderer:
         cuts = [0, *(np.flatnonzero(layers[1:] != layers[:-1]) + 1).tolist(), len(g)]
         order = g.tolist()
         lays = layers.tolist()
+        # A marking 0.15 m wide is at least MARKING_PIXELS wide on screen up to this depth.
+        near_of = (depth < spec.focal * 0.15 / MARKING_PIXELS).tolist()
+        calls = 0
         for a, b in zip(cuts[:-1], cuts[1:], strict=True):
             lay = lays[a]
-            line = self.line if _LAYER_MATERIALS[lay] in ("white", "yellow") else cv2.LINE_8
-            cv2.fillPoly(img, [polys[i] for i in order[a:b]], colours[lay], line, SHIFT)
-        return len(cuts) - 1
+            if self.line == cv2.LINE_AA and _LAYER_MATERIALS[lay] in ("white", "yellow"):
+                # Markings: anti-aliased, except those wholly near the camera, wide on screen, where
+                # anti-aliasing would cost time and show nothing.
+                near = [i for i in order[a:b] if near_of[i]]
+                far = [i for i in order[a:b] if not near_of[i]]
+                for chunk, line in ((near, cv2.LINE_8), (far, cv2.LINE_AA)):
+                    if chunk:
+                        cv2.fillPoly(img, [polys[i] for i in chunk], colours[lay], line, SHIFT)
+                        calls += 1
+            else:
+                cv2.fillPoly(img, [polys[i] for i in order[a:b]], colours[lay], cv2.LINE_8, SHIFT)
+                calls += 1
+        return calls
 
     def _draw_upright(self, img, polys, pos, faces: Faces, sel, colours, dist, line) -> int:
         """Upright faces far to near by item, then by order within an item; an octagon's three quads

@@ -48,6 +48,7 @@ GROUND_LAYERS: tuple[tuple[str, str], ...] = (
 LAYER = {name: i for i, (name, _) in enumerate(GROUND_LAYERS)}
 
 MARKING_WIDTH = 0.15
+CENTRE_WIDTH = 0.2
 DASH, GAP = 3.0, 6.0
 STOP_LINE_WIDTH = 0.45
 KERB_WIDTH = 0.3
@@ -446,10 +447,9 @@ class _SceneBuilder:
             i = leftmost.index(lane)
             near = np.hypot(*(mids - mids[i]).T) < 0.6
             opposite = near & (dirs @ dirs[i] < -0.9)
-            if opposite.any():  # the centre line between the two directions, a double solid line
+            if opposite.any():  # the centre line between the two directions: solid yellow, drawn once
                 if min(leftmost[j].id for j in np.flatnonzero(opposite)) > lane.id:
-                    for side in (0.11, -0.11):
-                        self.quads.append((LAYER["centre"], line_quads(offset_polyline(edge, side), 0.11)))
+                    self.quads.append((LAYER["centre"], line_quads(edge, CENTRE_WIDTH)))
             else:  # a one-way road's left edge
                 self.quads.append((LAYER["marking"], line_quads(offset_polyline(lane.centre, w / 2 - 0.3),
                                                                 MARKING_WIDTH)))  # fmt: skip

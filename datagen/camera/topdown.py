@@ -1,7 +1,9 @@
 """A top-down debug view of a WorldView: the map, the actors, the signals. North is up.
 
 This is the picture for a human checking what the world holds (the demo writes one, `drivebuckets
-view` will put it beside the camera); the model never sees it.
+view` puts it beside the camera); the model never sees it. By default the whole map; with
+`window` a square of that many metres centred on the ego. World-frame overlays (the route, the
+expert's path, the waypoints) can be drawn on top.
 """
 
 from __future__ import annotations
@@ -29,14 +31,42 @@ SIGNAL = {
     "o": (120, 120, 120),
 }
 STOP_SIGN = (30, 30, 200)
+ROUTE = (230, 170, 40)
+PATH = (230, 60, 230)
+WAYPOINT = (40, 230, 250)
 
 
-def render_topdown(view: WorldView, pixels_per_metre: float = 1.5, margin: float = 10.0) -> np.ndarray:
-    """A BGR image of the whole map at `pixels_per_metre`."""
-    xmin, ymin, xmax, ymax = view.map.bounds
-    origin = np.array([xmin - margin, ymax + margin])
-    w = int((xmax - xmin + 2 * margin) * pixels_per_metre)
-    h = int((ymax - ymin + 2 * margin) * pixels_per_metre)
+def render_topdown(
+    view: WorldView,
+    pixels_per_metre: float = 1.5,
+    margin: float = 10.0,
+    *,
+    window: float | None = None,
+    route: np.ndarray | None = None,
+    path: np.ndarray | None = None,
+    waypoints: np.ndarray | None = None,
+) -> np.ndarray:
+    """A BGR image of the whole map at `pixels_per_metre`, or with `window` (metres) of the square
+    of that side centred on the ego (on the map's centre without an ego).
+
+    `route` and `path` are world-frame polylines (N, 2), drawn as lines; `waypoints` world-frame
+    points (N, 2), drawn as dots. Labels in the ego frame go through the ego pose first.
+    """
+    if window is not None:
+        if window <= 0:
+            raise ValueError(f"top-down window {window} must be positive metres")
+        if view.ego is not None:
+            cx, cy = view.ego.x, view.ego.y
+        else:
+            xmin, ymin, xmax, ymax = view.map.bounds
+            cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
+        origin = np.array([cx - window / 2, cy + window / 2])
+        w = h = max(1, int(round(window * pixels_per_metre)))
+    else:
+        xmin, ymin, xmax, ymax = view.map.bounds
+        origin = np.array([xmin - margin, ymax + margin])
+        w = int((xmax - xmin + 2 * margin) * pixels_per_metre)
+        h = int((ymax - ymin + 2 * margin) * pixels_per_metre)
     img = np.full((h, w, 3), GROUND, dtype=np.uint8)
 
     def px(points: np.ndarray) -> np.ndarray:
@@ -81,4 +111,10 @@ def render_topdown(view: WorldView, pixels_per_metre: float = 1.5, margin: float
         cv2.fillPoly(img, [px(obstacle.corners())], (0, 140, 255), cv2.LINE_AA, shift=4)
     if view.ego is not None:
         cv2.fillPoly(img, [px(view.ego.corners())], EGO, cv2.LINE_AA, shift=4)
+    for line, colour in ((route, ROUTE), (path, PATH)):
+        if line is not None and len(line) >= 2:
+            cv2.polylines(img, [px(np.asarray(line)[:, :2])], False, colour, width(0.6), cv2.LINE_AA, shift=4)
+    if waypoints is not None:
+        for xy in np.asarray(waypoints)[:, :2]:
+            cv2.circle(img, tuple(px(xy)), max(2, width(0.5)) << 4, WAYPOINT, -1, cv2.LINE_AA, shift=4)
     return img

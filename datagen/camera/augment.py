@@ -1,0 +1,82 @@
+"""Camera augmentation in the manner of TransFuser++ and CarLLaVA: a second camera shifted sideways
+and turned, with the transform recorded so that labels can be moved into its frame.
+
+A model trained only on the expert's centred, aligned view never sees what it looks like to be
+off the lane or at an angle, so it cannot learn to recover. The augmented view shows the scene
+from a camera up to 1.5 m to the side and turned up to 20 degrees; its labels (path, waypoints,
+target points) say how to get back.
+
+Convention (exact, by construction): the shifted camera is the camera of a virtual ego standing
+at (0, lateral) in the real ego frame, turned by `yaw`, with the same mount. The virtual ego's
+frame is "that camera's ego-like frame": `CameraShift.to_frame` moves ego-frame label points into
+it, and projecting those with the original camera spec gives the same pixels as projecting the
+original points with `CameraShift.camera(spec)`. (TF++ turns the camera about its own mount and
+the labels about the ego centre, a mismatch of up to 1.5 m * sin 20 deg; here the two agree.)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from datagen.camera.camera import CameraSpec
+
+MAX_LATERAL = 1.5  # metres, CarLLaVA
+MAX_YAW_DEG = 20.0
+
+
+@dataclass(frozen=True, slots=True)
+class CameraShift:
+    """The augmented camera's offset: `lateral` metres to the left (negative: right) and `yaw`
+    radians turned to the left, of a virtual ego carrying the same camera mount."""
+
+    lateral: float = 0.0
+    yaw: float = 0.0
+
+    def camera(self, spec: CameraSpec) -> CameraSpec:
+        """The shifted camera as a mount on the real ego."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return replace(
+            spec,
+            x=c * spec.x - s * spec.y,
+            y=self.lateral + s * spec.x + c * spec.y,
+            yaw=spec.yaw + self.yaw,
+        )
+
+    def to_frame(self, points: np.ndarray) -> np.ndarray:
+        """Ego-frame points (N, 2) or (N, 3) in the shifted camera's ego-like frame (z unchanged)."""
+        p = np.array(points, dtype=float)
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        x, y = p[..., 0], p[..., 1] - self.lateral
+        out = p.copy()
+        out[..., 0] = c * x + s * y
+        out[..., 1] = -s * x + c * y
+        return out
+
+    def from_frame(self, points: np.ndarray) -> np.ndarray:
+        """The inverse of `to_frame`: points of the shifted frame back in the real ego frame."""
+        p = np.array(points, dtype=float)
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        out = p.copy()
+        out[..., 0] = c * p[..., 0] - s * p[..., 1]
+        out[..., 1] = s * p[..., 0] + c * p[..., 1] + self.lateral
+        return out
+
+    def to_frame_yaw(self, yaw: float | np.ndarray) -> float | np.ndarray:
+        """A heading in the ego frame as a heading in the shifted frame."""
+        return yaw - self.yaw
+
+    def to_dict(self) -> dict[str, float]:
+        """For the shard's records: lateral metres and yaw in radians and degrees."""
+        return {"lateral": self.lateral, "yaw": self.yaw, "yaw_deg": math.degrees(self.yaw)}
+
+
+def draw_shift(seed: int, max_lateral: float = MAX_LATERAL, max_yaw_deg: float = MAX_YAW_DEG) -> CameraShift:
+    """The camera shift of a route, drawn uniformly from the route's seed (the same seed, the same
+    shift, in any process): lateral in [-max_lateral, max_lateral] m, yaw in +-max_yaw_deg."""
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xCA3E7A])
+    lateral = float(rng.uniform(-max_lateral, max_lateral))
+    yaw = math.radians(float(rng.uniform(-max_yaw_deg, max_yaw_deg)))
+    return CameraShift(lateral, yaw)
