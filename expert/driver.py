@@ -289,29 +289,31 @@ class Expert:
         return _Candidate("vehicle", "vehicle", view.vehicles.ids[i], float(gap), max(speed, 0.0), float(rel[j]),
                           view.vehicles.kinds[i].value)  # fmt: skip
 
-    def _ego_boxes(
-        self, view: WorldView, pad_length: float, pad_width: float
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Ego footprints along the path at each forecast time, and the distance travelled by then."""
-        ego = view.ego
-        v = max(ego.speed, 2.0)
-        travelled = v * self.times
+    def _ego_track(self, view: WorldView) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Where the ego will be along its path at each forecast time (at least 2 m/s, so a standing
+        ego still sees what it would drive into), the distance travelled by then, and its heading."""
+        travelled = max(view.ego.speed, 2.0) * self.times
         s = np.minimum(self.ego_s + travelled, self.route.length)
-        xy = self.path_at(s)
-        yaw = self.dyaw[self._index(s)]
-        n = len(s)
-        boxes = boxes_corners(xy, yaw, np.full(n, ego.length + pad_length), np.full(n, ego.width + pad_width))
-        return boxes, travelled
+        return self.path_at(s), travelled, self.dyaw[self._index(s)]
 
     def _conflicts(self, view, xy, yaw, length, width, pad_width, growth=0.5) -> tuple[np.ndarray, np.ndarray]:
         """First forecast time index at which each actor's box meets the ego's (or -1), and the ego's
-        travel to it."""
+        travel to it. Pairs whose bounding circles are apart are ruled out before the box test."""
         n, t = xy.shape[:2]
-        ego_boxes, travelled = self._ego_boxes(view, 1.0, pad_width)
+        ego = view.ego
+        ego_xy, travelled, ego_yaw = self._ego_track(view)
         grow = self.times[None, :] * growth  # uncertainty grows with the horizon
-        boxes = boxes_corners(xy.reshape(-1, 2), yaw.reshape(-1),
-                              (length[:, None] + 0.5 + grow).reshape(-1), (width[:, None] + 0.3 + grow).reshape(-1))  # fmt: skip
-        hit = pairwise_overlap(np.tile(ego_boxes, (n, 1, 1)), boxes).reshape(n, t)
+        lengths = length[:, None] + 0.5 + grow
+        widths = width[:, None] + 0.3 + grow
+        reach = 0.5 * np.hypot(ego.length + 1.0, ego.width + pad_width) + 0.5 * np.hypot(lengths, widths)
+        near = np.hypot(xy[..., 0] - ego_xy[None, :, 0], xy[..., 1] - ego_xy[None, :, 1]) < reach
+        hit = np.zeros((n, t), dtype=bool)
+        if near.any():
+            i, k = np.nonzero(near)
+            ego_boxes = boxes_corners(ego_xy[k], ego_yaw[k], np.full(len(k), ego.length + 1.0),
+                                      np.full(len(k), ego.width + pad_width))  # fmt: skip
+            boxes = boxes_corners(xy[i, k], yaw[i, k], lengths[i, k], widths[i, k])
+            hit[i, k] = pairwise_overlap(ego_boxes, boxes)
         first = np.where(hit.any(axis=1), hit.argmax(axis=1), -1)
         return first, travelled
 
@@ -672,7 +674,8 @@ class Expert:
     def _plan(self, view, target, desired, leading, cands, asked, limit_reason) -> Plan:
         ego, s = view.ego, self.ego_s
         path = self._ego_frame_path(view, swerved=True)
-        original = self._ego_frame_path(view, swerved=False)
+        shifted = self.swerve is not None and self.swerve.committed
+        original = self._ego_frame_path(view, swerved=False) if shifted else path.copy()
         command = self.route.command_at(s)
         upcoming = self._upcoming_command(s)
         hz = Hazards(

@@ -63,12 +63,17 @@ class Tracker:
         self.dt = dt
         self.k_pos = steady_state_gain(dt, accel_noise, obs_noise, 2)  # (4, 2)
         self.k_yaw = steady_state_gain(dt, 1.0, yaw_noise, 1)  # (2, 1)
-        self.state: dict[str, np.ndarray] = {}  # id -> [x, y, vx, vy, yaw, yaw_rate]
+        self.ids: tuple[str, ...] = ()
+        self.rows = np.zeros((0, 6))  # per id in self.ids: [x, y, vx, vy, yaw, yaw_rate]
 
     def update(self, actors: Actors, xy: np.ndarray, yaw: np.ndarray) -> Tracks:
         """Fold in one observation (positions and headings, possibly noisy) of `actors`."""
         n = len(actors)
-        prev = np.array([self.state.get(i, _NEW) for i in actors.ids]).reshape(n, 6)
+        if actors.ids == self.ids:  # the usual tick: the same actors in the same order
+            prev = self.rows.copy()
+        else:
+            where = {vid: k for k, vid in enumerate(self.ids)}
+            prev = np.array([self.rows[where[i]] if i in where else _NEW for i in actors.ids]).reshape(n, 6)
         fresh = np.isnan(prev[:, 0])
         # New tracks start at the observation, moving as observed.
         v0 = actors.speed[fresh]
@@ -85,8 +90,7 @@ class Tracker:
         new_yaw = yaw_pred + yaw_innov * self.k_yaw[0, 0]
         new_rate = prev[:, 5] + yaw_innov * self.k_yaw[1, 0]
         pos[fresh], new_yaw[fresh] = xy[fresh], yaw[fresh]
-        rows = np.column_stack([pos, vel, new_yaw, new_rate])
-        self.state = dict(zip(actors.ids, rows, strict=True))
+        self.ids, self.rows = actors.ids, np.column_stack([pos, vel, new_yaw, new_rate])
         return Tracks(actors.ids, pos, vel, new_yaw, new_rate)
 
 
