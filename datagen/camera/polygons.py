@@ -155,9 +155,9 @@ def project(cam: np.ndarray, spec: CameraSpec) -> np.ndarray:
 
 def camera_polygons(
     world: np.ndarray, pose: CameraPose, spec: CameraSpec
-) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
-    """Project world quads (N, 4, 3): fixed-point pixel polygons, the input index of each and its
-    farthest depth.
+) -> tuple[list[np.ndarray], np.ndarray, np.ndarray, int]:
+    """Project world quads (N, 4, 3): fixed-point pixel polygons, the input index of each, its
+    farthest depth, and how many of them (the first ones) are unclipped quads.
 
     Quads wholly behind the near plane or wholly off one side of the image are dropped; those
     crossing the near plane are clipped (up to 8 vertices). Unclipped ones come first. Written
@@ -166,7 +166,7 @@ def camera_polygons(
     """
     n = len(world)
     if n == 0:
-        return [], np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.float32)
+        return [], np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.float32), 0
     rot = pose.rotation.astype(np.float32)
     shift = (-pose.rotation @ pose.position).astype(np.float32)
     cam = (world.reshape(-1, 3) @ rot.T + shift).reshape(n, 4, 3)
@@ -188,6 +188,7 @@ def camera_polygons(
     np.clip(u[idx], -_LIMIT, _LIMIT, out=px[..., 0], casting="unsafe")
     np.clip(v[idx], -_LIMIT, _LIMIT, out=px[..., 1], casting="unsafe")
     polys = list(px)
+    unclipped = len(polys)
     clipped = np.flatnonzero(some)
     if len(clipped):
         cpx = project(clip_near(cam[clipped].astype(np.float64), near), spec)
@@ -195,7 +196,7 @@ def camera_polygons(
         con = (cu.max(axis=1) >= 0) & (cu.min(axis=1) < w) & (cv.max(axis=1) >= 0) & (cv.min(axis=1) < h)
         polys.extend(cpx[con])
         idx = np.concatenate([idx, clipped[con]])
-    return polys, idx, _max4(z)[idx]
+    return polys, idx, _max4(z)[idx], unclipped
 
 
 def _min4(a: np.ndarray) -> np.ndarray:

@@ -72,7 +72,7 @@ GROUND_BASE = {
     "shadow": (34, 34, 36),
 }
 WET = {"road": 0.6, "sidewalk": 0.8, "kerb": 0.85, "yellow": 0.85, "white": 0.82, "shadow": 1.0}
-RAIN = (175, 175, 172)
+RAIN = (200, 200, 198)
 DETAIL_DISTANCE = 45.0  # small parts (unlit lamps, tyres, tree tops) are left out beyond this
 WINDOW_DISTANCE = 60.0  # building windows beyond this
 MARKING_PIXELS = 2.5  # markings wider than this on screen are filled without anti-aliasing
@@ -165,10 +165,10 @@ class Renderer:
         self._backgrounds: dict[tuple[CameraSpec, Weather], np.ndarray] = {}
         self._passes: dict[tuple[CameraSpec, Weather], tuple[int, np.ndarray, np.ndarray] | None] = {}
         self._ground_colours: dict[Weather, list[tuple[float, float, float]]] = {}
-        self._palette_rows: dict[tuple[str, ActorKind], int] = {}
+        self._actor_rows: dict[tuple[str, ActorKind, str | None], tuple[int, int]] = {}
         self._palette_list: list[np.ndarray] = []
         self._palette_array = np.zeros((0, 3, 3), np.float32)
-        self._signal_cache: tuple[object, dict[int, int]] = (None, {})
+        self._lamp_cache: dict[tuple[int, str], int] = {}
         self._upright: np.ndarray | None = None
         self._static_category = np.where(
             self.scene.kind == GROUND, 0, self.scene.kind
@@ -231,7 +231,7 @@ class Renderer:
         keep = (facing | ((flags & TWO_SIDED) > 0)) & (((flags & DETAIL) == 0) | detail_ok[item] | lit)
         keep &= (((flags & HALO) == 0) | lit) & (((flags & NEAR) == 0) | detail_ok[item])
         idx = np.flatnonzero(keep)
-        polys, on, depth = camera_polygons(f[idx, :12].reshape(-1, K, 3), pose, spec)
+        polys, on, depth, unclipped = camera_polygons(f[idx, :12].reshape(-1, K, 3), pose, spec)
         sel = idx[on]
         ground = faces.layer[sel] >= 0
         if not ids:
@@ -250,9 +250,8 @@ class Renderer:
         else:
             near = detail_ok[item[up_sel]]
             colours = _face_colours(faces, up_sel, emit[up_sel], item[up_sel], near, dist, centres, view, w)
-        calls += self._draw_upright(
-            img, polys, upright, faces, up_sel, colours, dist, cv2.LINE_8 if ids else self.line
-        )
+        line = cv2.LINE_8 if ids else self.line
+        calls += self._draw_upright(img, polys, upright, unclipped, faces, up_sel, colours, dist, line)
         if w.rain > 0 and not ids:
             calls += self._rain(img, spec, w, view.step)
         self.stats = RenderStats(len(sel), calls, item[up_sel], self._category)
@@ -324,29 +323,31 @@ class Renderer:
         return emit
 
     def _head_lamps(self, view: WorldView, heads: list[int]) -> list[int]:
-        """Which lamp each signal head lights (0 red, 1 yellow, 2 green, -1 none), cached per view's
-        signal states so that the front, augmented and rear views of a frame ask once."""
-        if self._signal_cache[0] is not view.signals:
-            self._signal_cache = (view.signals, {})
-        cache = self._signal_cache[1]
+        """Which lamp each signal head lights (0 red, 1 yellow, 2 green, -1 none). A head's lamp
+        depends only on its light's state string, so it is worked out once per head and state."""
         out = []
+        cache = self._lamp_cache
         for h in heads:
-            lamp = cache.get(h)
+            head = self.scene.heads[h]
+            key = (h, view.signals[head.light])
+            lamp = cache.get(key)
             if lamp is None:
-                state = view.lane_signal(self.scene.heads[h].lane)
-                lamp = cache[h] = _SIGNAL_LAMP[state] if state is not None else -1
+                state = view.lane_signal(head.lane)
+                lamp = cache[key] = _SIGNAL_LAMP[state] if state is not None else -1
             out.append(lamp)
         return out
 
-    def _palette_index(self, actor_id: str, kind: ActorKind) -> int:
-        """The row of an actor's colours in `_palette_table`, computed once per actor."""
-        key = (actor_id, kind)
-        row = self._palette_rows.get(key)
+    def _actor_row(self, actor_id: str, kind: ActorKind, obstacle: str | None) -> tuple[int, int]:
+        """An actor's row in `_palette_table` and its model, worked out once per actor."""
+        key = (actor_id, kind, obstacle)
+        row = self._actor_rows.get(key)
         if row is None:
-            if len(self._palette_rows) >= 50000:  # a very long run: start over rather than grow
-                self._palette_rows.clear()
+            if len(self._actor_rows) >= 50000:  # a very long run: start over rather than grow
+                self._actor_rows.clear()
                 self._palette_list.clear()
-            row = self._palette_rows[key] = len(self._palette_list)
+                self._palette_array = np.zeros((0, 3, 3), np.float32)
+            model = obstacle_model(obstacle) if obstacle is not None else KIND_MODEL.get(kind, Model.CAR)
+            row = self._actor_rows[key] = (len(self._palette_list), int(model))
             self._palette_list.append(actor_palette(actor_id, kind))
         return row
 
@@ -363,14 +364,12 @@ class Renderer:
         veh, walk, obs = view.vehicles, view.walkers, view.obstacles
         ids, kinds = cols[5], cols[6]
         n_veh, n_moving = len(veh), len(veh) + len(walk)
-        rows, model = [], []
-        for i in keep.tolist():
-            rows.append(self._palette_index(ids[i], kinds[i]))
-            model.append(
-                KIND_MODEL.get(kinds[i], Model.CAR)
-                if i < n_moving
-                else obstacle_model(obs[i - n_moving].kind)
-            )
+        found = [
+            self._actor_row(ids[i], kinds[i], obs[i - n_moving].kind if i >= n_moving else None)
+            for i in keep.tolist()
+        ]
+        rows = [f[0] for f in found]
+        model = [f[1] for f in found]
         braking = np.zeros(len(keep), dtype=bool)
         signals = np.zeros(len(keep), dtype=int)
         vk = keep < n_veh
@@ -492,34 +491,36 @@ class Renderer:
                 calls += 1
         return calls
 
-    def _draw_upright(self, img, polys, pos, faces: Faces, sel, colours, dist, line) -> int:
+    def _draw_upright(self, img, polys, pos, unclipped: int, faces: Faces, sel, colours, dist, line) -> int:
         """Upright faces far to near by item, then by order within an item; an octagon's three quads
-        filled as one polygon."""
+        filled as one polygon (`polys` up to `unclipped` are unclipped quads)."""
         if not len(pos):
             return 0
         item = faces.item[sel]
         order = np.lexsort((faces.order[sel], item, -dist[item]))
         it, od, col = item[order], faces.order[sel][order], colours[order]
-        plist = [polys[i] for i in pos[order].tolist()]
-        col_list = col.tolist()
-        # Octagon triples: three sorted faces of one item and order, flagged, of one colour.
+        at = pos[order]
+        # Octagon triples: three sorted faces of one item and order, flagged, of one colour, unclipped
+        # (then the octagon is convex: the first quad's corners then the last's).
         octo = (od & OCTAGON) > 0
+        first = np.zeros(0, dtype=int)
         if octo.any():
             same = (it[1:] == it[:-1]) & (od[1:] == od[:-1]) & octo[1:] & octo[:-1]
             for ch in range(3):
                 same &= col[1:, ch] == col[:-1, ch]
             first = np.flatnonzero(octo[:-2] & same[:-1] & same[1:] & ~np.concatenate([[False], same[:-2]]))
-            merged = []
-            for a in first.tolist():
-                p0, p2 = plist[a], plist[a + 2]
-                if len(p0) == 4 and len(p2) == 4:  # unclipped: the whole octagon is convex
-                    plist[a] = np.concatenate([p0, p2])
-                    merged += [a + 1, a + 2]
-            if merged:
-                drop = set(merged)
-                keep = [i for i in range(len(plist)) if i not in drop]
-                plist = [plist[i] for i in keep]
-                col_list = [col_list[i] for i in keep]
+            first = first[(at[first] < unclipped) & (at[first + 2] < unclipped)]
+        if len(first):
+            drop = np.zeros(len(at), dtype=bool)
+            drop[first + 1] = drop[first + 2] = True
+            kept = np.flatnonzero(~drop)
+            plist = [polys[i] for i in at[kept].tolist()]
+            col_list = col[kept].tolist()
+            for k, a in zip(np.searchsorted(kept, first).tolist(), first.tolist(), strict=True):
+                plist[k] = np.concatenate([polys[at[a]], polys[at[a + 2]]])
+        else:
+            plist = [polys[i] for i in at.tolist()]
+            col_list = col.tolist()
         fill = cv2.fillConvexPoly
         for p, c in zip(plist, col_list, strict=True):
             fill(img, p, c, line, SHIFT)
@@ -540,13 +541,14 @@ class Renderer:
         return 3
 
     def _rain(self, img: np.ndarray, spec: CameraSpec, w: Weather, step: int) -> int:
-        """Streaks: short slanted light lines, fresh every frame."""
+        """Streaks: short, thin, slanted light lines, fresh every frame (anti-aliased, so a one-pixel
+        streak shows as a faint one)."""
         rng = np.random.default_rng(step)
-        n = int(w.rain * spec.width * spec.height / 300)
-        length = rng.uniform(0.02, 0.05, n) * spec.height
+        n = int(w.rain * spec.width * spec.height / 700)
+        length = rng.uniform(0.015, 0.04, n) * spec.height
         x0 = rng.uniform(0, spec.width, n)
         y0 = rng.uniform(-0.05 * spec.height, spec.height, n)
-        seg = np.stack([np.stack([x0, y0], 1), np.stack([x0 + 0.15 * length, y0 + length], 1)], axis=1)
+        seg = np.stack([np.stack([x0, y0], 1), np.stack([x0 + 0.12 * length, y0 + length], 1)], axis=1)
         cv2.polylines(img, list(np.rint(seg * 16).astype(np.int32)), False, RAIN, 1, cv2.LINE_AA, SHIFT)
         return 1
 
@@ -637,7 +639,7 @@ def _face_colours(
         rel = centres[item, :2] - (ego.x, ego.y)
         local = np.column_stack([rel[:, 0] * fx + rel[:, 1] * fy, rel[:, 1] * fx - rel[:, 0] * fy])
         toward = np.where(two_sided, 0.7, np.maximum(-(n[:, 0] * fx + n[:, 1] * fy), 0.0))
-        shade = shade + 1.1 * headlight(local) * (0.3 + 0.7 * toward)
+        shade = shade + 0.85 * headlight(local) * (0.3 + 0.7 * toward)
     col = rows[:, 15:18] * (np.asarray(w.tint) * shade[:, None])
     if emit.any():
         e = emit[:, None]
@@ -652,14 +654,14 @@ def _face_colours(
 
 
 def headlight(points: np.ndarray) -> np.ndarray:
-    """The ego's headlights on ground points (N, 2) in the ego frame: a beam from the front bumper,
-    about 4 m wide there and spreading at some 18 degrees either side, fading with distance."""
+    """The ego's low beams on ground points (N, 2) in the ego frame, in [0, 1]: a beam from the
+    front bumper, about 2.6 m wide there and widening ahead, with soft edges, fading with distance."""
     x, y = points[..., 0], points[..., 1]
-    ang = np.abs(np.arctan2(y, np.maximum(x + 4.0, 1e-6)))
-    cone = np.clip((0.36 - ang) / 0.14, 0.0, 1.0)
-    dist = np.hypot(x - 2.2, y)
-    fall = 1.0 / (1.0 + (dist / 26.0) ** 2)
-    return np.where(x > 2.2, cone * fall, 0.0)
+    d = np.maximum(x - 2.2, 0.0)
+    half = 1.3 + 0.34 * d
+    edge = np.clip((1.6 * half - np.abs(y)) / (0.6 * half), 0.0, 1.0)
+    start = np.clip((x - 0.2) / 2.5, 0.0, 1.0)
+    return edge * start / (1.0 + (d / 18.0) ** 2)
 
 
 def _background(spec: CameraSpec, w: Weather, horizon: float, ground_light: float) -> np.ndarray:
@@ -696,7 +698,7 @@ def _ground_pass(spec: CameraSpec, w: Weather) -> tuple[int, np.ndarray, np.ndar
     hit = pose.position[:2] + rays[..., :2] * t[..., None]
     mul = np.ones(u.shape)
     if w.night:
-        light = w.ambient + w.sun_strength * max(0.0, w.sun[2]) + 1.1 * np.where(down, headlight(hit), 0.0)
+        light = w.ambient + w.sun_strength * max(0.0, w.sun[2]) + 0.85 * np.where(down, headlight(hit), 0.0)
         mul = np.clip(light, 0.0, 1.0)
     alpha = np.zeros(u.shape)
     if w.fog_distance:

@@ -143,10 +143,12 @@ NEAR = 8  # drawn only near the camera, lit or not (a signal's lamp; beyond, its
 
 @dataclass(frozen=True)
 class SignalHead:
-    """One traffic-light head: it shows the signal of `lane`; its lamps are faces with `head` = index."""
+    """One traffic-light head: it shows the signal of `lane` (of light `light`); its lamps are faces
+    with `head` = the head's index."""
 
     lane: str
     item: int
+    light: str
 
 
 @dataclass(frozen=True)
@@ -578,7 +580,7 @@ class _SceneBuilder:
     def _head(self, bottom: np.ndarray, d3: np.ndarray, lane: str, obj: int) -> None:
         """A head 1.1 m tall from `bottom`, its lamps facing traffic that drives along d3."""
         head = len(self.heads)
-        self.heads.append(SignalHead(lane, obj))
+        self.heads.append(SignalHead(lane, obj, self.map.lane_signals[lane][0]))
         side = np.array([-d3[1], d3[0], 0.0]) * 0.22
         back = d3 * 0.3
         foot = np.array([bottom - side, bottom - side + back, bottom + side + back, bottom + side])
