@@ -557,9 +557,12 @@ class Expert:
             if more is not None and more.start <= self.swerve.b0 + 10.0:  # the site goes on: stay out longer
                 self.swerve.b0, self.swerve.b1 = max(self.swerve.b0, more.b0), max(self.swerve.b1, more.b1)
         sw = self.swerve
-        if sw is not None and sw.reason == "obstacle" and not sw.committed:
-            ready = s >= sw.a0 - 25.0
-            if ready and (not sw.needs_gap or self._pass_is_clear(view, tracks, sw)):
+        if sw is None or sw.reason != "obstacle":
+            return
+        if sw.committed and s < sw.a0 and sw.needs_gap and not self._pass_is_clear(view, tracks, sw):
+            sw.committed = False  # not yet steering out and the gap has closed: wait after all
+        if not sw.committed and s >= sw.a0 - 5.0:  # decide at the site, with what is coming then
+            if not sw.needs_gap or self._pass_is_clear(view, tracks, sw):
                 sw.committed = True
                 if s > sw.a0:  # start steering out from where the ego is now, more sharply
                     sw.a0 = s

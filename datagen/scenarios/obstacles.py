@@ -64,10 +64,12 @@ class _LaneBlocked(Scenario):
 
     def tick(self, view: WorldView, ego_s: float) -> None:
         if self.reverse and not self.spawned and self.trigger_s - ego_s <= self.p["spawn_distance"]:
-            self._send_oncoming()
-            self.spawned = True
+            self.spawned = self._send_oncoming(self.time_to(view, ego_s, self.trigger_s))
 
-    def _send_oncoming(self) -> None:
+    def _send_oncoming(self, ego_arrives: float) -> bool:
+        """A stream timed so its first car passes the site just as the ego gets there: the ego has
+        to wait for the gap behind it (or behind the next). False while the ego is still too far
+        for the first car to start on the road before the site."""
         lanes = road_lanes(self.map, self.reverse)
         lane = self.map.lanes[lanes[-1]]  # the reverse road's lane next to the ego's
         at_obstacle = lane_position(self.map, lane.id, self.route.point_at(self.trigger_s))
@@ -75,10 +77,12 @@ class _LaneBlocked(Scenario):
         roads = [self.reverse, *ahead[:1]]
         speed = self.p["oncoming_speed"]
         for k in range(int(self.p["oncoming"])):
-            front = at_obstacle - 25.0 - k * self.p["headway"] * speed * self.rng.uniform(0.7, 1.3)
+            seconds = max(ego_arrives - 1.0, 1.0) + k * self.p["headway"] * self.rng.uniform(0.7, 1.3)
+            front = at_obstacle - speed * seconds
             if front < 1.0:
-                break
+                return k > 0
             add_vehicle(self.world, f"{self.prefix}.oncoming{k}", roads, lane.index, front, speed)
+        return True
 
 
 class ParkedObstacle(_LaneBlocked):

@@ -1,0 +1,140 @@
+"""The expert in SUMO on generated scenario routes: it does what a careful driver does."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from datagen.drive import drive_route
+from datagen.episode import Episode
+from datagen.routes.generate import route_seed, single_route
+from datagen.scenarios import SCENARIOS
+from expert.agents import ExpertAgent, naive_agent
+from expert.route import junction_passages
+from expert.world import Signal
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("expert-maps")
+
+
+def route(cache, name: str, k: int = 0):
+    rid = f"{name}-train-{k:04d}"
+    return single_route(SCENARIOS[name], rid, route_seed("train", 0, rid), "train", cache)
+
+
+def drive(cache, route_file, agent=None):
+    agent = agent or ExpertAgent()
+    ticks = []
+
+    def observe(tick):
+        ticks.append((tick.view, tick.episode.ego_s, agent.plan))
+
+    score = drive_route(route_file, agent, cache, observer=observe)
+    return score, ticks
+
+
+def passage_at(ticks, route_file, episode_route, roadmap):
+    trigger = route_file.scenarios[0].trigger_s
+    return min(junction_passages(episode_route, roadmap), key=lambda p: abs(p.s_in - trigger))
+
+
+def kinds(score):
+    return [i.type for i in score.infractions if i.type not in ("min_speed_infraction", "outside_route_lanes")]
+
+
+def test_expert_stops_at_red_before_the_line_and_goes_at_green(cache):
+    rf = route(cache, "SignalizedJunctionStraight")
+    score, ticks = drive(cache, rf)
+    assert score.status == "Completed" and kinds(score) == []
+    view0 = ticks[0][0]
+    ep = Episode(rf, cache)
+    p = passage_at(ticks, rf, ep.route, ep.map)
+    waited_on_red = False
+    for view, s, _ in ticks:
+        front = s + view.ego.length / 2
+        red = view.lane_signal(p.entry_lane, view0.map.lanes[p.exit_lane].road) is Signal.RED
+        if red and view.ego.speed < 0.05 and p.s_in - 8.0 < front < p.s_in:
+            waited_on_red = True
+        if front > p.s_in + 1.0:
+            assert not red or waited_on_red
+    assert waited_on_red  # it stood before the line while the light was red, then drove on
+
+
+def test_expert_stops_at_a_stop_sign_then_proceeds(cache):
+    rf = route(cache, "StopSign")
+    score, ticks = drive(cache, rf)
+    assert score.status == "Completed" and kinds(score) == []
+    stops = [p.leading.type == "stop_sign" and v.ego.speed < 0.05 for v, _, p in ticks]
+    assert any(stops)
+    last_stop = max(i for i, stopped in enumerate(stops) if stopped)
+    assert max(v.ego.speed for v, _, _ in ticks[last_stop:]) > 3.0  # and went on
+
+
+def test_expert_yields_to_the_crossing_walker(cache):
+    rf = route(cache, "PedestrianCrossing")
+    score, ticks = drive(cache, rf)
+    assert score.status == "Completed" and "collisions_pedestrian" not in kinds(score)
+    yielded = [p.leading.type == "walker" and p.leading.id.startswith("scn.") for _, _, p in ticks]
+    assert any(yielded)
+    slowest = min(v.ego.speed for (v, _, _), y in zip(ticks, yielded, strict=True) if y)
+    assert slowest < 2.0
+
+
+def _two_way(cache, name):
+    for k in range(12):
+        rf = route(cache, name, k)
+        ep = Episode(rf, cache)
+        if ep.map.lanes[ep.route.lane_at(rf.scenarios[0].trigger_s)].left is None:
+            return rf
+    pytest.skip(f"no two-way {name} route among the first 12")
+
+
+def test_expert_waits_for_a_gap_before_passing_the_construction_site(cache):
+    rf = _two_way(cache, "ConstructionObstacle")
+    score, ticks = drive(cache, rf)
+    assert score.status == "Completed" and not any(k.startswith("collisions") for k in kinds(score))
+    waiting = [i for i, (v, _, p) in enumerate(ticks) if p.leading.type == "obstacle" and v.ego.speed < 0.1]
+    assert waiting, "it never had to wait"
+    # While it waited, oncoming traffic went by in the lane it would use.
+    passed = set()
+    for i in waiting:
+        view = ticks[i][0]
+        heading = np.array([np.cos(view.ego.yaw), np.sin(view.ego.yaw)])
+        for vid, xy, yaw in zip(view.vehicles.ids, view.vehicles.xy, view.vehicles.yaw, strict=True):
+            if np.cos(yaw - view.ego.yaw) < -0.8 and abs((xy - (view.ego.x, view.ego.y)) @ heading) < 20.0:
+                passed.add(vid)
+    assert passed
+    assert any(p.changed_route for _, _, p in ticks[waiting[-1] :])  # then went around
+
+
+def test_expert_follows_the_hard_braking_car_without_touching_it(cache):
+    rf = route(cache, "HardBrake")
+    score, ticks = drive(cache, rf)
+    assert score.status == "Completed" and not any(k.startswith("collisions") for k in kinds(score))
+    gaps, lead_decel = [], []
+    for view, _, _ in ticks:
+        for i, vid in enumerate(view.vehicles.ids):
+            if vid.endswith(".lead"):
+                heading = np.array([np.cos(view.ego.yaw), np.sin(view.ego.yaw)])
+                d = (view.vehicles.xy[i] - (view.ego.x, view.ego.y)) @ heading
+                if 0 < d < 40:
+                    gaps.append(d - view.vehicles.length[i] / 2 - view.ego.length / 2)
+                lead_decel.append(view.vehicles.accel[i])
+    assert min(lead_decel) < -5.0 and min(gaps) > 1.0
+
+
+def test_expert_merges_from_the_on_ramp(cache):
+    rf = route(cache, "HighwayMerge")
+    score, ticks = drive(cache, rf)
+    assert score.status == "Completed" and kinds(score) == []
+    assert rf.roads[0].startswith("onramp") and rf.roads[-1].startswith("main")
+    merged = [v for v, s, _ in ticks if s > rf.scenarios[0].trigger_s + 20.0]
+    assert merged and max(v.ego.speed for v in merged) > 12.0  # up to highway speed in the flow
+
+
+def test_naive_agent_runs_the_red_light_the_expert_stops_at(cache):
+    rf = route(cache, "SignalizedJunctionStraight")
+    score, _ = drive(cache, rf, naive_agent())
+    assert "red_light" in kinds(score)
