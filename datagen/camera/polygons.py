@@ -36,19 +36,26 @@ def pad(polygons: list[np.ndarray], k: int | None = None) -> np.ndarray:
 
 
 def cull_circles(
-    centre: np.ndarray, radius: np.ndarray, pose: CameraPose, spec: CameraSpec, margin: float = 0.0
+    centre: np.ndarray,
+    radius: np.ndarray,
+    pose: CameraPose,
+    spec: CameraSpec,
+    margin: float = 0.0,
+    reach: np.ndarray | None = None,
 ) -> np.ndarray:
     """Which bounding circles (ground-plane centres (N, 2), radii (N,)) can be in view.
 
-    A circle is kept when some of it lies within the far distance, in front of the camera and
-    inside the horizontal field of view widened by the circle's radius; conservative by design
-    (a circle kept that turns out invisible costs a little work, one dropped would be a hole).
+    A circle is kept when some of it lies within the far distance (or its own `reach`, if that is
+    nearer: small things are left out sooner), in front of the camera and inside the horizontal
+    field of view widened by the circle's radius; conservative by design (a circle kept that turns
+    out invisible costs a little work, one dropped would be a hole).
     """
+    far = spec.far if reach is None else np.minimum(reach, spec.far)
     d = centre - pose.position[:2]
     fwd = pose.forward[:2]
     norm = math.hypot(float(fwd[0]), float(fwd[1]))
     if norm < 1e-6:  # looking straight down or up: only the distance test applies
-        return np.hypot(d[:, 0], d[:, 1]) - radius < spec.far
+        return np.hypot(d[:, 0], d[:, 1]) - radius < far
     fx, fy = fwd / norm
     ahead = d[:, 0] * fx + d[:, 1] * fy
     side = np.abs(d[:, 1] * fx - d[:, 0] * fy)
@@ -57,7 +64,7 @@ def cull_circles(
     return (
         (ahead > -r)
         & (side - r / math.cos(half) < np.maximum(ahead, 0.0) * math.tan(half))
-        & (d[:, 0] ** 2 + d[:, 1] ** 2 < (spec.far + r) ** 2)
+        & (d[:, 0] ** 2 + d[:, 1] ** 2 < (far + r) ** 2)
     )
 
 

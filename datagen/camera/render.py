@@ -73,7 +73,8 @@ GROUND_BASE = {
 }
 WET = {"road": 0.6, "sidewalk": 0.8, "kerb": 0.85, "yellow": 0.85, "white": 0.82, "shadow": 1.0}
 RAIN = (200, 200, 198)
-DETAIL_DISTANCE = 45.0  # small parts (unlit lamps, tyres, tree tops) are left out beyond this
+DETAIL_DISTANCE = 30.0  # small unlit parts (lamps, tyres, tree tops) are left out beyond this
+NEAR_DISTANCE = 45.0  # a signal's lamps, lit or not, beyond this (its halo shows the colour)
 WINDOW_DISTANCE = 60.0  # building windows beyond this
 MARKING_PIXELS = 2.5  # markings wider than this on screen are filled without anti-aliasing
 # SUMO's vehicle signal bits (Actors.signals); another backend maps its own onto these.
@@ -169,6 +170,7 @@ class Renderer:
         self._palette_list: list[np.ndarray] = []
         self._palette_array = np.zeros((0, 3, 3), np.float32)
         self._lamp_cache: dict[tuple[int, str], int] = {}
+        self._columns: tuple[WorldView | None, tuple] = (None, ())
         self._upright: np.ndarray | None = None
         self._static_category = np.where(
             self.scene.kind == GROUND, 0, self.scene.kind
@@ -229,7 +231,8 @@ class Renderer:
         flags = faces.flags
         lit = emit > 0
         keep = (facing | ((flags & TWO_SIDED) > 0)) & (((flags & DETAIL) == 0) | detail_ok[item] | lit)
-        keep &= (((flags & HALO) == 0) | lit) & (((flags & NEAR) == 0) | detail_ok[item])
+        near_ok = dist < NEAR_DISTANCE
+        keep &= (((flags & HALO) == 0) | lit) & (((flags & NEAR) == 0) | near_ok[item])
         idx = np.flatnonzero(keep)
         polys, on, depth, unclipped = camera_polygons(f[idx, :12].reshape(-1, K, 3), pose, spec)
         sel = idx[on]
@@ -248,7 +251,7 @@ class Renderer:
             code = item[up_sel] + 1
             colours = np.stack([code & 255, (code >> 8) & 255, (code >> 16) & 255], axis=1).astype(np.uint8)
         else:
-            near = detail_ok[item[up_sel]]
+            near = near_ok[item[up_sel]]
             colours = _face_colours(faces, up_sel, emit[up_sel], item[up_sel], near, dist, centres, view, w)
         line = cv2.LINE_8 if ids else self.line
         calls += self._draw_upright(img, polys, upright, unclipped, faces, up_sel, colours, dist, line)
@@ -267,12 +270,15 @@ class Renderer:
         """
         scene = self.scene
         n_static = len(scene.kind)
-        cols = _actor_columns(view)
+        if self._columns[0] is not view:  # the front, augmented and rear views of a frame share them
+            self._columns = (view, _actor_columns(view))
+        cols = self._columns[1]
         n_act = len(cols[0])
         centre = np.concatenate([scene.centre, cols[1]]) if n_act else scene.centre
         radius = np.concatenate([scene.radius, cols[3]]) if n_act else scene.radius
         top = np.concatenate([scene.top, cols[1][:, 2] * 2]) if n_act else scene.top
-        keep = cull_circles(centre[:, :2], radius, pose, spec)
+        reach = np.concatenate([scene.reach, np.full(n_act, np.inf)]) if n_act else scene.reach
+        keep = cull_circles(centre[:, :2], radius, pose, spec, reach=reach)
         occ = scene.occluders
         blockers = keep[occ.item]
         upright = np.flatnonzero(keep & self._upright_mask(n_act))

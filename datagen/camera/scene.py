@@ -63,6 +63,7 @@ _Z = np.array([0.0, 0.0, 1.0])
 # Item classes: ground polygons, then the static objects (for statistics and level of detail).
 GROUND = -1
 BUILDING, TREE, LAMP, SIGNAL, STOP_SIGN = range(5)
+REACH = {LAMP: 70.0}  # street lamps are a pixel wide beyond this: left out
 OBJECT_NAMES = ("building", "tree", "street lamp", "traffic light", "stop sign")
 
 
@@ -138,7 +139,7 @@ class Faces:
 DETAIL = 1  # drawn only near the camera, unless lit
 TWO_SIDED = 2  # a billboard or a thin panel: never back-face culled
 HALO = 4  # the glow around a signal lamp: drawn only while lit
-NEAR = 8  # drawn only near the camera, lit or not (a signal's lamp; beyond, its halo shows the colour)
+NEAR = 8  # drawn only within NEAR_DISTANCE, lit or not (a signal's lamp; beyond, its halo shows the colour)
 
 
 @dataclass(frozen=True)
@@ -181,6 +182,7 @@ class StaticScene:
     board_b: np.ndarray  # (B, K)
     heads: list[SignalHead]
     top: np.ndarray  # (I,) the highest point of each item
+    reach: np.ndarray  # (I,) the distance beyond which an item is not drawn (inf: the camera's far plane)
     occluders: Occluders
     counts: dict[str, int] = field(default_factory=dict)
 
@@ -390,6 +392,7 @@ class _SceneBuilder:
             board_b=np.array([self.boards[r][2] for r in rows], dtype=np.float32).reshape(-1, K),
             heads=self.heads,
             top=top,
+            reach=np.array([REACH.get(k, np.inf) for k in kind]),
             occluders=Occluders(
                 item=np.array([o[0] for o in occ], dtype=int),
                 foot=np.array([o[1] for o in occ], dtype=float).reshape(-1, 4, 2),
@@ -595,7 +598,7 @@ class _SceneBuilder:
         ):  # fmt: skip
             centre = front + np.array([0, 0, 0.82 - 0.29 * k])
             self._octagon(centre - d3 * 0.004, -d3, 0.26, None, halo, 3, obj, head)
-            self._octagon(centre - d3 * 0.008, -d3, 0.13, None, lamp, 4, obj, head, detail=NEAR)
+            self._octagon(centre - d3 * 0.008, -d3, 0.13, None, lamp, 4, obj, head, detail=NEAR | DETAIL)
 
     def _stop_signs(self) -> None:
         lines = [sign.stop_line for sign in self.map.stop_signs.values()]
