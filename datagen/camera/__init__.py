@@ -1,1 +1,34 @@
-"""Rendering: the top-down debug view today; the synthetic front and rear cameras with issue 5."""
+"""The synthetic camera (rendered with OpenCV from a WorldView and its map) and the debug views.
+
+- camera.py: the pinhole camera, its mount on the ego, projection (CameraSpec, CameraPose).
+- weather.py: the six weathers by name (WEATHERS, Weather.preset).
+- scene.py: the static geometry of a map, built once per RoadMap (ground layers, buildings,
+  trees, lamps, traffic lights, stop signs).
+- models.py: low-poly actor and obstacle models, and their stable per-id colours.
+- polygons.py: batched culling, occlusion by buildings, near-plane clipping, projection.
+- render.py: the frame renderer (Renderer).
+- augment.py: the shifted camera of the augmented view and its label transform (CameraShift).
+- topdown.py: the top-down debug view; contact.py: labelled contact sheets.
+"""
+
+from datagen.camera.augment import CameraShift, draw_shift
+from datagen.camera.camera import FRONT_CAMERA, REAR_CAMERA, CameraPose, CameraSpec
+from datagen.camera.contact import contact_sheet
+from datagen.camera.render import Renderer, RenderStats
+from datagen.camera.topdown import render_topdown
+from datagen.camera.weather import WEATHERS, Weather
+
+__all__ = [
+    "FRONT_CAMERA",
+    "REAR_CAMERA",
+    "WEATHERS",
+    "CameraPose",
+    "CameraShift",
+    "CameraSpec",
+    "RenderStats",
+    "Renderer",
+    "Weather",
+    "contact_sheet",
+    "draw_shift",
+    "render_topdown",
+]

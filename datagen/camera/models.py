@@ -18,6 +18,7 @@ from __future__ import annotations
 import zlib
 from dataclasses import dataclass
 from enum import IntEnum
+from functools import partial
 
 import numpy as np
 
@@ -59,6 +60,13 @@ class Role(IntEnum):
     STREETLAMP = 27  # a street lamp's bulb: lit at night
     HOUSING = 28  # a signal head's body
 
+
+# A traffic light's lamps from the top, each with its halo: red, yellow, green.
+SIGNAL_LAMPS = (
+    (Role.LAMP_RED, Role.HALO_RED),
+    (Role.LAMP_YELLOW, Role.HALO_YELLOW),
+    (Role.LAMP_GREEN, Role.HALO_GREEN),
+)
 
 # Base colours (BGR) of the roles that do not come from a palette.
 ROLE_COLOUR = np.zeros((len(Role), 3))
@@ -324,14 +332,6 @@ def _rider() -> Template:
     return b.build()
 
 
-def _walker() -> Template:
-    b = _Builder()
-    b.box(-0.25, 0.25, -0.3, 0.3, 0.0, 0.48, Role.TROUSERS, 0, top=False)
-    b.box(-0.35, 0.35, -0.4, 0.4, 0.48, 0.84, Role.SHIRT, 1)
-    b.box(-0.22, 0.22, -0.2, 0.2, 0.86, 1.0, Role.SKIN, 2)
-    return b.build()
-
-
 def _barrier() -> Template:
     b = _Builder()
     b.shadow()
@@ -353,20 +353,31 @@ def _sign() -> Template:
     return b.build()
 
 
-def _door() -> Template:
-    """An open car door: a thin panel, paint below and a window above."""
+def _stack(*boxes: tuple, shadow: bool = True) -> Template:
+    """A model of boxes stacked bottom to top (drawn in that order, right for a camera above them):
+    each (x0, x1, y0, y1, z0, z1, role) or with a top role last."""
     b = _Builder()
-    b.box(-0.5, 0.5, -0.5, 0.5, 0.2, 0.62, Role.BODY, 0)
-    b.box(-0.5, 0.5, -0.5, 0.5, 0.62, 1.0, Role.GLASS, 1)
+    if shadow:
+        b.shadow()
+    for order, (*bounds, role, top) in enumerate(box if len(box) == 8 else (*box, None) for box in boxes):
+        b.box(*bounds, role, order, top_role=top)
     return b.build()
 
 
-def _debris() -> Template:
-    b = _Builder()
-    b.shadow()
-    b.box(-0.5, 0.5, -0.5, 0.5, 0.0, 0.55, Role.BROWN, 0)
-    b.box(-0.3, 0.2, -0.35, 0.25, 0.55, 1.0, Role.GREY, 1)
-    return b.build()
+# Walkers: legs, shirt, head; far away a single box. An open car door: a thin panel, paint below
+# and a window above. Debris: a heap and a lump on it. Anything else: a box.
+_WHOLE = (-0.5, 0.5, -0.5, 0.5)
+_walker = partial(
+    _stack,
+    (-0.25, 0.25, -0.3, 0.3, 0.0, 0.48, Role.TROUSERS),
+    (-0.35, 0.35, -0.4, 0.4, 0.48, 0.84, Role.SHIRT),
+    (-0.22, 0.22, -0.2, 0.2, 0.86, 1.0, Role.SKIN),
+    shadow=False,
+)
+_far_walker = partial(_stack, (-0.3, 0.3, -0.35, 0.35, 0.0, 1.0, Role.SHIRT), shadow=False)
+_door = partial(_stack, (*_WHOLE, 0.2, 0.62, Role.BODY), (*_WHOLE, 0.62, 1.0, Role.GLASS), shadow=False)
+_debris = partial(_stack, (*_WHOLE, 0.0, 0.55, Role.BROWN), (-0.3, 0.2, -0.35, 0.25, 0.55, 1.0, Role.GREY))
+_generic = partial(_stack, (*_WHOLE, 0.0, 1.0, Role.BROWN, Role.GREY))
 
 
 def _cone() -> Template:
@@ -386,19 +397,6 @@ def _far_car() -> Template:
     b.box(-0.5, 0.5, -0.5, 0.5, 0.0, 0.8, Role.BODY, 0)
     b.lamps(-0.5, 0.28, 0.46, 0.42, 0.53, Role.TAIL, 1)
     b.lamps(0.5, 0.26, 0.44, 0.38, 0.5, Role.HEADLAMP, 1)
-    return b.build()
-
-
-def _far_walker() -> Template:
-    b = _Builder()
-    b.box(-0.3, 0.3, -0.35, 0.35, 0.0, 1.0, Role.SHIRT, 0)
-    return b.build()
-
-
-def _generic() -> Template:
-    b = _Builder()
-    b.shadow()
-    b.box(-0.5, 0.5, -0.5, 0.5, 0.0, 1.0, Role.BROWN, 0, top_role=Role.GREY)
     return b.build()
 
 
@@ -473,23 +471,16 @@ def obstacle_model(kind: str) -> Model:
 
 
 @dataclass(frozen=True)
-class TemplateTable:
+class TemplateTable(Template):
     """All templates stacked, with each model's first face and face count, for one-shot gathers.
 
     `slot` is the palette slot a face's colour comes from (-1: its role's fixed colour), `emit`
-    the actor state that lights it (Emit).
+    the actor state that lights it (Emit), `colour` its role's fixed colour.
     """
 
-    verts: np.ndarray  # (sum T, K, 3)
-    normal: np.ndarray
-    role: np.ndarray
-    order: np.ndarray
-    detail: np.ndarray
-    flip: np.ndarray
-    layer: np.ndarray
     slot: np.ndarray
     emit: np.ndarray
-    colour: np.ndarray  # (sum T, 3) the role's fixed colour
+    colour: np.ndarray  # (sum T, 3)
     start: np.ndarray  # (models,)
     count: np.ndarray  # (models,)
 

@@ -37,6 +37,7 @@ from datagen.camera.models import (
     KIND_MODEL,
     LIT,
     SHADOW,
+    SIGNAL_LAMPS,
     TABLE,
     Emit,
     K,
@@ -84,15 +85,13 @@ _LAYER_MATERIALS = [material for _, material in GROUND_LAYERS]
 _LIT_TABLE = np.zeros((len(Role), 3))
 for _role, _bgr in LIT.items():
     _LIT_TABLE[_role] = _bgr
-_LIT_FAR = _LIT_TABLE.copy()
-for _halo, _lamp in ((Role.HALO_RED, Role.LAMP_RED), (Role.HALO_YELLOW, Role.LAMP_YELLOW),
-                     (Role.HALO_GREEN, Role.LAMP_GREEN)):  # fmt: skip
-    _LIT_FAR[_halo] = LIT[_lamp]
 # The lamp (0 red, 1 yellow, 2 green) a lamp or halo face belongs to; -3 for other faces.
 _ROLE_LAMP = np.full(len(Role), -3)
-for _k, _roles in enumerate(((Role.LAMP_RED, Role.HALO_RED), (Role.LAMP_YELLOW, Role.HALO_YELLOW),
-                             (Role.LAMP_GREEN, Role.HALO_GREEN))):  # fmt: skip
+for _k, _roles in enumerate(SIGNAL_LAMPS):
     _ROLE_LAMP[list(_roles)] = _k
+_LIT_FAR = _LIT_TABLE.copy()  # far away, where a signal's lamp is left out, its halo takes the lamp's colour
+for _lamp, _halo in SIGNAL_LAMPS:
+    _LIT_FAR[_halo] = LIT[_lamp]
 # Which lamp (0 red, 1 yellow, 2 green) a signal lights; none when off.
 _SIGNAL_LAMP = {Signal.RED: 0, Signal.YELLOW: 1, Signal.GREEN: 2, Signal.GREEN_PRIORITY: 2, Signal.OFF: -1}
 

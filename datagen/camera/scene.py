@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from datagen.camera.models import ROLE_COLOUR, K, Role
+from datagen.camera.models import ROLE_COLOUR, SIGNAL_LAMPS, K, Role
 from datagen.camera.polygons import pad
 from expert.world import LaneKind, RoadMap, StopLine
 
@@ -549,6 +549,14 @@ class _SceneBuilder:
             by_road.setdefault(self.map.lanes[line.lane].road, []).append(line)
         return [sorted(g, key=lambda s: self.map.lanes[s.lane].index) for _, g in sorted(by_road.items())]
 
+    def _kerb_pole(self, group: list[StopLine]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """For an approach's stop lines (right-most first): the driving direction at the line, the
+        line's right end, the unit vector to the right, and a pole's foot 0.9 m beyond the kerb."""
+        d = self._lane_end_direction(group[0].lane)
+        a = np.array(group[0].a)
+        right = _unit(a - np.array(group[0].b))
+        return d, a, right, a + right * 0.9
+
     def _traffic_lights(self) -> None:
         """A pole at the right end of each approach's stop line with a low head for its right lane, and
         a mast arm on the far side of the junction with one head over each lane: so the light facing a
@@ -556,11 +564,8 @@ class _SceneBuilder:
         for tl in self.map.traffic_lights.values():
             junction = self.map.junctions.get(tl.junction)
             for group in self._approaches(list(tl.stop_lines)):
-                d = self._lane_end_direction(group[0].lane)
+                d, a, right, pole = self._kerb_pole(group)
                 d3 = np.array([d[0], d[1], 0.0])
-                a = np.array(group[0].a)
-                right = _unit(a - np.array(group[0].b))
-                pole = a + right * 0.9
                 obj = self._object([*pole, 2.0], 1.5, SIGNAL)
                 self._board([*pole, 0.0], 3.5, 0.16, 0.16, POLE, obj)
                 self._head(np.array([*(pole - right * 0.35), 2.35]), d3, group[0].lane, obj)
@@ -592,10 +597,7 @@ class _SceneBuilder:
             foot2 = foot2[::-1]
         self._box(foot2, bottom[2], bottom[2] + 1.1, None, obj, 2, role=Role.HOUSING)
         front = bottom - d3 * 0.012
-        for k, (lamp, halo) in enumerate(
-            ((Role.LAMP_RED, Role.HALO_RED), (Role.LAMP_YELLOW, Role.HALO_YELLOW),
-             (Role.LAMP_GREEN, Role.HALO_GREEN))
-        ):  # fmt: skip
+        for k, (lamp, halo) in enumerate(SIGNAL_LAMPS):
             centre = front + np.array([0, 0, 0.82 - 0.29 * k])
             self._octagon(centre - d3 * 0.004, -d3, 0.26, None, halo, 3, obj, head)
             self._octagon(centre - d3 * 0.008, -d3, 0.13, None, lamp, 4, obj, head, detail=NEAR | DETAIL)
@@ -603,11 +605,8 @@ class _SceneBuilder:
     def _stop_signs(self) -> None:
         lines = [sign.stop_line for sign in self.map.stop_signs.values()]
         for group in self._approaches(lines):
-            d = self._lane_end_direction(group[0].lane)
+            d, _a, _right, pole = self._kerb_pole(group)
             d3 = np.array([d[0], d[1], 0.0])
-            a = np.array(group[0].a)
-            right = _unit(a - np.array(group[0].b))
-            pole = a + right * 0.9
             obj = self._object([*pole, 1.5], 1.0, STOP_SIGN)
             self._board([*pole, 0.0], 2.2, 0.08, 0.08, POLE, obj)
             centre = np.array([*pole, 2.3])
