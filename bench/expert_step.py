@@ -48,9 +48,13 @@ def main() -> None:
                 expert = Expert(episode.route, episode.map, dt=episode.world.dt)
         episode.world.close()
     times.sort()
-    print(f"scene: {route.map.kind} town, {statistics.mean(vehicles):.0f} vehicles on average, {len(times)} ticks")
-    print(f"expert step: median {1e3 * statistics.median(times):.3f} ms, p90 {1e3 * times[int(0.9 * len(times))]:.3f} ms,"
-          f" max {1e3 * times[-1]:.2f} ms   target <= 1 ms median")
+    median, p90 = statistics.median(times), times[int(0.9 * len(times))]
+    mean_vehicles = statistics.mean(vehicles)
+    print(f"scene: {route.map.kind} town, {mean_vehicles:.0f} vehicles on average, {len(times)} ticks")
+    print(
+        f"expert step: median {1e3 * median:.3f} ms, p90 {1e3 * p90:.3f} ms,"
+        f" max {1e3 * times[-1]:.2f} ms   target <= 1 ms median"
+    )
 
 
 if __name__ == "__main__":

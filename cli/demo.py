@@ -15,19 +15,24 @@ from pathlib import Path
 import cv2
 from tqdm import tqdm
 
-from cli.summary import map_summary, mean, table
+from cli.summary import agents_table, map_summary, mean, table
 from datagen.camera.topdown import render_topdown
+from datagen.evaluate import evaluate
 from datagen.maps import MapSpec, build_map
 from datagen.routes.generate import GenerateConfig, generate_routes
 from datagen.scenarios import SCENARIOS
+from datagen.scoring import summarise
 from datagen.worlds.sumo import SumoWorld
 from datagen.worlds.traffic import TrafficSpec
+from expert.agents import AGENTS
 
 DEFAULT_MAP = MapSpec(kind="grid", seed=0, size=5, block=150.0, lanes=(1, 2), speeds_kmh=(30.0, 60.0))
 DEFAULT_TRAFFIC = TrafficSpec(vehicles=120, walkers=80)
 
 
-def run_demo(out: Path, seconds: float = 60.0) -> int:
+def run_demo(
+    out: Path, seconds: float = 60.0, scenarios: tuple[str, ...] = tuple(SCENARIOS), workers: int = 2
+) -> int:
     out.mkdir(parents=True, exist_ok=True)
     built = build_map(DEFAULT_MAP, out / "maps")
     world = SumoWorld(built)
@@ -68,17 +73,27 @@ def run_demo(out: Path, seconds: float = 60.0) -> int:
         "signal_changes": light_changes,
     }
     print(f"\nTraffic, {summary['simulated_s']:.0f} simulated seconds")
-    print(table([
-        ("vehicles", f"{summary['mean_vehicles']} on the map on average, {summary['vehicles_seen']} in all"),
-        ("walkers", f"{summary['mean_walkers']} on the map on average, {summary['walkers_seen']} in all"),
-        ("mean vehicle speed", f"{summary['mean_vehicle_speed_kmh']} km/h"),
-        ("walked", f"{summary['walked_km']} km"),
-        ("signal changes", str(light_changes)),
-        ("speed", f"{summary['steps_per_s']} steps/s ({wall:.1f} s wall)"),
-    ]))  # fmt: skip
+    print(
+        table(
+            [
+                (
+                    "vehicles",
+                    f"{summary['mean_vehicles']} on the map on average, {summary['vehicles_seen']} in all",
+                ),
+                (
+                    "walkers",
+                    f"{summary['mean_walkers']} on the map on average, {summary['walkers_seen']} in all",
+                ),
+                ("mean vehicle speed", f"{summary['mean_vehicle_speed_kmh']} km/h"),
+                ("walked", f"{summary['walked_km']} km"),
+                ("signal changes", str(light_changes)),
+                ("speed", f"{summary['steps_per_s']} steps/s ({wall:.1f} s wall)"),
+            ]
+        )
+    )
     print("\nRoutes (one per scenario type, train and eval splits)")
     for split in ("train", "eval"):
-        cfg = GenerateConfig(scenarios=tuple(SCENARIOS), per_scenario=1, split=split)
+        cfg = GenerateConfig(scenarios=scenarios, per_scenario=1, split=split)
         routes = generate_routes(cfg, out / "maps")
         folder = out / "routes" / split
         folder.mkdir(parents=True, exist_ok=True)
@@ -87,6 +102,26 @@ def run_demo(out: Path, seconds: float = 60.0) -> int:
         summary[f"routes_{split}"] = len(routes)
         mean_length = sum(r.length_m for r in routes) / len(routes)
         print(f"  {split:5s}  {len(routes)} routes in {folder}, {mean_length:.0f} m long on average")
+    print("\nClosed loop on the eval routes (CARLA Leaderboard 2.0 metrics; DS(B2D) without min speed)")
+    eval_routes = sorted((out / "routes" / "eval").glob("*.toml"))
+    rows = []
+    for name in ("expert", "naive"):
+        scores, _ = evaluate(eval_routes, AGENTS[name], out / "eval" / name, workers=workers)
+        result = summarise(scores)
+        summary[f"eval_{name}"] = {
+            k: result[k]
+            for k in (
+                "driving_score",
+                "driving_score_b2d",
+                "route_completion",
+                "success_rate",
+                "collision_free",
+            )
+        }
+        rows.append((name, result))
+    print(agents_table(rows))
     (out / "demo_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(f"\nWrote {out / 'demo_summary.json'} and {out / 'town.png'}")
+    print(
+        f"\nWrote {out / 'demo_summary.json'}, {out / 'town.png'} and per-route results under {out / 'eval'}"
+    )
     return 0

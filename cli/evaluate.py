@@ -16,15 +16,25 @@ from datagen.routes.file import RouteFile
 from datagen.scoring import summarise
 from expert.agents import AGENTS
 
-COLUMNS = [("routes", "routes", "{:d}"), ("driving_score", "DS", "{:.1f}"), ("driving_score_b2d", "DS(B2D)", "{:.1f}"),
-           ("route_completion", "RC", "{:.1f}"), ("infraction_penalty", "IS", "{:.2f}"), ("collisions", "coll", "{:d}"),
-           ("red_lights", "red", "{:d}"), ("stop_signs", "stop", "{:d}"), ("timeouts", "t/o", "{:d}")]  # fmt: skip
+COLUMNS = [
+    ("routes", "routes", "{:d}"),
+    ("driving_score", "DS", "{:.1f}"),
+    ("driving_score_b2d", "DS(B2D)", "{:.1f}"),
+    ("route_completion", "RC", "{:.1f}"),
+    ("infraction_penalty", "IS", "{:.2f}"),
+    ("collisions", "coll", "{:d}"),
+    ("red_lights", "red", "{:d}"),
+    ("stop_signs", "stop", "{:d}"),
+    ("timeouts", "t/o", "{:d}"),
+]
 
 
 def run(args: argparse.Namespace) -> int:
     if args.agent not in AGENTS:
         if str(args.agent).endswith(".pt"):
-            raise InputError(f"--agent {args.agent}: learned agents are not available yet; they land with issue 9")
+            raise InputError(
+                f"--agent {args.agent}: learned agents are not available yet; they land with issue 9"
+            )
         raise InputError(f"--agent: unknown agent {args.agent!r} (expert, naive, or RUN/checkpoint.pt)")
     if args.workers < 1:
         raise InputError("--workers must be at least 1")
@@ -33,8 +43,9 @@ def run(args: argparse.Namespace) -> int:
         RouteFile.load(path)
     out: Path = args.out
     with tqdm(total=len(paths), desc=f"eval {args.agent}", unit="route", leave=False) as bar:
-        scores, errors = evaluate(paths, AGENTS[args.agent], out, workers=args.workers,
-                                  progress=lambda _: bar.update())  # fmt: skip
+        scores, errors = evaluate(
+            paths, AGENTS[args.agent], out, workers=args.workers, progress=lambda _: bar.update()
+        )
     summary = summarise(scores)
     summary["agent"] = args.agent
     summary["errors"] = errors
@@ -57,6 +68,8 @@ def format_table(summary: dict) -> str:
     for name, row in zip(names, rows, strict=True):
         cells = "  ".join(f"{fmt.format(row[key]):>7}" for key, _, fmt in COLUMNS)
         lines.append(f"  {name:<{width}}  {cells}")
-    lines.append(f"  success rate {summary['success_rate']:.1f} %, collision-free {summary['collision_free']:.1f} %, "
-                 f"comfort {summary['comfort']:.1f} %, {summary['km_driven']:.2f} km driven")  # fmt: skip
+    lines.append(
+        f"  success rate {summary['success_rate']:.1f} %, collision-free {summary['collision_free']:.1f} %, "
+        f"comfort {summary['comfort']:.1f} %, {summary['km_driven']:.2f} km driven"
+    )
     return "\n".join(lines)

@@ -66,8 +66,10 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("routes", type=Path, nargs="+", help="route files or folders of them")
     check.add_argument("--maps", type=Path, help="map cache (default: maps/ beside the route files)")
     check.set_defaults(run=_datagen_check)
-    _pending(dsub.add_parser("collect", help="drive routes with the expert, one MCAP shard per route"),
-             ("datagen", "collect"))  # fmt: skip
+    _pending(
+        dsub.add_parser("collect", help="drive routes with the expert, one MCAP shard per route"),
+        ("datagen", "collect"),
+    )
 
     buckets = groups.add_parser("buckets", help="the Parquet index of frame tags and its stats")
     bsub = buckets.add_subparsers(dest="action", metavar="ACTION", parser_class=_Parser)
@@ -89,6 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo = groups.add_parser("demo", help="the main job on the embedded default, end to end")
     demo.add_argument("--out", type=Path, default=Path("demo_out"), help="folder for everything it writes")
     demo.add_argument("--seconds", type=float, default=60.0, help="simulated seconds of traffic")
+    demo.add_argument("--scenarios", default="all", help="all, or a comma-separated list of scenario types")
+    demo.add_argument("--workers", type=int, default=2, help="parallel worker processes for driving")
     demo.set_defaults(run=_demo)
     return parser
 
@@ -140,8 +144,11 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _demo(args: argparse.Namespace) -> int:
     from cli.demo import run_demo
+    from cli.routes import scenario_names
 
-    return run_demo(args.out, seconds=args.seconds)
+    return run_demo(
+        args.out, seconds=args.seconds, scenarios=scenario_names(args.scenarios), workers=args.workers
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -16,7 +16,7 @@ from datagen.routes.generate import GenerateConfig, GenerationError, generate_ro
 from datagen.scenarios import SCENARIOS
 
 
-def _scenario_names(arg: str) -> tuple[str, ...]:
+def scenario_names(arg: str) -> tuple[str, ...]:
     if arg == "all":
         return tuple(SCENARIOS)
     names = tuple(n.strip() for n in arg.split(",") if n.strip())
@@ -32,9 +32,7 @@ def _scenario_names(arg: str) -> tuple[str, ...]:
 def generate(args: argparse.Namespace) -> int:
     if args.per_scenario < 0 or args.multi < 0 or args.seed < 0:
         raise InputError("--per-scenario, --multi and --seed must not be negative")
-    cfg = GenerateConfig(
-        _scenario_names(args.scenarios), args.per_scenario, args.multi, args.seed, args.split
-    )
+    cfg = GenerateConfig(scenario_names(args.scenarios), args.per_scenario, args.multi, args.seed, args.split)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     total = len(cfg.scenarios) * cfg.per_scenario + cfg.multi

@@ -30,9 +30,12 @@ def map_summary(built: BuiltMap, roadmap: RoadMap) -> str:
         ("junctions", ", ".join(f"{k} {v}" for k, v in sorted(controls.items()))),
         ("traffic lights", f"{len(roadmap.traffic_lights)} ({links} links)"),
         ("stop signs", f"{len(roadmap.stop_signs)} lanes"),
-        ("sidewalks", f"{len(sidewalks)} ({sum(ln.length for ln in sidewalks) / 1000:.1f} km), "
-                      f"{len(crossings)} crossings"),
-    ]  # fmt: skip
+        (
+            "sidewalks",
+            f"{len(sidewalks)} ({sum(ln.length for ln in sidewalks) / 1000:.1f} km), "
+            f"{len(crossings)} crossings",
+        ),
+    ]
     return table(rows)
 
 
@@ -43,3 +46,17 @@ def table(rows: list[tuple[str, str]]) -> str:
 
 def mean(values) -> float:
     return float(np.mean(values)) if len(values) else 0.0
+
+
+def agents_table(rows: list[tuple[str, dict]]) -> str:
+    """Agents side by side on the same routes."""
+    cols = [
+        ("driving_score", "DS"),
+        ("driving_score_b2d", "DS(B2D)"),
+        ("route_completion", "RC"),
+        ("success_rate", "success %"),
+        ("collision_free", "no-collision %"),
+    ]
+    head = "  agent     " + "".join(f"{title:>16}" for _, title in cols)
+    lines = [head] + ["  " + f"{name:<10}" + "".join(f"{r[k]:>16.1f}" for k, _ in cols) for name, r in rows]
+    return "\n".join(lines)

@@ -28,8 +28,14 @@ BLOCKED_S = 180.0  # not moving for this long ends it (agent blocked; the leader
 SCENARIO_TIMEOUT_S = 120.0  # longer than this to get through a scenario's stretch: scenario timeout
 CHECKPOINTS = 4  # min-speed checkpoints per route
 ALLOWED_OUT = 0.5  # metres a wheel may be over the route lanes' edge (the kerb) without counting
-COMFORT = {"lon_accel": (-4.05, 2.40), "lat_accel": 4.89, "jerk": 8.37, "lon_jerk": 4.13, "yaw_accel": 1.93,
-           "yaw_rate": 0.95}  # fmt: skip
+COMFORT = {
+    "lon_accel": (-4.05, 2.40),
+    "lat_accel": 4.89,
+    "jerk": 8.37,
+    "lon_jerk": 4.13,
+    "yaw_accel": 1.93,
+    "yaw_rate": 0.95,
+}
 
 
 _COLLISIONS = (EventKind.COLLISION_VEHICLE, EventKind.COLLISION_WALKER, EventKind.COLLISION_LAYOUT)
@@ -131,15 +137,40 @@ class RouteMonitor:
                 continue
             ego_mean, traffic_mean = np.mean(samples, axis=0)
             if traffic_mean > 1.0 and ego_mean < traffic_mean:
-                infractions.append(Infraction("min_speed_infraction", view.time, view.ego.x, view.ego.y, f"checkpoint {k}",
-                                              100.0 * ego_mean / traffic_mean))  # fmt: skip
+                infractions.append(
+                    Infraction(
+                        "min_speed_infraction",
+                        view.time,
+                        view.ego.x,
+                        view.ego.y,
+                        f"checkpoint {k}",
+                        100.0 * ego_mean / traffic_mean,
+                    )
+                )
         if self.driven > 0 and self.outside > 0:
-            infractions.append(Infraction("outside_route_lanes", view.time, view.ego.x, view.ego.y, "",
-                                          100.0 * min(self.outside / self.driven, 1.0)))  # fmt: skip
+            infractions.append(
+                Infraction(
+                    "outside_route_lanes",
+                    view.time,
+                    view.ego.x,
+                    view.ego.y,
+                    "",
+                    100.0 * min(self.outside / self.driven, 1.0),
+                )
+            )
         status = self.status or ("Completed" if self.ep.finished else "Failed - Route timeout")
         completion = 100.0 if status == "Completed" else 100.0 * self.best_s / max(route.length, 1e-6)
-        return score_route(self.ep.file.id, self.ep.file.scenario_types, status, completion, infractions, route.length,
-                           self.driven, view.time, self._comfort(view.dt))  # fmt: skip
+        return score_route(
+            self.ep.file.id,
+            self.ep.file.scenario_types,
+            status,
+            completion,
+            infractions,
+            route.length,
+            self.driven,
+            view.time,
+            self._comfort(view.dt),
+        )
 
     def _comfort(self, dt: float) -> float:
         """Share of 2 s windows whose smoothed kinematics stay within nuPlan's comfort bounds."""
@@ -151,16 +182,28 @@ class RouteMonitor:
         jerk = np.gradient(accel, dt)
         yaw_accel = np.gradient(yaw_rate, dt)
         lat = speed * yaw_rate
-        ok = ((accel >= COMFORT["lon_accel"][0]) & (accel <= COMFORT["lon_accel"][1]) & (np.abs(lat) <= COMFORT["lat_accel"])
-              & (np.abs(jerk) <= COMFORT["jerk"]) & (np.abs(jerk) <= COMFORT["lon_jerk"] * 2)
-              & (np.abs(yaw_accel) <= COMFORT["yaw_accel"]) & (np.abs(yaw_rate) <= COMFORT["yaw_rate"]))  # fmt: skip
+        ok = (
+            (accel >= COMFORT["lon_accel"][0])
+            & (accel <= COMFORT["lon_accel"][1])
+            & (np.abs(lat) <= COMFORT["lat_accel"])
+            & (np.abs(jerk) <= COMFORT["jerk"])
+            & (np.abs(jerk) <= COMFORT["lon_jerk"] * 2)
+            & (np.abs(yaw_accel) <= COMFORT["yaw_accel"])
+            & (np.abs(yaw_rate) <= COMFORT["yaw_rate"])
+        )
         window = int(round(2.0 / dt))
         windows = [ok[i : i + window].all() for i in range(0, len(ok) - window + 1, window)]
         return float(np.mean(windows)) if windows else 1.0
 
 
-def drive_route(route_file: RouteFile, agent: Agent, map_cache: str | Path, source: str | None = None,
-                observer: Callable[[Tick], None] | None = None, stop_at_collision: bool = True) -> RouteScore:  # fmt: skip
+def drive_route(
+    route_file: RouteFile,
+    agent: Agent,
+    map_cache: str | Path,
+    source: str | None = None,
+    observer: Callable[[Tick], None] | None = None,
+    stop_at_collision: bool = True,
+) -> RouteScore:
     """Drive one route with `agent` to its end; `observer` sees every tick (for recording)."""
     episode = Episode(route_file, map_cache, source=source)
     view = episode.reset()

@@ -18,8 +18,14 @@ class Episode:
     def __init__(self, route_file: RouteFile, map_cache: str | Path, source: str | None = None) -> None:
         self.file = route_file
         self.world = SumoWorld(build_map(route_file.map, map_cache))
-        self.route = plan_route(self.world.map, route_file.roads, route_file.start_lane, route_file.start_s,
-                                route_file.end_s, source=source or route_file.id)  # fmt: skip
+        self.route = plan_route(
+            self.world.map,
+            route_file.roads,
+            route_file.start_lane,
+            route_file.start_s,
+            route_file.end_s,
+            source=source or route_file.id,
+        )
         self.scenarios: list[Scenario] = []
         self.ego_s = 0.0
         self.lateral = 0.0

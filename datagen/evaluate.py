@@ -56,8 +56,13 @@ def load_score(record: dict) -> RouteScore:
     return RouteScore(**fields)
 
 
-def evaluate(routes: list[Path], make_agent: Callable[[], Agent], out: Path, workers: int = 1,
-             progress: Callable[[str], None] | None = None) -> tuple[list[RouteScore], dict[str, str]]:  # fmt: skip
+def evaluate(
+    routes: list[Path],
+    make_agent: Callable[[], Agent],
+    out: Path,
+    workers: int = 1,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[list[RouteScore], dict[str, str]]:
     """Scores of all `routes` (from earlier runs where OUT already has them) and the errors by route."""
     (out / "routes").mkdir(parents=True, exist_ok=True)
     jobs, scores, errors = [], [], {}

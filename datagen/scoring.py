@@ -63,7 +63,8 @@ class Infraction:
 class RouteScore:
     route_id: str
     scenarios: list[str]
-    status: str  # Completed | Failed - Agent collided | Failed - Route deviation | Failed - Agent got blocked | Failed - Route timeout
+    # Completed, or Failed - Agent collided | Route deviation | Agent got blocked | Route timeout
+    status: str
     route_completion: float  # percent
     infraction_penalty: float
     driving_score: float
@@ -95,13 +96,34 @@ def infractions_from_events(events: list[Event]) -> list[Infraction]:
     ]
 
 
-def score_route(route_id: str, scenarios: list[str], status: str, completion: float, infractions: list[Infraction],
-                length_m: float, driven_m: float, duration_s: float, comfort: float = 1.0) -> RouteScore:  # fmt: skip
+def score_route(
+    route_id: str,
+    scenarios: list[str],
+    status: str,
+    completion: float,
+    infractions: list[Infraction],
+    length_m: float,
+    driven_m: float,
+    duration_s: float,
+    comfort: float = 1.0,
+) -> RouteScore:
     penalty = float(np.prod([i.factor for i in infractions]))
     b2d = float(np.prod([i.factor for i in infractions if i.type != "min_speed_infraction"]))
     completion = float(np.clip(completion, 0.0, 100.0))
-    return RouteScore(route_id, scenarios, status, completion, penalty, max(completion * penalty, 0.0),
-                      max(completion * b2d, 0.0), length_m, driven_m, duration_s, infractions, comfort)  # fmt: skip
+    return RouteScore(
+        route_id,
+        scenarios,
+        status,
+        completion,
+        penalty,
+        max(completion * penalty, 0.0),
+        max(completion * b2d, 0.0),
+        length_m,
+        driven_m,
+        duration_s,
+        infractions,
+        comfort,
+    )
 
 
 def summarise(scores: list[RouteScore]) -> dict:
@@ -118,7 +140,8 @@ def summarise(scores: list[RouteScore]) -> dict:
     return {
         **table_row(scores),
         "success_rate": 100.0 * float(np.mean([s.success for s in scores])),
-        "collision_free": 100.0 * float(np.mean([not any(i.type in COLLISIONS for i in s.infractions) for s in scores])),
+        "collision_free": 100.0
+        * float(np.mean([not any(i.type in COLLISIONS for i in s.infractions) for s in scores])),
         "comfort": 100.0 * float(np.mean([s.comfort for s in scores])),
         "km_driven": km,
         "infractions": dict(sorted(counts.items())),

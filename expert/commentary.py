@@ -16,8 +16,14 @@ _TURNS = {
     Command.CHANGE_LANE_LEFT: "Change to the left lane.",
     Command.CHANGE_LANE_RIGHT: "Change to the right lane.",
 }
-_OBSTACLE_NAMES = {"parked_car": "parked car", "cone": "construction site", "barrier": "construction site",
-                   "sign": "construction site", "door": "open car door", "accident": "accident"}  # fmt: skip
+_OBSTACLE_NAMES = {
+    "parked_car": "parked car",
+    "cone": "construction site",
+    "barrier": "construction site",
+    "sign": "construction site",
+    "door": "open car door",
+    "accident": "accident",
+}
 
 
 def obstacle_name(kinds: set[str]) -> str:
@@ -30,8 +36,9 @@ def obstacle_name(kinds: set[str]) -> str:
     return _OBSTACLE_NAMES.get(next(iter(kinds), ""), "obstacle")
 
 
-def route_action(command: Command, upcoming: Command | None, swerve: str | None, waiting: bool,
-                 aside: bool) -> str:  # fmt: skip
+def route_action(
+    command: Command, upcoming: Command | None, swerve: str | None, waiting: bool, aside: bool
+) -> str:
     if aside:
         return "Move aside for the emergency vehicle."
     if swerve and waiting:

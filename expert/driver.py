@@ -256,8 +256,11 @@ class Expert:
         if sw is not None and sw.reason == "emergency" and sw.b0 > 1e8:
             desired, reason = 0.5 * desired, "to let the emergency vehicle pass"
         if sw is not None and sw.reason == "obstacle":
-            cap = cfg.door_pass_speed if "door" in sw.kinds else (cfg.two_way_pass_speed if sw.needs_gap and not
-                                                                    sw.same_direction else cfg.pass_speed)  # fmt: skip
+            cap = (
+                cfg.door_pass_speed
+                if "door" in sw.kinds
+                else (cfg.two_way_pass_speed if sw.needs_gap and not sw.same_direction else cfg.pass_speed)
+            )
             if sw.committed and s < sw.a1 and sw.a1 - sw.a0 < 6.0:
                 cap = 2.5  # steering out from close behind it: creep
             desired = min(desired, cap)
@@ -286,8 +289,15 @@ class Expert:
         i = idx[j]
         gap = arc[k[j]] - view.vehicles.length[i] / 2 - ego.length / 2
         speed = float(tracks.speed[i] * math.cos(rel[j]))
-        return _Candidate("vehicle", "vehicle", view.vehicles.ids[i], float(gap), max(speed, 0.0), float(rel[j]),
-                          view.vehicles.kinds[i].value)  # fmt: skip
+        return _Candidate(
+            "vehicle",
+            "vehicle",
+            view.vehicles.ids[i],
+            float(gap),
+            max(speed, 0.0),
+            float(rel[j]),
+            view.vehicles.kinds[i].value,
+        )
 
     def _ego_track(self, view: WorldView) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Where the ego will be along its path at each forecast time (at least 2 m/s, so a standing
@@ -296,7 +306,9 @@ class Expert:
         s = np.minimum(self.ego_s + travelled, self.route.length)
         return self.path_at(s), travelled, self.dyaw[self._index(s)]
 
-    def _conflicts(self, view, xy, yaw, length, width, pad_width, growth=0.5) -> tuple[np.ndarray, np.ndarray]:
+    def _conflicts(
+        self, view, xy, yaw, length, width, pad_width, growth=0.5
+    ) -> tuple[np.ndarray, np.ndarray]:
         """First forecast time index at which each actor's box meets the ego's (or -1), and the ego's
         travel to it. Pairs whose bounding circles are apart are ruled out before the box test."""
         n, t = xy.shape[:2]
@@ -310,8 +322,12 @@ class Expert:
         hit = np.zeros((n, t), dtype=bool)
         if near.any():
             i, k = np.nonzero(near)
-            ego_boxes = boxes_corners(ego_xy[k], ego_yaw[k], np.full(len(k), ego.length + 1.0),
-                                      np.full(len(k), ego.width + pad_width))  # fmt: skip
+            ego_boxes = boxes_corners(
+                ego_xy[k],
+                ego_yaw[k],
+                np.full(len(k), ego.length + 1.0),
+                np.full(len(k), ego.width + pad_width),
+            )
             boxes = boxes_corners(xy[i, k], yaw[i, k], lengths[i, k], widths[i, k])
             hit[i, k] = pairwise_overlap(ego_boxes, boxes)
         first = np.where(hit.any(axis=1), hit.argmax(axis=1), -1)
@@ -338,8 +354,17 @@ class Expert:
             i = idx[j]
             rel = float((view.vehicles.yaw[i] - ego.yaw + np.pi) % (2 * np.pi) - np.pi)
             gap = travelled[first[j]] - 1.0
-            out.append(_Candidate("vehicle", "vehicle", f"hazard:{view.vehicles.ids[i]}", gap, 0.0, rel,
-                                  view.vehicles.kinds[i].value))  # fmt: skip
+            out.append(
+                _Candidate(
+                    "vehicle",
+                    "vehicle",
+                    f"hazard:{view.vehicles.ids[i]}",
+                    gap,
+                    0.0,
+                    rel,
+                    view.vehicles.kinds[i].value,
+                )
+            )
         return out
 
     def _walker_hazards(self, view: WorldView, tracks) -> list[_Candidate]:
@@ -392,9 +417,14 @@ class Expert:
             # they have stood there while we waited (they are waiting for us).
             waited = view.time - self.waiting_since if self.waiting_since is not None else 0.0
             if waited < 4.0:
-                at_kerb = np.minimum(np.hypot(*(tracks.xy[idx] - a).T), np.hypot(*(tracks.xy[idx] - b).T)) < 1.5
+                at_kerb = (
+                    np.minimum(np.hypot(*(tracks.xy[idx] - a).T), np.hypot(*(tracks.xy[idx] - b).T)) < 1.5
+                )
                 using |= at_kerb & (edge - front > 3.0)
-            out += [_Candidate("walker", "walker", view.walkers.ids[idx[j]], edge - front) for j in np.flatnonzero(using)]
+            out += [
+                _Candidate("walker", "walker", view.walkers.ids[idx[j]], edge - front)
+                for j in np.flatnonzero(using)
+            ]
         return out
 
     def _next_passages(self, lookahead: float = 100.0) -> list[tuple[int, JunctionPassage]]:
@@ -439,7 +469,11 @@ class Expert:
                 # All-way order: who stopped first goes first. A car that stopped earlier but still
                 # stands 4 s after we stopped is giving way to us (SUMO's drivers do): then go.
                 queue = self.stop_queue.get(p.junction, {})
-                earlier = [v for v, t in queue.items() if v != "__ego__" and t < mine - 0.2 and view.time - mine < 4.0]
+                earlier = [
+                    v
+                    for v, t in queue.items()
+                    if v != "__ego__" and t < mine - 0.2 and view.time - mine < 4.0
+                ]
                 if view.time - since >= 0.5 and not earlier and self._junction_clear(view, tracks, p):
                     self.stop_state[k] = ("cleared", view.time)
                     self.stop_queue.get(p.junction, {}).pop("__ego__", None)
@@ -453,7 +487,7 @@ class Expert:
         """Remember when other vehicles came to a halt at this junction's stop lines (all-way order)."""
         queue = self.stop_queue.setdefault(junction, {})
         present = set()
-        for road, (end, heading, _) in self._approaches[junction].items():
+        for end, heading, _ in self._approaches[junction].values():
             rel = tracks.xy - end
             along = rel @ heading
             lateral = np.abs(rel[:, 0] * heading[1] - rel[:, 1] * heading[0])
@@ -498,8 +532,10 @@ class Expert:
                 continue
             if p.entry_lane in signals:  # at a light: only approaches that have green now
                 lanes = [ln for ln in self.map.lanes.values() if ln.road == road and ln.id in signals]
-                if not any((view.lane_signal(ln.id) or Signal.RED) in (Signal.GREEN, Signal.GREEN_PRIORITY)
-                           for ln in lanes):  # fmt: skip
+                if not any(
+                    (view.lane_signal(ln.id) or Signal.RED) in (Signal.GREEN, Signal.GREEN_PRIORITY)
+                    for ln in lanes
+                ):
                     continue
             elif not priority:
                 continue
@@ -530,8 +566,17 @@ class Expert:
             if conflicts:
                 i = conflicts[0]
                 rel = float((view.vehicles.yaw[i] - view.ego.yaw + np.pi) % (2 * np.pi) - np.pi)
-                return [_Candidate("red_light", "vehicle", f"yield:{view.vehicles.ids[i]}", gap, 0.0, rel,
-                                   view.vehicles.kinds[i].value)]  # fmt: skip
+                return [
+                    _Candidate(
+                        "red_light",
+                        "vehicle",
+                        f"yield:{view.vehicles.ids[i]}",
+                        gap,
+                        0.0,
+                        rel,
+                        view.vehicles.kinds[i].value,
+                    )
+                ]
             return []
         return []
 
@@ -604,8 +649,19 @@ class Expert:
             needs_gap, same = shift + half > lane.width / 2 + 0.2, False  # reaches into the oncoming lane
         a1 = start - ego.length / 2 - 1.5
         b0 = end + ego.length / 2 + 1.5
-        return Swerve(shift, a1 - transition, a1, b0, b0 + transition, "obstacle", commentary.obstacle_name(kinds),
-                      needs_gap=needs_gap, same_direction=same, start=start, kinds=kinds)  # fmt: skip
+        return Swerve(
+            shift,
+            a1 - transition,
+            a1,
+            b0,
+            b0 + transition,
+            "obstacle",
+            commentary.obstacle_name(kinds),
+            needs_gap=needs_gap,
+            same_direction=same,
+            start=start,
+            kinds=kinds,
+        )
 
     def _pass_is_clear(self, view: WorldView, tracks, sw: Swerve) -> bool:
         """Nobody in the lane the pass moves into, for the whole manoeuvre with margin."""
@@ -623,8 +679,11 @@ class Expert:
         d = max(sw.b1 + 10.0 - s, 0.0)
         v0 = min(ego.speed, v_pass)
         ramp = (v_pass**2 - v0**2) / (2 * accel)
-        t_pass = ((v_pass - v0) / accel + (d - ramp) / v_pass if d > ramp else
-                  (math.sqrt(v0**2 + 2 * accel * d) - v0) / accel) + 0.2  # fmt: skip
+        t_pass = (
+            (v_pass - v0) / accel + (d - ramp) / v_pass
+            if d > ramp
+            else (math.sqrt(v0**2 + 2 * accel * d) - v0) / accel
+        ) + 0.2
         speed = tracks.speed
         for i in np.flatnonzero(in_lane):
             if oncoming[i]:
@@ -640,7 +699,7 @@ class Expert:
         return True
 
     def _plan_emergency(self, view: WorldView, tracks) -> Swerve | None:
-        ego, s = view.ego, self.ego_s
+        s = self.ego_s
         for i, kind in enumerate(view.vehicles.kinds):
             if kind is not ActorKind.EMERGENCY:
                 continue
@@ -655,8 +714,18 @@ class Expert:
             else:
                 shift, other = -0.9, False  # no lane to give: pull over to the right in this one
             name = view.vehicles.ids[i]
-            return Swerve(shift, s + 2.0, s + 14.0, 1e9, 1e9 + 1, "emergency", name, committed=not other,
-                          needs_gap=other, same_direction=True)  # fmt: skip
+            return Swerve(
+                shift,
+                s + 2.0,
+                s + 14.0,
+                1e9,
+                1e9 + 1,
+                "emergency",
+                name,
+                committed=not other,
+                needs_gap=other,
+                same_direction=True,
+            )
         return None
 
     def _update_emergency(self, view: WorldView, tracks) -> None:
@@ -685,14 +754,14 @@ class Expert:
             vehicle_leading=any(
                 c.type == "vehicle" and not c.id.startswith(("hazard:", "yield:")) and c.gap <= 30.0
                 for c in cands
-            ),  # fmt: skip
+            ),
             vehicle_oncoming=any(
                 c.id.startswith("hazard:") and abs(c.relative_yaw) > math.pi - 0.6 for c in cands
             ),
             vehicle_crossing=any(
                 c.id.startswith(("hazard:", "yield:")) and 0.5 < abs(c.relative_yaw) <= math.pi - 0.6
                 for c in cands
-            ),  # fmt: skip
+            ),
             walker=any(c.type == "walker" for c in cands),
             red_light=any(c.type == "red_light" for c in cands),
             stop_sign=any(c.type == "stop_sign" for c in cands),
@@ -713,7 +782,11 @@ class Expert:
             commentary.speed_action(ego.speed, target),
             commentary.reason(leading, kind, limit_reason if target >= desired - 0.5 else "", cleared),
         )
-        changed = sw is not None and sw.committed and bool(np.any(np.abs(sw.offset(np.array([s, s + 10.0, s + 20.0]))) > 0.1))
+        changed = (
+            sw is not None
+            and sw.committed
+            and bool(np.any(np.abs(sw.offset(np.array([s, s + 10.0, s + 20.0]))) > 0.1))
+        )
         return Plan(
             path=path,
             path_original=original,

@@ -77,8 +77,9 @@ class Tracker:
         fresh = np.isnan(prev[:, 0])
         # New tracks start at the observation, moving as observed.
         v0 = actors.speed[fresh]
-        prev[fresh] = np.column_stack([xy[fresh], v0 * np.cos(yaw[fresh]), v0 * np.sin(yaw[fresh]), yaw[fresh],
-                                       np.zeros(fresh.sum())])  # fmt: skip
+        prev[fresh] = np.column_stack(
+            [xy[fresh], v0 * np.cos(yaw[fresh]), v0 * np.sin(yaw[fresh]), yaw[fresh], np.zeros(fresh.sum())]
+        )
         dt = self.dt
         pos = prev[:, 0:2] + prev[:, 2:4] * dt  # predict
         vel = prev[:, 2:4].copy()

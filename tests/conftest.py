@@ -19,8 +19,9 @@ def map_cache(tmp_path_factory):
 
 
 def _world(map_cache, **junctions) -> SumoWorld:
-    spec = MapSpec(kind="grid", seed=5, size=3, block=200.0, lanes=(2, 2), speeds_kmh=(50.0, 50.0),
-                   junctions=junctions)  # fmt: skip
+    spec = MapSpec(
+        kind="grid", seed=5, size=3, block=200.0, lanes=(2, 2), speeds_kmh=(50.0, 50.0), junctions=junctions
+    )
     return SumoWorld(build_map(spec, map_cache))
 
 

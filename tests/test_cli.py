@@ -34,8 +34,13 @@ def test_usage_error_is_one_line_and_exit_2(capsys):
 def test_demo_runs_traffic_and_writes_only_under_out(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--seconds", "5"]) == 0
+    assert (
+        main(["demo", "--out", str(out), "--seconds", "5", "--scenarios", "StopSign,PedestrianCrossing"]) == 0
+    )
     summary = json.loads((out / "demo_summary.json").read_text())
     assert summary["simulated_s"] == pytest.approx(5.0)
     assert summary["mean_vehicles"] > 50 and summary["walked_km"] > 0
+    assert summary["routes_train"] == summary["routes_eval"] == 2
+    # The expert beats the naive agent on the same routes.
+    assert summary["eval_expert"]["driving_score_b2d"] > summary["eval_naive"]["driving_score_b2d"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["demo"]

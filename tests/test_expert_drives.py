@@ -41,7 +41,9 @@ def passage_at(ticks, route_file, episode_route, roadmap):
 
 
 def kinds(score):
-    return [i.type for i in score.infractions if i.type not in ("min_speed_infraction", "outside_route_lanes")]
+    return [
+        i.type for i in score.infractions if i.type not in ("min_speed_infraction", "outside_route_lanes")
+    ]
 
 
 def test_expert_stops_at_red_before_the_line_and_goes_at_green(cache):

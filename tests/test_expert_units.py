@@ -14,7 +14,7 @@ from expert.controllers import LateralController, LongitudinalController
 from expert.forecast import Tracker, forecast_vehicles, forecast_walkers
 from expert.geometry import box_corners, pairwise_overlap
 from expert.idm import MAX_ACCEL, idm_acceleration, idm_target_speed
-from expert.world import Actors, ActorKind, Control
+from expert.world import ActorKind, Actors, Control
 
 
 def test_idm_free_road_and_following_by_hand():
@@ -26,7 +26,9 @@ def test_idm_free_road_and_following_by_hand():
     assert idm_acceleration(10.0, 12.0, 20.0, 8.0, 4.0, 0.25) == pytest.approx(expected)
     # Below 6.02 m/s the comfortable deceleration is 8.7.
     s_star = 4.0 + 5 * 0.25 + 5 * 5 / (2 * math.sqrt(MAX_ACCEL * 8.7))
-    assert idm_acceleration(5.0, 12.0, 10.0, 0.0, 4.0, 0.25) == pytest.approx(MAX_ACCEL * (1 - (5 / 12) ** 4 - (s_star / 10) ** 2))
+    assert idm_acceleration(5.0, 12.0, 10.0, 0.0, 4.0, 0.25) == pytest.approx(
+        MAX_ACCEL * (1 - (5 / 12) ** 4 - (s_star / 10) ** 2)
+    )
 
 
 def test_idm_target_speed_stops_for_a_stop_line_and_never_exceeds_desired():
@@ -44,9 +46,19 @@ def test_pairwise_overlap_pairs_one_to_one():
 
 def _actors(xy, yaw, speed):
     n = len(xy)
-    return Actors(tuple(f"a{i}" for i in range(n)), (ActorKind.CAR,) * n, np.asarray(xy, float), np.asarray(yaw, float),
-                  np.asarray(speed, float), np.zeros(n), np.full(n, 4.6), np.full(n, 1.9), np.full(n, 1.5),
-                  np.zeros(n, bool), np.zeros(n, int))  # fmt: skip
+    return Actors(
+        tuple(f"a{i}" for i in range(n)),
+        (ActorKind.CAR,) * n,
+        np.asarray(xy, float),
+        np.asarray(yaw, float),
+        np.asarray(speed, float),
+        np.zeros(n),
+        np.full(n, 4.6),
+        np.full(n, 1.9),
+        np.full(n, 1.5),
+        np.zeros(n, bool),
+        np.zeros(n, int),
+    )
 
 
 def test_tracker_estimates_velocity_from_noisy_positions_and_forecasts_ahead():
@@ -58,7 +70,9 @@ def test_tracker_estimates_velocity_from_noisy_positions_and_forecasts_ahead():
         true = np.array([10.0, 5.0]) + v * k * dt
         obs = true + rng.normal(0, 0.3, 2)
         # It starts believing the car stands still: the filter must find the velocity itself.
-        tracks = tracker.update(_actors([obs], [heading], [0.0 if k == 0 else 8.5]), obs[None], np.array([heading]))
+        tracks = tracker.update(
+            _actors([obs], [heading], [0.0 if k == 0 else 8.5]), obs[None], np.array([heading])
+        )
     assert np.allclose(tracks.velocity[0], v, atol=0.8)
     xy, _ = forecast_vehicles(tracks, np.array([0]), np.array([1.0, 2.0]))
     assert np.allclose(xy[0, 1], true + 2 * v, atol=2.0)
@@ -73,7 +87,9 @@ def test_constant_turn_forecast_follows_the_circle():
     xy, yaw = forecast_vehicles(tracks, np.array([0]), times)
     assert np.allclose(np.hypot(*xy[0].T), r, atol=1e-6)  # stays on the circle about the origin
     assert np.allclose(yaw[0], v / r * times)
-    walker = Tracks(("w",), np.array([[0.0, 0.0]]), np.array([[0.1, 0.0]]), np.array([math.pi / 2]), np.array([0.0]))
+    walker = Tracks(
+        ("w",), np.array([[0.0, 0.0]]), np.array([[0.1, 0.0]]), np.array([math.pi / 2]), np.array([0.0])
+    )
     wxy, _ = forecast_walkers(walker, np.array([0]), np.array([2.0]))
     assert np.allclose(wxy[0, 0], [0.0, 1.0])  # a near-standing walker is assumed to walk on at 0.5 m/s
 
@@ -123,11 +139,22 @@ def test_leaderboard_scores_from_hand_made_events():
     assert score.driving_score == pytest.approx(90.0 * penalty)
     assert score.driving_score_b2d == pytest.approx(90.0 * 0.6 * 0.7 * 0.9)  # Bench2Drive drops min speed
     assert not score.success
-    clean = score_route("c", ["StopSign"], "Completed", 100.0, [Infraction("min_speed_infraction", 1, 0, 0, value=50.0)],
-                        200.0, 200.0, 30.0)  # fmt: skip
+    clean = score_route(
+        "c",
+        ["StopSign"],
+        "Completed",
+        100.0,
+        [Infraction("min_speed_infraction", 1, 0, 0, value=50.0)],
+        200.0,
+        200.0,
+        30.0,
+    )
     assert clean.success and clean.driving_score == pytest.approx(85.0) and clean.driving_score_b2d == 100.0
     summary = summarise([score, clean])
     assert summary["driving_score"] == pytest.approx((90.0 * penalty + 85.0) / 2)
     assert summary["success_rate"] == 50.0 and summary["collision_free"] == 50.0
     assert summary["infractions_per_km"]["collisions_vehicle"] == pytest.approx(1 / 0.47)
-    assert summary["per_scenario"]["HardBrake"]["collisions"] == 1 and summary["per_scenario"]["StopSign"]["routes"] == 1
+    assert (
+        summary["per_scenario"]["HardBrake"]["collisions"] == 1
+        and summary["per_scenario"]["StopSign"]["routes"] == 1
+    )

@@ -32,8 +32,14 @@ def test_built_map_is_cached(tmp_path):
 
 @pytest.mark.parametrize("kind", ["grid", "spider", "random"])
 def test_town_has_lights_stops_sidewalks_and_crossings(tmp_path, kind):
-    spec = MapSpec(kind=kind, seed=3, size=4, lanes=(1, 3), speeds_kmh=(30.0, 80.0),
-                   junctions={"traffic_light": 0.5, "allway_stop": 0.25, "priority_stop": 0.25})  # fmt: skip
+    spec = MapSpec(
+        kind=kind,
+        seed=3,
+        size=4,
+        lanes=(1, 3),
+        speeds_kmh=(30.0, 80.0),
+        junctions={"traffic_light": 0.5, "allway_stop": 0.25, "priority_stop": 0.25},
+    )
     roadmap = load_roadmap(build_map(spec, tmp_path).net_file)
     kinds = {lane.kind for lane in roadmap.lanes.values()}
     assert {LaneKind.DRIVING, LaneKind.SIDEWALK, LaneKind.CROSSING} <= kinds
@@ -50,8 +56,12 @@ def test_town_has_lights_stops_sidewalks_and_crossings(tmp_path, kind):
 
 
 def test_highway_has_ramps_and_no_sidewalks(tmp_path):
-    roadmap = load_roadmap(build_map(MapSpec(kind="highway", seed=2, size=2, block=1000.0, lanes=(3, 3),
-                                             speeds_kmh=(100.0, 120.0)), tmp_path).net_file)  # fmt: skip
+    roadmap = load_roadmap(
+        build_map(
+            MapSpec(kind="highway", seed=2, size=2, block=1000.0, lanes=(3, 3), speeds_kmh=(100.0, 120.0)),
+            tmp_path,
+        ).net_file
+    )
     roads = {lane.road for lane in roadmap.lanes.values()}
     assert {"onramp0", "offramp0", "onramp1", "offramp1"} <= roads
     assert all(lane.kind is LaneKind.DRIVING for lane in roadmap.lanes.values())

@@ -159,8 +159,10 @@ def test_background_traffic_and_pedestrians_move_and_lights_cycle(light_world):
     view = light_world.reset(seed=3, traffic=TrafficSpec(vehicles=40, walkers=30))
     crossings = {lane.id for lane in light_world.map.lanes.values() if lane.kind is LaneKind.CROSSING}
     on_crossing = set()
-    first = {"v": dict(zip(view.vehicles.ids, view.vehicles.xy, strict=True)),
-             "w": dict(zip(view.walkers.ids, view.walkers.xy, strict=True))}  # fmt: skip
+    first = {
+        "v": dict(zip(view.vehicles.ids, view.vehicles.xy, strict=True)),
+        "w": dict(zip(view.walkers.ids, view.walkers.xy, strict=True)),
+    }
     initial_signals = dict(view.signals)
     changed = set()
     for step in range(1, 1801):

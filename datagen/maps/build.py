@@ -81,25 +81,35 @@ def build_map(spec: MapSpec, cache_dir: str | Path) -> BuiltMap:
 
 def _netconvert_args(spec: MapSpec, plain: Path, net: Path) -> list[str]:
     args = [
-        "--node-files", f"{plain}.nod.xml",
-        "--edge-files", f"{plain}.edg.xml",
-        "--output-file", str(net),
-        "--default.lanewidth", str(LANE_WIDTH),
-        "--junctions.corner-detail", "5",
+        "--node-files",
+        f"{plain}.nod.xml",
+        "--edge-files",
+        f"{plain}.edg.xml",
+        "--output-file",
+        str(net),
+        "--default.lanewidth",
+        str(LANE_WIDTH),
+        "--junctions.corner-detail",
+        "5",
         "--no-turnarounds.except-deadend",
-        "--tls.default-type", "static",
-        "--seed", str(spec.seed),
+        "--tls.default-type",
+        "static",
+        "--seed",
+        str(spec.seed),
         "--no-warnings",
-    ]  # fmt: skip
+    ]
     if spec.is_town and spec.sidewalks:
         args += [
             "--sidewalks.guess",
-            "--sidewalks.guess.max-speed", "30",
-            "--sidewalks.guess.min-speed", "0",
-            "--default.sidewalk-width", str(SIDEWALK_WIDTH),
+            "--sidewalks.guess.max-speed",
+            "30",
+            "--sidewalks.guess.min-speed",
+            "0",
+            "--default.sidewalk-width",
+            str(SIDEWALK_WIDTH),
             "--crossings.guess",
             "--walkingareas",
-        ]  # fmt: skip
+        ]
     if not spec.is_town:
         args += ["--ramps.guess"]
     return args
@@ -110,23 +120,39 @@ def _write_town_plain(spec: MapSpec, work: Path, plain: Path) -> None:
         "grid": ["--grid", "--grid.number", str(spec.size), "--grid.length", str(spec.block)],
         "spider": [
             "--spider",
-            "--spider.arm-number", "6",
-            "--spider.circle-number", str(spec.size),
-            "--spider.space-radius", str(spec.block),
+            "--spider.arm-number",
+            "6",
+            "--spider.circle-number",
+            str(spec.size),
+            "--spider.space-radius",
+            str(spec.block),
         ],
         "random": [
             "--rand",
-            "--rand.iterations", str(spec.size * spec.size),
-            "--rand.min-distance", str(spec.block * 0.8),
-            "--rand.max-distance", str(spec.block * 1.4),
-            "--rand.min-angle", "60",
+            "--rand.iterations",
+            str(spec.size * spec.size),
+            "--rand.min-distance",
+            str(spec.block * 0.8),
+            "--rand.max-distance",
+            str(spec.block * 1.4),
+            "--rand.min-angle",
+            "60",
         ],
-    }[spec.kind]  # fmt: skip
+    }[spec.kind]
     run_tool(
         "netgenerate",
-        [*topology, "--seed", str(spec.seed), "--plain-output-prefix", str(plain),
-         "--output-file", str(work / "topology.net.xml"), "--no-warnings"],
-    cwd=work)  # fmt: skip
+        [
+            *topology,
+            "--seed",
+            str(spec.seed),
+            "--plain-output-prefix",
+            str(plain),
+            "--output-file",
+            str(work / "topology.net.xml"),
+            "--no-warnings",
+        ],
+        cwd=work,
+    )
     (work / "topology.net.xml").unlink()
     nodes_tree = ET.parse(f"{plain}.nod.xml")
     edges_tree = ET.parse(f"{plain}.edg.xml")

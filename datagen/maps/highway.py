@@ -33,9 +33,14 @@ def write_highway_plain(spec: MapSpec, plain: Path) -> None:
 
     def edge(eid: str, a: str, b: str, n: int, kmh: float, priority: int) -> None:
         ET.SubElement(
-            edges, "edge", id=eid, attrib={"from": a, "to": b}, numLanes=str(n),
-            speed=f"{kmh / 3.6:.2f}", priority=str(priority),
-        )  # fmt: skip
+            edges,
+            "edge",
+            id=eid,
+            attrib={"from": a, "to": b},
+            numLanes=str(n),
+            speed=f"{kmh / 3.6:.2f}",
+            priority=str(priority),
+        )
 
     # Mainline node positions: start, then per interchange a merge and a diverge point.
     xs = [0.0]

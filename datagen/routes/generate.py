@@ -224,7 +224,9 @@ def _cut(roadmap: RoadMap, walk: Route, s0: float, s1: float, marks: list[float]
     start_s = lane_position(roadmap, start_lane, walk.points[i0])
     # End well before the stop line at the lane's end: the route must not finish with the ego's
     # front over a line it had no reason to stop at.
-    end_s = min(lane_position(roadmap, end_lane, walk.points[i1]), roadmap.lanes[end_lane].length - END_BEFORE_LINE)
+    end_s = min(
+        lane_position(roadmap, end_lane, walk.points[i1]), roadmap.lanes[end_lane].length - END_BEFORE_LINE
+    )
     if start_s >= roadmap.lanes[start_lane].length - 1.0 or end_s < 1.0:
         return None
     roads: list[str] = []

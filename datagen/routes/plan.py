@@ -30,8 +30,14 @@ class _Piece:
     command: Command
 
 
-def plan_route(roadmap: RoadMap, roads: tuple[str, ...], start_lane: str, start_s: float = 0.0,
-               end_s: float | None = None, source: str = "route") -> Route:  # fmt: skip
+def plan_route(
+    roadmap: RoadMap,
+    roads: tuple[str, ...],
+    start_lane: str,
+    start_s: float = 0.0,
+    end_s: float | None = None,
+    source: str = "route",
+) -> Route:
     """The Route along `roads` from `start_s` on `start_lane` to `end_s` on the last road's lane.
 
     Raises InputError (naming `source`) when the roads do not connect or the lane is not on them.

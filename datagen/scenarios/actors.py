@@ -43,16 +43,29 @@ def define_types(sim) -> None:
         vt.setSpeedFactor(tid, 1.0)
 
 
-def add_vehicle(world: SumoWorld, vid: str, roads: list[str], lane_index: int, front_s: float,
-                speed: float | None, type_id: str = "scn_car") -> None:  # fmt: skip
+def add_vehicle(
+    world: SumoWorld,
+    vid: str,
+    roads: list[str],
+    lane_index: int,
+    front_s: float,
+    speed: float | None,
+    type_id: str = "scn_car",
+) -> None:
     """A vehicle on `roads`, its front bumper `front_s` metres along the first road's lane, entering
     at `speed` (None: the highest speed SUMO finds safe there, which lets it enter dense traffic)."""
     sim = world.sim
     define_types(sim)
     sim.route.add(f"route.{vid}", roads)
     depart_speed = "max" if speed is None else f"{max(speed, 0.0):.2f}"
-    sim.vehicle.add(vid, f"route.{vid}", typeID=type_id, departLane=str(lane_index),
-                    departPos=f"{max(front_s, 0.1):.2f}", departSpeed=depart_speed)  # fmt: skip
+    sim.vehicle.add(
+        vid,
+        f"route.{vid}",
+        typeID=type_id,
+        departLane=str(lane_index),
+        departPos=f"{max(front_s, 0.1):.2f}",
+        departSpeed=depart_speed,
+    )
 
 
 def free_slot(
@@ -91,8 +104,14 @@ def block_lane(world: SumoWorld, lane_id: str, s0: float, s1: float, name: str) 
     sim.vehicletype.setMinGap(type_id, 0.5)
     sim.route.add(f"route.{vid}", [lane.road])
     front = min(s1, lane.length - 0.1)
-    sim.vehicle.add(vid, f"route.{vid}", typeID=type_id, departLane=str(lane.index), departPos=f"{front:.2f}",
-                    departSpeed="0")  # fmt: skip
+    sim.vehicle.add(
+        vid,
+        f"route.{vid}",
+        typeID=type_id,
+        departLane=str(lane.index),
+        departPos=f"{front:.2f}",
+        departSpeed="0",
+    )
     sim.vehicle.setSpeed(vid, 0.0)  # stays where it is inserted for the whole route
 
 

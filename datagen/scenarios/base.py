@@ -94,8 +94,9 @@ class Scenario:
         """Seconds until the ego reaches route position s at its current speed (at least floor_speed)."""
         return (s - ego_s) / max(self.ego_speed(view), floor_speed)
 
-    def spawn_towards(self, road: str, seconds: float, speed: float, count: int, headway: float,
-                      rules: bool = True) -> list[str]:  # fmt: skip
+    def spawn_towards(
+        self, road: str, seconds: float, speed: float, count: int, headway: float, rules: bool = True
+    ) -> list[str]:
         """Vehicles that drive through the junction at the end of `road` (straight on where they can),
         the first `seconds` away from its stop line and the others `headway` seconds behind;
         `rules=False` makes them ignore lights and right of way."""
@@ -119,12 +120,16 @@ class Scenario:
 # Route features the candidate finders look for -------------------------------------------------
 
 
-def stretch_intervals(route: Route, roadmap: RoadMap, before: float, after: float,
-                      lane_ok=lambda lane: True) -> list[tuple[float, float]]:  # fmt: skip
+def stretch_intervals(
+    route: Route, roadmap: RoadMap, before: float, after: float, lane_ok=lambda lane: True
+) -> list[tuple[float, float]]:
     """Trigger intervals on straight mid-block stretches: at least `before` metres into one and
     `after` metres before its end, on lanes `lane_ok` accepts."""
-    return [(s0 + before, s1 - after) for s0, s1, lane in straight_stretches(route, roadmap, before + after)
-            if lane_ok(roadmap.lanes[lane])]  # fmt: skip
+    return [
+        (s0 + before, s1 - after)
+        for s0, s1, lane in straight_stretches(route, roadmap, before + after)
+        if lane_ok(roadmap.lanes[lane])
+    ]
 
 
 def straight_stretches(route: Route, roadmap: RoadMap, min_length: float) -> list[tuple[float, float, str]]:

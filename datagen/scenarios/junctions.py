@@ -61,7 +61,9 @@ class _LightScenario(Scenario):
         tl = self.sim.trafficlight
         tl.setProgram(self.light.id, "0")
         if green_for_ego:
-            ego_links = [lk.index for lk in self.light.links if self.map.lanes[lk.from_lane].road == self.ego_road]
+            ego_links = [
+                lk.index for lk in self.light.links if self.map.lanes[lk.from_lane].road == self.ego_road
+            ]
             phases = tl.getAllProgramLogics(self.light.id)[0].phases
             for k, phase in enumerate(phases):
                 if ego_links and all(phase.state[i] in "Gg" for i in ego_links):
@@ -81,8 +83,11 @@ class SignalizedJunctionStraight(_LightScenario):
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
-        return [(p.s_in, p.s_in) for p in junction_passages(route, roadmap)
-                if p.command is Command.STRAIGHT and p.entry_lane in roadmap.lane_signals]  # fmt: skip
+        return [
+            (p.s_in, p.s_in)
+            for p in junction_passages(route, roadmap)
+            if p.command is Command.STRAIGHT and p.entry_lane in roadmap.lane_signals
+        ]
 
     def setup(self) -> None:
         super().setup()
@@ -132,8 +137,9 @@ class SignalizedJunctionLeftTurn(_LightScenario):
     def tick(self, view: WorldView, ego_s: float) -> None:
         if not self.spawned and self.passage.s_in - ego_s <= self.p["spawn_distance"]:
             seconds = self.time_to(view, ego_s, self.passage.s_in) - self.p["lead_time"]
-            self.spawn_towards(self.opposite, max(seconds, 0.5), self.p["speed"], int(self.p["oncoming"]),
-                           self.p["headway"])  # fmt: skip
+            self.spawn_towards(
+                self.opposite, max(seconds, 0.5), self.p["speed"], int(self.p["oncoming"]), self.p["headway"]
+            )
             self.spawned = True
         self.release_after_passage(ego_s)
 

@@ -97,8 +97,12 @@ class ParkingExit(Scenario):
         here = lane_position(self.map, lane_id, (ego.x, ego.y))
         half_ego = ego.params.length / 2
         car = (4.6, 1.9, 1.5)
-        for k, centre in enumerate([here + half_ego + self.p["front_gap"] + car[0] / 2,
-                                    here - half_ego - self.p["rear_gap"] - car[0] / 2]):  # fmt: skip
+        for k, centre in enumerate(
+            [
+                here + half_ego + self.p["front_gap"] + car[0] / 2,
+                here - half_ego - self.p["rear_gap"] - car[0] / 2,
+            ]
+        ):
             x, y, yaw = pose_on_lane(self.map, lane_id, centre)
             self.world.add_obstacle(StaticObstacle(f"{self.prefix}.parked{k}", "parked_car", x, y, yaw, *car))
             block_lane(self.world, lane_id, centre - car[0] / 2, centre + car[0] / 2, f"{self.prefix}.{k}")
@@ -129,8 +133,15 @@ class YieldToEmergencyVehicle(Scenario):
         front = max(1.0, here - self.p["behind"])
         speed = view.ego.speed + self.p["extra_speed"]
         self.ev = f"{self.prefix}.ev"
-        add_vehicle(self.world, self.ev, _route_roads(self.route, self.map, ego_s), lane.index, front, speed,
-                    type_id="scn_emergency")  # fmt: skip
+        add_vehicle(
+            self.world,
+            self.ev,
+            _route_roads(self.route, self.map, ego_s),
+            lane.index,
+            front,
+            speed,
+            type_id="scn_emergency",
+        )
         v = self.sim.vehicle
         v.setSpeedMode(self.ev, IGNORE_RULES)
         v.setMaxSpeed(self.ev, speed + 2.0)
@@ -147,8 +158,11 @@ class HighwayMerge(Scenario):
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
-        return [(p.s_in, p.s_in) for p in junction_passages(route, roadmap)
-                if roadmap.lanes[p.entry_lane].road.startswith("onramp")]  # fmt: skip
+        return [
+            (p.s_in, p.s_in)
+            for p in junction_passages(route, roadmap)
+            if roadmap.lanes[p.entry_lane].road.startswith("onramp")
+        ]
 
     def setup(self) -> None:
         passage = min(junction_passages(self.route, self.map), key=lambda p: abs(p.s_in - self.trigger_s))
@@ -203,8 +217,14 @@ class HighwayCutIn(Scenario):
                 return
             self.attempts += 1
             self.car = f"{self.prefix}.cutter{self.attempts}"
-            add_vehicle(self.world, self.car, _route_roads(self.route, self.map, ego_s),
-                        self.map.lanes[lane.left].index, front, None)  # fmt: skip
+            add_vehicle(
+                self.world,
+                self.car,
+                _route_roads(self.route, self.map, ego_s),
+                self.map.lanes[lane.left].index,
+                front,
+                None,
+            )
             v.setLaneChangeMode(self.car, 0)
             v.setSpeed(self.car, speed)
             self.ego_lane_index = lane.index

@@ -87,10 +87,15 @@ class EventMonitor:
     def __init__(self, roadmap: RoadMap) -> None:
         self.roadmap = roadmap
         self.drivable = drivable_area(roadmap)
-        lines = [(s.lane, s.a, s.b, light.id, False) for light in roadmap.traffic_lights.values()
-                 for s in light.stop_lines]  # fmt: skip
-        lines += [(sign.lane, sign.stop_line.a, sign.stop_line.b, sign.id, True)
-                  for sign in roadmap.stop_signs.values()]  # fmt: skip
+        lines = [
+            (s.lane, s.a, s.b, light.id, False)
+            for light in roadmap.traffic_lights.values()
+            for s in light.stop_lines
+        ]
+        lines += [
+            (sign.lane, sign.stop_line.a, sign.stop_line.b, sign.id, True)
+            for sign in roadmap.stop_signs.values()
+        ]
         self._line_lane = [ln[0] for ln in lines]
         self._line_a = np.array([ln[1] for ln in lines]).reshape(-1, 2)
         self._line_b = np.array([ln[2] for ln in lines]).reshape(-1, 2)

@@ -92,18 +92,29 @@ class SumoWorld:
 
     def _sumo_args(self, seed: int) -> list[str]:
         return [
-            "--net-file", str(Path(self.built.net_file).resolve()),
-            "--step-length", f"{self.dt}",
-            "--seed", str(seed),
-            "--carfollow.model", "IDM",
-            "--collision.action", "none",  # our EventMonitor decides what a collision is
-            "--time-to-teleport", "-1",  # a teleporting car would vanish from the camera
-            "--max-depart-delay", "5",
-            "--eager-insert", "true",  # a background car waiting to enter must not hold up a scenario's
-            "--default.speeddev", "0.1",
-            "--no-step-log", "true",
-            "--no-warnings", "true",
-        ]  # fmt: skip
+            "--net-file",
+            str(Path(self.built.net_file).resolve()),
+            "--step-length",
+            f"{self.dt}",
+            "--seed",
+            str(seed),
+            "--carfollow.model",
+            "IDM",
+            "--collision.action",
+            "none",  # our EventMonitor decides what a collision is
+            "--time-to-teleport",
+            "-1",  # a teleporting car would vanish from the camera
+            "--max-depart-delay",
+            "5",
+            "--eager-insert",
+            "true",  # a background car waiting to enter must not hold up a scenario's
+            "--default.speeddev",
+            "0.1",
+            "--no-step-log",
+            "true",
+            "--no-warnings",
+            "true",
+        ]
 
     def reset(
         self,

@@ -37,9 +37,14 @@ class TrafficSpec:
     vehicles: int = 60
     walkers: int = 40
     mix: dict[str, float] = field(
-        default_factory=lambda: {"bg_car": 0.82, "bg_truck": 0.06, "bg_bus": 0.03, "bg_motorcycle": 0.05,
-                                 "bg_bicycle": 0.04}
-    )  # fmt: skip
+        default_factory=lambda: {
+            "bg_car": 0.82,
+            "bg_truck": 0.06,
+            "bg_bus": 0.03,
+            "bg_motorcycle": 0.05,
+            "bg_bicycle": 0.04,
+        }
+    )
     min_spawn_distance: float = 60.0  # metres from the ego for vehicles and walkers added later
     refill_period: float = 1.0  # seconds between top-ups
 
