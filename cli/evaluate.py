@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from pathlib import Path
@@ -14,7 +15,7 @@ from datagen.errors import InputError
 from datagen.evaluate import evaluate
 from datagen.routes.file import RouteFile
 from datagen.scoring import summarise
-from expert.agents import AGENTS
+from expert.agents import AGENTS, noisy_expert
 
 COLUMNS = [
     ("routes", "routes", "{:d}"),
@@ -38,13 +39,20 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--agent: unknown agent {args.agent!r} (expert, naive, or RUN/checkpoint.pt)")
     if args.workers < 1:
         raise InputError("--workers must be at least 1")
+    if args.observation_noise < 0:
+        raise InputError("--observation-noise must not be negative")
+    make_agent = AGENTS[args.agent]
+    if args.observation_noise > 0:
+        if args.agent != "expert":
+            raise InputError("--observation-noise applies to the expert only")
+        make_agent = functools.partial(noisy_expert, args.observation_noise)
     paths = route_paths(args.routes)
     for path in paths:  # every file is checked before any driving starts
         RouteFile.load(path)
     out: Path = args.out
     with tqdm(total=len(paths), desc=f"eval {args.agent}", unit="route", leave=False) as bar:
         scores, errors = evaluate(
-            paths, AGENTS[args.agent], out, workers=args.workers, progress=lambda _: bar.update()
+            paths, make_agent, out, workers=args.workers, progress=lambda _: bar.update()
         )
     summary = summarise(scores)
     summary["agent"] = args.agent

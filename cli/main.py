@@ -85,6 +85,13 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--agent", default="expert", help="expert, naive, or RUN/checkpoint.pt")
     ev.add_argument("--out", type=Path, required=True)
     ev.add_argument("--workers", type=int, default=1, help="parallel worker processes (one simulation each)")
+    ev.add_argument(
+        "--observation-noise",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="the expert sees other actors' positions with this much Gaussian noise (metres)",
+    )
     ev.set_defaults(run=_eval)
     _pending(groups.add_parser("view", help="render a shard to a preview video or contact sheet"), ("view",))
 

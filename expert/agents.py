@@ -51,4 +51,10 @@ def naive_agent() -> ExpertAgent:
     return ExpertAgent(expert_class=_NaiveExpert)
 
 
+def noisy_expert(noise: float) -> ExpertAgent:
+    """The expert seeing other actors' positions with Gaussian noise of `noise` metres (and headings
+    with noise / 10 radians): its trackers must carry it."""
+    return ExpertAgent(ExpertConfig(observation_noise=noise, yaw_noise=noise / 10.0))
+
+
 AGENTS = {"expert": ExpertAgent, "naive": naive_agent}

@@ -9,7 +9,7 @@ from datagen.drive import drive_route
 from datagen.episode import Episode
 from datagen.routes.generate import route_seed, single_route
 from datagen.scenarios import SCENARIOS
-from expert.agents import ExpertAgent, naive_agent
+from expert.agents import ExpertAgent, naive_agent, noisy_expert
 from expert.route import junction_passages
 from expert.world import Signal
 
@@ -134,6 +134,25 @@ def test_expert_merges_from_the_on_ramp(cache):
     assert rf.roads[0].startswith("onramp") and rf.roads[-1].startswith("main")
     merged = [v for v, s, _ in ticks if s > rf.scenarios[0].trigger_s + 20.0]
     assert merged and max(v.ego.speed for v in merged) > 12.0  # up to highway speed in the flow
+
+
+def test_expert_copes_with_noisy_observations(cache):
+    rf = route(cache, "HardBrake")
+    score, ticks = drive(cache, rf, noisy_expert(0.3))
+    assert score.status == "Completed" and not any(k.startswith("collisions") for k in kinds(score))
+
+
+def test_commentary_says_what_the_plan_does(cache):
+    rf = route(cache, "SignalizedJunctionStraight")
+    _, ticks = drive(cache, rf)
+    for view, _, plan in ticks[::10]:
+        sentence = plan.commentary
+        assert sentence.endswith(".") and sentence.count(". ") >= 1
+        if plan.leading.type == "red_light":
+            assert "due to the red traffic light" in sentence or "yellow" in sentence
+        if plan.target_speed < 0.1 and view.ego.speed < 0.2:
+            assert "Remain stopped" in sentence
+    assert any("red traffic light" in p.commentary for _, _, p in ticks)
 
 
 def test_naive_agent_runs_the_red_light_the_expert_stops_at(cache):
