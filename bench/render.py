@@ -1,7 +1,7 @@
 """Camera render and JPEG encode time per frame, at 512x256 and 1024x512, on a busy town scene.
 
 Scene: the 5x5 town of bench/world_step.py with 220 vehicles and 150 pedestrians; the ego drives
-up the two-lane avenue through the signalised junction C2, and frames are taken at 5 Hz (the
+east along a two-lane street (A3 -> B3 -> C3) in traffic, and frames are taken at 5 Hz (the
 recording rate) once traffic has built up. Measured on one core (cv2.setNumThreads(1)): the median
 over all frames and repeats of `Renderer.render` (clear weather; every weather is reported too) and
 of `cv2.imencode(".jpg", q90)`. Visible objects are counted with occlusion (an object counts when
@@ -9,8 +9,9 @@ at least 4 of its pixels show in the 512x256 image).
 
 Targets (issue 5): <= 2 ms median render at 512x256, <= 6 ms at 1024x512.
 
-`--contact PATH` also writes a contact sheet of the busiest frame in every weather, with the
-augmented (shifted) and the rear view (docs/camera_contact.png is made this way).
+`--contact PATH` also writes a contact sheet of the frame with the most vehicles and walkers in
+view, in every weather, with the augmented (shifted) and the rear view (docs/camera_contact.png is
+made this way: `python bench/render.py --contact docs/camera_contact.png`).
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from expert.world import Control, WorldView
 
 SPEC = MapSpec(kind="grid", seed=0, size=5, block=150.0, lanes=(1, 2), speeds_kmh=(30.0, 60.0))
 TRAFFIC = TrafficSpec(vehicles=220, walkers=150)
-ROUTE = ("C0C1", "C1C2", "C2C3", "C3C4")
+ROUTE = ("A3B3", "B3C3", "C3D3", "D3E3")
 SIZES = ((512, 256, 2.0), (1024, 512, 6.0))  # width, height, target ms
 
 
@@ -101,7 +102,7 @@ def main() -> None:
     visible = [renderer.visible_objects(v) for v in views]
     counts = [sum(c.values()) for c in visible]
     dynamic = [c.get("vehicle", 0) + c.get("walker", 0) + c.get("obstacle", 0) for c in visible]
-    busiest = int(np.argmax(counts))
+    busiest = int(np.argmax(np.array(dynamic) * 1000 + np.array(counts)))
     print(
         f"scene: 5x5 town, {TRAFFIC.vehicles} vehicles and {TRAFFIC.walkers} pedestrians, ego on {ROUTE[0]}.."
     )
@@ -110,7 +111,7 @@ def main() -> None:
         f"visible objects per frame (occlusion counted): median {np.median(counts):.0f}, min {min(counts)}, "
         f"max {max(counts)}; vehicles + walkers + obstacles among them: median {np.median(dynamic):.0f}"
     )
-    print(f"       busiest frame: {visible[busiest]}")
+    print(f"       busiest frame ({busiest}): {visible[busiest]}")
 
     print(f"\n{'size':>10} {'weather':>8} {'render median':>14} {'p90':>8} {'JPEG q90':>9}   target")
     for width, height, target in SIZES:
