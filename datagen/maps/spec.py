@@ -9,17 +9,12 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from datagen.errors import InputError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from datagen.toml_io import read_toml
 
 KINDS = ("grid", "spider", "random", "highway")
 JUNCTION_TYPES = ("traffic_light", "allway_stop", "priority_stop", "priority")
@@ -135,13 +130,7 @@ class MapSpec:
 
     @classmethod
     def load(cls, path: str | Path) -> MapSpec:
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise InputError(f"{path}: no such file") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise InputError(f"{path}: not valid TOML ({exc})") from None
+        data = read_toml(path)
         return cls.from_dict(data.get("map", data), source=str(path))
 
 

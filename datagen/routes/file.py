@@ -13,7 +13,6 @@ file is one InputError naming the file and the field.
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,12 +23,8 @@ from datagen.camera.weather import WEATHERS
 from datagen.errors import InputError
 from datagen.maps.spec import MapSpec
 from datagen.scenarios import SCENARIOS, ScenarioSpec
+from datagen.toml_io import read_toml
 from datagen.worlds.traffic import TrafficSpec
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 SCHEMA = 1
 SPLITS = ("train", "eval")
@@ -91,14 +86,7 @@ class RouteFile:
 
     @classmethod
     def load(cls, path: str | Path) -> RouteFile:
-        path = Path(path)
-        try:
-            doc = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise InputError(f"{path}: no such file") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise InputError(f"{path}: not valid TOML ({exc})") from None
-        return cls.from_dict(doc, str(path))
+        return cls.from_dict(read_toml(path), str(path))
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any], source: str) -> RouteFile:

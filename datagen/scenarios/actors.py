@@ -15,6 +15,7 @@ import numpy as np
 
 from datagen.worlds.sumo import HIDDEN_PREFIX
 from datagen.worlds.sumo_frames import front_from_centre, sumo_angle
+from datagen.worlds.traffic import define_vtype
 
 if TYPE_CHECKING:
     from datagen.worlds.sumo import SumoWorld
@@ -30,17 +31,10 @@ IGNORE_RULES = 0b00111
 
 
 def define_types(sim) -> None:
-    vt = sim.vehicletype
-    if "scn_car" in vt.getIDList():
+    if "scn_car" in sim.vehicletype.getIDList():
         return
-    for tid, (vclass, length, width, height, vmax) in SCENARIO_TYPES.items():
-        vt.copy("DEFAULT_VEHTYPE", tid)
-        vt.setVehicleClass(tid, vclass)
-        vt.setLength(tid, length)
-        vt.setWidth(tid, width)
-        vt.setHeight(tid, height)
-        vt.setMaxSpeed(tid, vmax)
-        vt.setSpeedFactor(tid, 1.0)
+    for tid, shape in SCENARIO_TYPES.items():
+        define_vtype(sim, tid, *shape)
 
 
 def add_vehicle(
@@ -57,7 +51,9 @@ def add_vehicle(
     sim = world.sim
     define_types(sim)
     sim.route.add(f"route.{vid}", roads)
-    depart_speed = "max" if speed is None else f"{max(speed, 0.0):.2f}"
+    if speed is not None:  # SUMO refuses a departure faster than the lane allows
+        speed = min(max(speed, 0.0), sim.lane.getMaxSpeed(f"{roads[0]}_{lane_index}"))
+    depart_speed = "max" if speed is None else f"{speed:.2f}"
     sim.vehicle.add(
         vid,
         f"route.{vid}",

@@ -30,6 +30,20 @@ BACKGROUND_PREFIX = "bg."  # ids of background vehicles (scenario actors have th
 TRAFFIC_SPEED_FACTOR = 0.75  # background vehicles' mean speed as a share of the limit
 
 
+def define_vtype(sim, tid: str, vclass: str, length: float, width: float, height: float, max_speed: float,
+                 speed_factor: float = 1.0, deviation: float = 0.0) -> None:  # fmt: skip
+    """A SUMO vehicle type copied from the default (so it drives with IDM) with this class and shape."""
+    vt = sim.vehicletype
+    vt.copy("DEFAULT_VEHTYPE", tid)
+    vt.setVehicleClass(tid, vclass)
+    vt.setLength(tid, length)
+    vt.setWidth(tid, width)
+    vt.setHeight(tid, height)
+    vt.setMaxSpeed(tid, max_speed)
+    vt.setSpeedFactor(tid, speed_factor)
+    vt.setSpeedDeviation(tid, deviation)
+
+
 @dataclass(frozen=True)
 class TrafficSpec:
     """How busy a world is. `mix` gives the share of each background vehicle type."""
@@ -77,17 +91,10 @@ class Traffic:
 
     def _define_types(self) -> None:
         vt = self.sim.vehicletype
-        for tid, (vclass, length, width, height, vmax) in VEHICLE_TYPES.items():
-            vt.copy("DEFAULT_VEHTYPE", tid)
-            vt.setVehicleClass(tid, vclass)
-            vt.setLength(tid, length)
-            vt.setWidth(tid, width)
-            vt.setHeight(tid, height)
-            vt.setMaxSpeed(tid, vmax)
+        for tid, shape in VEHICLE_TYPES.items():
             # CARLA's traffic manager drives 30 % under the limit by default; PDM-Lite's 0.72 x limit
             # is tuned to that flow, so the town's traffic keeps to it too.
-            vt.setSpeedFactor(tid, TRAFFIC_SPEED_FACTOR)
-            vt.setSpeedDeviation(tid, 0.1)
+            define_vtype(self.sim, tid, *shape, speed_factor=TRAFFIC_SPEED_FACTOR, deviation=0.1)
         length, width, height = WALKER_SIZE
         vt.setLength("DEFAULT_PEDTYPE", length)
         vt.setWidth("DEFAULT_PEDTYPE", width)
