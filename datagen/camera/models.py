@@ -333,12 +333,14 @@ def _rider() -> Template:
 
 
 def _barrier() -> Template:
+    """A white barrier with red stripes."""
     b = _Builder()
     b.shadow()
     b.box(-0.5, 0.5, -0.5, 0.5, 0.0, 1.0, Role.WHITE, 0)
-    for side in (0.5, -0.5):
-        for x0 in (-0.5, -0.1, 0.3):
-            b.decal("y", x0, x0 + 0.2, 0.25, 0.95, Role.RED, 1, side, detail=False)
+    for axis in ("x", "y"):  # red stripes on all four sides: a barrier may stand either way round
+        for side in (0.5, -0.5):
+            for a0 in (-0.5, -0.1, 0.3):
+                b.decal(axis, a0, a0 + 0.2, 0.25, 0.95, Role.RED, 1, side, detail=False)
     return b.build()
 
 
