@@ -20,10 +20,11 @@ from datagen.camera.contact import contact_sheet
 from datagen.camera.models import CAR_PAINT, actor_colour
 from datagen.camera.polygons import camera_polygons, clip_near, occluded
 from datagen.camera.render import Renderer
+from datagen.camera.scene import GROUND, TREE, build_static_scene
 from datagen.camera.topdown import PATH, render_topdown
 from datagen.camera.weather import WEATHERS, Weather
 from expert.geometry import point_along
-from expert.world import ActorKind, Actors, EgoState, StaticObstacle, WorldView
+from expert.world import ActorKind, Actors, EgoState, LaneKind, StaticObstacle, WorldView
 
 RED, BLUE = (40, 40, 190), (170, 100, 40)  # BGR paints from CAR_PAINT
 
@@ -277,6 +278,25 @@ def test_larger_images_and_other_mounts_render(roadmap, renderer, lane):
     assert big.shape == (512, 1024, 3) and low.shape == (256, 512, 3)
     sky = renderer.render(view, "clear").astype(int)[:20].mean()
     assert low.astype(int)[:20].mean() != pytest.approx(sky, abs=1.0)  # looking down: less sky on top
+
+
+def test_scenery_is_the_same_every_time_and_stands_off_the_paved_area(roadmap, renderer):
+    again = build_static_scene(roadmap)
+    scene = renderer.scene
+    assert np.array_equal(again.faces.f, scene.faces.f) and np.array_equal(again.centre, scene.centre)
+    assert scene.counts["building"] > 20 and scene.counts["tree"] > 50
+    feet = [cv2.convexHull(f.astype(np.float32)) for f in scene.occluders.foot]
+    trees = scene.centre[scene.kind == TREE, :2]
+    for lane in roadmap.lanes.values():
+        if lane.kind in (LaneKind.DRIVING, LaneKind.SIDEWALK) and lane.junction is None:
+            length = np.linalg.norm(np.diff(lane.centre, axis=0), axis=1).sum()
+            for s in np.arange(0.0, length, 2.0):
+                (x, y), _ = point_along(lane.centre, s)
+                assert all(
+                    cv2.pointPolygonTest(f, (float(x), float(y)), True) < -lane.width / 2 for f in feet
+                )
+                assert np.hypot(*(trees - (x, y)).T).min() > lane.width / 2
+    assert (scene.kind == GROUND).sum() > 100
 
 
 # --- the debug views ----------------------------------------------------------------------------------

@@ -194,8 +194,14 @@ def static_scene(roadmap: RoadMap) -> StaticScene:
     """The static scene of a map, built on first use and cached for as long as the map lives."""
     scene = _SCENES.get(roadmap)
     if scene is None:
-        scene = _SCENES[roadmap] = _SceneBuilder(roadmap).build()
+        scene = _SCENES[roadmap] = build_static_scene(roadmap)
     return scene
+
+
+def build_static_scene(roadmap: RoadMap) -> StaticScene:
+    """The static scene of a map, built afresh (about a second for a 5x5 town): the same map gives
+    the same scene, scenery included."""
+    return _SceneBuilder(roadmap).build()
 
 
 # ---------------------------------------------------------------------------------------------
