@@ -120,7 +120,7 @@ def test_pinhole_projection_puts_points_where_the_formula_says():
 
 def test_near_plane_clipping_keeps_the_visible_part_exactly():
     quad = np.array([[[-1.0, 0.0, -2.0], [1.0, 0.0, -2.0], [1.0, 0.0, 4.0], [-1.0, 0.0, 4.0]]])
-    out = clip_near(quad, 0.5)[0]
+    out = clip_near(quad.transpose(1, 2, 0), 0.5)[..., 0]  # vertex-major in and out
     assert out[:, 2].min() == pytest.approx(0.5) and out[:, 2].max() == pytest.approx(4.0)
     xz = out[:, [0, 2]]
     area = 0.5 * abs(np.dot(xz[:, 0], np.roll(xz[:, 1], -1)) - np.dot(xz[:, 1], np.roll(xz[:, 0], -1)))

@@ -118,46 +118,57 @@ def occluded(
 
 
 def clip_near(cam: np.ndarray, near: float) -> np.ndarray:
-    """Clip camera-frame polygons (N, K, 3) to z >= near: (N, 2K, 3), padded with repeated vertices.
-
-    Only the few polygons that cross the plane come here, so clarity wins over speed.
+    """Clip camera-frame polygons to z >= near. Vertex-major: (K, 3, N) in, (2K, 3, N) out, padded
+    with repeated vertices.
 
     Per input vertex i two output slots: the vertex itself where it is in front of the plane, and
     the crossing of edge i -> i+1 where that edge crosses it; empty slots repeat the last filled
     one (cyclically), so the output is the exact clipped polygon with zero-length edges.
     """
-    n, k, _ = cam.shape
-    nxt = cam[:, (np.arange(k) + 1) % k]
-    z0, z1 = cam[..., 2], nxt[..., 2]
+    k, _, n = cam.shape
+    nxt = cam[(np.arange(k) + 1) % k]
+    z0, z1 = cam[:, 2], nxt[:, 2]
     in0, in1 = z0 >= near, z1 >= near
     dz = z1 - z0
-    t = (near - z0) / np.where(np.abs(dz) > 1e-12, dz, 1.0)
-    crossing = cam + (nxt - cam) * t[..., None]
-    out = np.empty((n, 2 * k, 3))
-    out[:, 0::2] = cam
-    out[:, 1::2] = crossing
-    valid = np.empty((n, 2 * k), dtype=bool)
-    valid[:, 0::2] = in0
-    valid[:, 1::2] = in0 ^ in1
-    slots = np.arange(2 * k)
-    last = np.maximum.accumulate(np.where(valid, slots, -1), axis=1)
-    # Leading empty slots take the row's last filled slot: the polygon is cyclic.
-    tail = (2 * k - 1) - np.argmax(valid[:, ::-1], axis=1)
-    last = np.where(last < 0, tail[:, None], last)
-    out = out[np.arange(n)[:, None], last]
-    out[..., 2] = np.maximum(out[..., 2], near)  # rounding must not put a vertex behind the plane
+    t = (near - z0) / np.where(np.abs(dz) > 1e-9, dz, 1.0)
+    out = np.empty((2 * k, 3, n), dtype=cam.dtype)
+    out[0::2] = cam
+    out[1::2] = cam + (nxt - cam) * t[:, None]
+    valid = np.empty((2 * k, n), dtype=bool)
+    valid[0::2] = in0
+    valid[1::2] = in0 ^ in1
+    last = np.maximum.accumulate(np.where(valid, np.arange(2 * k)[:, None], -1), axis=0)
+    # Leading empty slots take the polygon's last filled slot: the polygon is cyclic.
+    tail = (2 * k - 1) - np.argmax(valid[::-1], axis=0)
+    last = np.where(last < 0, tail, last)
+    out = out[last, :, np.arange(n)].transpose(0, 2, 1)  # advanced indices first: (2K, N, 3)
+    out[:, 2] = np.maximum(out[:, 2], near)  # rounding must not put a vertex behind the plane
     return out
 
 
-def project(cam: np.ndarray, spec: CameraSpec) -> np.ndarray:
-    """Camera-frame points (..., 3) with z > 0 to fixed-point pixels (..., 2) int32 (SHIFT bits)."""
-    f = spec.focal * _SCALE
-    inv = f / cam[..., 2]
-    uv = np.empty(cam.shape[:-1] + (2,))
-    uv[..., 0] = cam[..., 0] * inv + (spec.cx * _SCALE + 0.5)
-    uv[..., 1] = cam[..., 1] * inv + (spec.cy * _SCALE + 0.5)
-    np.clip(uv, -_LIMIT, _LIMIT, out=uv)
-    return np.floor(uv).astype(np.int32)
+def project(cam: np.ndarray, spec: CameraSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex-major camera-frame points (K, 3, N): fixed-point pixel columns u, v (K, N).
+
+    Depths are taken as at least the near plane (points behind it give meaningless pixels, and
+    only polygons wholly in front are used unclipped) and pixels clamped to +-_LIMIT, which a
+    polygon within a kilometre never reaches but keeps cv2's fixed-point arithmetic safe.
+    """
+    inv = (spec.focal * _SCALE) / np.maximum(cam[:, 2], spec.near)
+    u = cam[:, 0] * inv
+    u += spec.cx * _SCALE + 0.5
+    v = cam[:, 1] * inv
+    v += spec.cy * _SCALE + 0.5
+    np.clip(u, -_LIMIT, _LIMIT, out=u)
+    np.clip(v, -_LIMIT, _LIMIT, out=v)
+    return u, v
+
+
+def _pixels(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Vertex-major pixel columns (K, N) as N polygons (N, K, 2) int32 for cv2."""
+    px = np.empty((u.shape[1], u.shape[0], 2), dtype=np.int32)
+    px[..., 0] = u.T
+    px[..., 1] = v.T
+    return px
 
 
 def camera_polygons(
@@ -167,43 +178,40 @@ def camera_polygons(
     farthest depth, and how many of them (the first ones) are unclipped quads.
 
     Quads wholly behind the near plane or wholly off one side of the image are dropped; those
-    crossing the near plane are clipped (up to 8 vertices). Unclipped ones come first. Written
-    with explicit per-vertex column operations: numpy's reductions over a 4-long axis cost ten
-    times more than the arithmetic here.
+    crossing the near plane are clipped (up to 8 vertices). The arithmetic runs vertex-major,
+    (vertex, coordinate, quad), so that every per-quad minimum or maximum is a reduction over
+    the first axis: numpy's reductions over a short last axis cost ten times more.
     """
     n = len(world)
     if n == 0:
         return [], np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.float32), 0
     rot = pose.rotation.astype(np.float32)
     shift = (-pose.rotation @ pose.position).astype(np.float32)
-    cam = (world.reshape(-1, 3) @ rot.T + shift).reshape(n, 4, 3)
-    z = cam[..., 2]
+    cam = rot @ world.reshape(n, 12).T.reshape(4, 3, n)
+    cam += shift[:, None]
+    z = cam[:, 2]  # (4, N)
     near = spec.near
-    zmin = _min4(z)
-    all_in = zmin >= near
-    some = ~all_in & (_max4(z) >= near)
-    f = spec.focal * _SCALE
-    inv = f / np.maximum(z, near)
-    u = cam[..., 0] * inv
-    u += spec.cx * _SCALE + 0.5
-    v = cam[..., 1] * inv
-    v += spec.cy * _SCALE + 0.5
+    all_in = z.min(axis=0) >= near
+    zmax = z.max(axis=0)
+    some = ~all_in & (zmax >= near)
+    u, v = project(cam, spec)
     w, h = spec.width * _SCALE, spec.height * _SCALE
-    on = all_in & (_max4(u) >= 0) & (_min4(u) < w) & (_max4(v) >= 0) & (_min4(v) < h)
+    on = all_in & _on_screen(u, v, w, h)
     idx = np.flatnonzero(on)
-    px = np.empty((len(idx), 4, 2), dtype=np.int32)
-    np.clip(u[idx], -_LIMIT, _LIMIT, out=px[..., 0], casting="unsafe")
-    np.clip(v[idx], -_LIMIT, _LIMIT, out=px[..., 1], casting="unsafe")
-    polys = list(px)
+    polys = list(_pixels(u[:, idx], v[:, idx]))
     unclipped = len(polys)
     clipped = np.flatnonzero(some)
     if len(clipped):
-        cpx = project(clip_near(cam[clipped].astype(np.float64), near), spec)
-        cu, cv = cpx[..., 0], cpx[..., 1]
-        con = (cu.max(axis=1) >= 0) & (cu.min(axis=1) < w) & (cv.max(axis=1) >= 0) & (cv.min(axis=1) < h)
-        polys.extend(cpx[con])
+        cu, cv = project(clip_near(cam[:, :, clipped], near), spec)
+        con = _on_screen(cu, cv, w, h)
+        polys.extend(_pixels(cu[:, con], cv[:, con]))
         idx = np.concatenate([idx, clipped[con]])
-    return polys, idx, _max4(z)[idx], unclipped
+    return polys, idx, zmax[idx], unclipped
+
+
+def _on_screen(u: np.ndarray, v: np.ndarray, w: float, h: float) -> np.ndarray:
+    """Polygons (vertex-major pixel columns) not wholly beyond one edge of the image."""
+    return (u.max(axis=0) >= 0) & (u.min(axis=0) < w) & (v.max(axis=0) >= 0) & (v.min(axis=0) < h)
 
 
 def _min4(a: np.ndarray) -> np.ndarray:
