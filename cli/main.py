@@ -15,7 +15,6 @@ from datagen.errors import InputError
 
 # Commands of DESIGN.md whose issue has not landed yet: name -> what brings them.
 PENDING = {
-    ("datagen", "collect"): "issue 6 (MCAP shards and collect)",
     ("buckets", "build"): "issue 7 (the bucket index)",
     ("buckets", "stats"): "issue 7 (the bucket index)",
     ("train",): "issue 8 (the model and the trainer)",
@@ -66,10 +65,14 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("routes", type=Path, nargs="+", help="route files or folders of them")
     check.add_argument("--maps", type=Path, help="map cache (default: maps/ beside the route files)")
     check.set_defaults(run=_datagen_check)
-    _pending(
-        dsub.add_parser("collect", help="drive routes with the expert, one MCAP shard per route"),
-        ("datagen", "collect"),
-    )
+    col = dsub.add_parser("collect", help="drive routes with the expert, one MCAP shard per route")
+    col.add_argument("routes", type=Path, nargs="+", help="route files or folders of them")
+    col.add_argument("--out", type=Path, required=True, help="DATA folder: DATA/<scenario>/<route>.mcap")
+    col.add_argument("--workers", type=int, default=1, help="parallel worker processes (one simulation each)")
+    col.add_argument("--ray", metavar="ADDRESS", help="run the same per-route task on a Ray cluster")
+    col.add_argument("--rear", action="store_true", help="also record the low-resolution rear view")
+    col.add_argument("--no-augmented", action="store_true", help="skip the shifted front view")
+    col.set_defaults(run=_datagen_collect)
 
     buckets = groups.add_parser("buckets", help="the Parquet index of frame tags and its stats")
     bsub = buckets.add_subparsers(dest="action", metavar="ACTION", parser_class=_Parser)
@@ -135,6 +138,12 @@ def _datagen_routes(args: argparse.Namespace) -> int:
     from cli.routes import generate
 
     return generate(args)
+
+
+def _datagen_collect(args: argparse.Namespace) -> int:
+    from cli.collect import run
+
+    return run(args)
 
 
 def _datagen_check(args: argparse.Namespace) -> int:

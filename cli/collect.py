@@ -1,0 +1,70 @@
+"""`drivebuckets datagen collect`: routes in, one MCAP shard per route out."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+from pathlib import Path
+
+from tqdm import tqdm
+
+from cli.routes import route_paths
+from datagen.collect import CollectConfig, collect
+from datagen.errors import InputError
+from datagen.routes.file import RouteFile
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.ray:
+        raise InputError("--ray: collecting on a Ray cluster is not available yet (local workers are)")
+    if args.workers < 1:
+        raise InputError("--workers must be at least 1")
+    paths = route_paths(args.routes)
+    for path in paths:  # every route file is checked before any driving starts
+        RouteFile.load(path)
+    data: Path = args.out
+    data.mkdir(parents=True, exist_ok=True)
+    cfg = CollectConfig(rear=args.rear, augmented=not args.no_augmented)
+    with tqdm(total=len(paths), desc="collect", unit="route", leave=False) as bar:
+        rows = collect(paths, data, cfg, workers=args.workers, progress=lambda row: bar.update())
+    report = {"routes": rows, "per_scenario": per_scenario(rows)}
+    (data / "collect_report.json").write_text(json.dumps(report, indent=1))
+    print(format_report(report))
+    failed = [r for r in rows if r["status"] == "failed"]
+    for row in failed:
+        print(f"route {row['id']} failed:\n{row.get('error', '')}")
+    print(
+        f"\nWrote {sum(r['status'] != 'failed' for r in rows)} shards under {data} and {data / 'collect_report.json'}"
+    )
+    return 1 if failed else 0
+
+
+def per_scenario(rows: list[dict]) -> dict:
+    groups: dict[str, list[dict]] = defaultdict(list)
+    for row in rows:
+        for t in row.get("scenarios") or ["(unknown)"]:
+            groups[t].append(row)
+    out = {}
+    for name, group in sorted(groups.items()):
+        done = [r for r in group if r["status"] != "failed"]
+        out[name] = {
+            "routes": len(group),
+            "frames": sum(r["frames"] for r in done),
+            "driving_score": sum(r["driving_score"] for r in done) / len(done) if done else 0.0,
+            "failed": len(group) - len(done),
+        }
+    return out
+
+
+def format_report(report: dict) -> str:
+    rows = report["per_scenario"]
+    if not rows:
+        return "  (no routes)"
+    width = max(map(len, rows))
+    lines = [f"  {'scenario':<{width}}  routes  frames  expert DS  failed"]
+    for name, r in rows.items():
+        lines.append(
+            f"  {name:<{width}}  {r['routes']:6d}  {r['frames']:6d}  {r['driving_score']:9.1f}  {r['failed']:6d}"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,277 @@
+"""`drivebuckets datagen collect`: the expert drives each route and every route becomes one shard.
+
+Per route, in one worker process: the episode runs at 20 Hz; every 1/fps seconds a frame is
+recorded (the camera images rendered and JPEG-encoded at once, the expert's plan, the ego state, the
+scene); a frame's labels need the next 2.5 s of the ego's own trajectory, so recorded frames wait in
+a short window and are written as soon as their future is known. Frames at the end of a route that
+never get a full future are dropped. Complete shards are skipped on a rerun; partial ones are
+dropped and redone; a route whose worker dies is retried, then reported as failed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import traceback
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import asdict, dataclass, field
+from importlib.metadata import version
+from pathlib import Path
+
+import cv2
+import numpy as np
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+
+from datagen.camera.augment import CameraShift, draw_shift
+from datagen.camera.camera import CameraSpec
+from datagen.camera.render import Renderer
+from datagen.drive import Tick, drive_route
+from datagen.routes.file import RouteFile
+from datagen.shards.labels import WAYPOINT_DT, WAYPOINTS, PendingFrame
+from datagen.shards.reader import ShardReader, is_complete
+from datagen.shards.writer import ShardWriter, partial_path
+from expert.agents import ExpertAgent
+from expert.world import WorldView
+
+RETRIES = 2
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    fps: float = 5.0
+    camera: CameraSpec = field(default_factory=CameraSpec)  # 512x256, 110°, at (-1.5, 0, 2.0)
+    augmented: bool = True  # a second front view from a shifted, turned camera (TF++/CarLLaVA)
+    rear: bool = False  # a low-resolution rear view (the C2T1 configuration)
+    jpeg_quality: int = 90
+
+    @property
+    def rear_camera(self) -> CameraSpec:
+        return CameraSpec(width=256, height=128, fov=110.0, x=-2.0, y=0.0, z=2.0, yaw=math.pi)
+
+
+def shard_path(data: Path, route: RouteFile) -> Path:
+    folder = route.scenario_types[0] if len(route.scenarios) == 1 else "multi"
+    return data / folder / f"{route.id}.mcap"
+
+
+class Recorder:
+    """The observer `drive_route` calls every tick: records frames, finishes their labels."""
+
+    def __init__(
+        self, agent: ExpertAgent, writer: ShardWriter, cfg: CollectConfig, weather: str, shift: CameraShift
+    ):
+        self.agent, self.writer, self.cfg, self.weather, self.shift = agent, writer, cfg, weather, shift
+        self.renderer: Renderer | None = None
+        self.every = 0
+        self.trajectory: dict[int, tuple[float, float]] = {}
+        self.pending: deque[PendingFrame] = deque()
+        self.frames = 0
+        self.encode = [int(cv2.IMWRITE_JPEG_QUALITY), cfg.jpeg_quality]
+
+    def __call__(self, tick: Tick) -> None:
+        view, ep = tick.view, tick.episode
+        if self.renderer is None:
+            self.renderer = Renderer(ep.map, camera=self.cfg.camera)
+            self.every = max(1, round(1.0 / (self.cfg.fps * view.dt)))
+            self.stride = round(WAYPOINT_DT / view.dt)
+        self.trajectory[view.step] = (view.ego.x, view.ego.y)
+        if view.step % self.every == 0:
+            self.pending.append(self._record(view, tick, ep))
+        while self.pending and self.pending[0].step + self.stride * WAYPOINTS <= view.step:
+            frame = self.pending.popleft()
+            future = np.array(
+                [self.trajectory[frame.step + self.stride * k] for k in range(1, WAYPOINTS + 1)]
+            )
+            self.writer.add(frame, frame.labels(future))
+            oldest = self.pending[0].step if self.pending else view.step
+            for step in [s for s in self.trajectory if s < oldest]:
+                del self.trajectory[step]
+
+    def _record(self, view: WorldView, tick: Tick, ep) -> PendingFrame:
+        images = {"/camera/front": self._jpeg(self.renderer.render(view, self.weather))}
+        if self.cfg.augmented:
+            images["/camera/front_aug"] = self._jpeg(
+                self.renderer.render(view, self.weather, camera=self.shift.camera(self.cfg.camera))
+            )
+        if self.cfg.rear:
+            images["/camera/rear"] = self._jpeg(
+                self.renderer.render(view, self.weather, camera=self.cfg.rear_camera)
+            )
+        frame = PendingFrame(
+            frame=self.frames,
+            step=view.step,
+            time=view.time,
+            ego=view.ego,
+            control=tick.control,
+            plan=self.agent.plan,
+            target_points=ep.route.next_target_points(ep.ego_s),
+            route_s=ep.ego_s,
+            lateral=ep.lateral,
+            images=images,
+            scene=scene_update(view),
+            tf=transforms(view, self.cfg.camera),
+        )
+        self.frames += 1
+        return frame
+
+    def _jpeg(self, image: np.ndarray) -> bytes:
+        ok, buf = cv2.imencode(".jpg", image, self.encode)
+        return buf.tobytes()
+
+
+def _quat(yaw: float, q) -> None:
+    q.x, q.y, q.z, q.w = 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)
+
+
+def scene_update(view: WorldView) -> bytes:
+    """Boxes for every vehicle, walker and obstacle (Foxglove's 3D panel draws them in "world")."""
+    update = SceneUpdate()
+    entity = update.entities.add()
+    entity.frame_id, entity.id = "world", "actors"
+    entity.timestamp.FromNanoseconds(int(round(view.time * 1e9)))
+    for actors, colour in ((view.vehicles, (0.2, 0.5, 0.9)), (view.walkers, (0.9, 0.3, 0.3))):
+        for i in range(len(actors)):
+            cube = entity.cubes.add()
+            cube.pose.position.x, cube.pose.position.y = float(actors.xy[i, 0]), float(actors.xy[i, 1])
+            cube.pose.position.z = float(actors.height[i]) / 2
+            _quat(float(actors.yaw[i]), cube.pose.orientation)
+            cube.size.x, cube.size.y, cube.size.z = (
+                float(actors.length[i]),
+                float(actors.width[i]),
+                float(actors.height[i]),
+            )
+            cube.color.r, cube.color.g, cube.color.b, cube.color.a = (*colour, 0.8)
+    for o in view.obstacles:
+        cube = entity.cubes.add()
+        cube.pose.position.x, cube.pose.position.y, cube.pose.position.z = o.x, o.y, o.height / 2
+        _quat(o.yaw, cube.pose.orientation)
+        cube.size.x, cube.size.y, cube.size.z = o.length, o.width, o.height
+        cube.color.r, cube.color.g, cube.color.b, cube.color.a = 1.0, 0.55, 0.0, 0.9
+    return update.SerializeToString()
+
+
+def transforms(view: WorldView, camera: CameraSpec) -> list[bytes]:
+    """world -> ego (the ego's pose) and ego -> camera_front (the mount)."""
+    t = int(round(view.time * 1e9))
+    out = []
+    for parent, child, x, y, z, yaw in (
+        ("world", "ego", view.ego.x, view.ego.y, 0.0, view.ego.yaw),
+        ("ego", "camera_front", camera.x, camera.y, camera.z, camera.yaw),
+    ):
+        tf = FrameTransform(parent_frame_id=parent, child_frame_id=child)
+        tf.timestamp.FromNanoseconds(t)
+        tf.translation.x, tf.translation.y, tf.translation.z = x, y, z
+        _quat(yaw, tf.rotation)
+        out.append(tf.SerializeToString())
+    return out
+
+
+def collect_route(route_path: Path, data: Path, map_cache: Path, cfg: CollectConfig) -> dict:
+    """Drive and record one route; a row of the collect report."""
+    cv2.setNumThreads(1)
+    route = RouteFile.load(route_path)
+    final = shard_path(data, route)
+    if final.exists() and is_complete(final):
+        with ShardReader(final) as reader:
+            result = reader.metadata["result"]
+        return {
+            "id": route.id,
+            "scenarios": route.scenario_types,
+            "status": "skipped",
+            "shard": str(final),
+            "frames": int(result["frames"]),
+            "driving_score": float(result["driving_score"]),
+        }
+    partial_path(final).unlink(missing_ok=True)
+    final.unlink(missing_ok=True)  # a file with the final name that is not whole
+    shift = draw_shift(route.seed)
+    writer = ShardWriter(
+        final,
+        route_meta={
+            "file": route_path.name,
+            "id": route.id,
+            "seed": str(route.seed),
+            "toml": route.to_toml(),
+        },
+        dataset_meta={
+            "package_version": version("drivebuckets"),
+            "fps": str(cfg.fps),
+            "camera": json.dumps(asdict(cfg.camera)),
+            "augmented_shift": json.dumps(shift.to_dict()),
+            "rear": str(cfg.rear),
+        },
+        image_topics=("/camera/front",)
+        + (("/camera/front_aug",) if cfg.augmented else ())
+        + (("/camera/rear",) if cfg.rear else ()),
+    )
+    agent = ExpertAgent()
+    recorder = Recorder(agent, writer, cfg, route.weather, shift)
+    try:
+        score = drive_route(route, agent, map_cache, source=str(route_path), observer=recorder)
+    except BaseException:
+        writer.abort()
+        raise
+    result = {
+        "status": score.status,
+        "route_completion": f"{score.route_completion:.3f}",
+        "infraction_penalty": f"{score.infraction_penalty:.4f}",
+        "driving_score": f"{score.driving_score:.3f}",
+        "driving_score_b2d": f"{score.driving_score_b2d:.3f}",
+        "frames": str(writer.frames),
+        "infractions": json.dumps([asdict(i) for i in score.infractions]),
+    }
+    writer.close(result)
+    return {
+        "id": route.id,
+        "scenarios": route.scenario_types,
+        "status": "collected",
+        "shard": str(final),
+        "frames": writer.frames,
+        "driving_score": score.driving_score,
+    }
+
+
+def _task(args) -> dict:
+    route_path, data, cache, cfg = args
+    try:
+        return collect_route(route_path, data, cache, cfg)
+    except Exception:
+        return {"id": route_path.stem, "status": "failed", "error": traceback.format_exc(limit=4)}
+
+
+def collect(
+    routes: list[Path],
+    data: Path,
+    cfg: CollectConfig,
+    workers: int = 1,
+    progress: Callable[[dict], None] | None = None,
+) -> list[dict]:
+    """Collect every route; workers are processes (one simulation each). A worker that dies takes
+    its route down with it: the route is retried RETRIES times on fresh workers, then failed."""
+    cache = data / "maps"
+    rows: dict[str, dict] = {}
+    todo = {p: 0 for p in routes}
+    while todo:
+        with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(_task, (p, data, cache, cfg)): p for p in todo}
+            try:
+                for fut in as_completed(futures):
+                    path = futures[fut]
+                    row = fut.result()
+                    rows[path.stem] = row
+                    del todo[path]
+                    if progress:
+                        progress(row)
+            except BrokenProcessPool:
+                pass  # a worker died; the routes still in `todo` run again below
+        for path in list(todo):
+            todo[path] += 1
+            if todo[path] > RETRIES:
+                rows[path.stem] = {"id": path.stem, "status": "failed", "error": "worker crashed"}
+                del todo[path]
+    return [rows[p.stem] for p in routes if p.stem in rows]

@@ -1,0 +1,1 @@
+"""MCAP shards: the label schema, the writer, the reader."""

@@ -1,0 +1,160 @@
+"""The label schema: what `/ego/state` and `/expert/labels` carry per recorded frame, in one place.
+
+Messages are JSON (Foxglove plots and inspects them as they are) described by JSON schemas that
+are written into every shard. Every point is in the ego frame of the frame it belongs to (x forward,
+y left, metres). SCHEMA_VERSION changes whenever a field changes meaning; the index and the reader
+check it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from expert.plan import Plan
+from expert.world import Control, EgoState
+
+SCHEMA_VERSION = 1
+WAYPOINTS = 10  # future ego positions ...
+WAYPOINT_DT = 0.25  # ... this many seconds apart (2.5 s in all)
+HORIZON = WAYPOINTS * WAYPOINT_DT
+
+_POINTS = {
+    "type": "array",
+    "items": {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2},
+}
+_NUMBER = {"type": "number"}
+
+STATE_SCHEMA = {
+    "title": "drivebuckets.EgoState",
+    "type": "object",
+    "properties": {
+        "schema_version": {"type": "integer"},
+        "frame": {"type": "integer"},
+        "time": _NUMBER,
+        "x": _NUMBER,
+        "y": _NUMBER,
+        "yaw": _NUMBER,
+        "speed": _NUMBER,
+        "accel": _NUMBER,
+        "yaw_rate": _NUMBER,
+        "steer_angle": _NUMBER,
+        "steer": _NUMBER,
+        "throttle": _NUMBER,
+        "brake": _NUMBER,
+        "route_s": _NUMBER,
+        "lateral": _NUMBER,
+    },
+}
+
+LABEL_SCHEMA = {
+    "title": "drivebuckets.ExpertLabels",
+    "type": "object",
+    "properties": {
+        "schema_version": {"type": "integer"},
+        "frame": {"type": "integer"},
+        "time": _NUMBER,
+        "waypoints": _POINTS,  # 10 future ego positions, 0.25 s apart
+        "path": _POINTS,  # 20 points at 1 m along the expert's adjusted path, path[0] the origin
+        "path_original": _POINTS,  # the same along the unswerved route
+        "changed_route": {"type": "boolean"},
+        "target_points": _POINTS,  # the next two route target points
+        "command": {"type": "string"},
+        "next_command": {"type": "string"},
+        "speed": _NUMBER,
+        "target_speed": _NUMBER,
+        "speed_limit": _NUMBER,
+        "accel": _NUMBER,
+        "steer": _NUMBER,
+        "throttle": _NUMBER,
+        "brake": _NUMBER,
+        "leading": {"type": "object"},  # type, id, distance, relative_yaw, speed
+        "hazards": {"type": "object"},  # one boolean per hazard kind
+        "commentary": {"type": "string"},
+        "route_s": _NUMBER,
+    },
+}
+
+
+def to_ego(points: np.ndarray, ego: EgoState) -> np.ndarray:
+    """World points (N, 2) in the ego frame of `ego`."""
+    c, s = math.cos(ego.yaw), math.sin(ego.yaw)
+    rel = np.asarray(points, dtype=float) - (ego.x, ego.y)
+    return np.stack([rel[:, 0] * c + rel[:, 1] * s, -rel[:, 0] * s + rel[:, 1] * c], axis=1)
+
+
+def _r(points: np.ndarray) -> list[list[float]]:
+    return np.round(np.asarray(points, dtype=float), 4).tolist()
+
+
+@dataclass
+class PendingFrame:
+    """A recorded frame waiting for its future: labels are final once HORIZON seconds have passed."""
+
+    frame: int
+    step: int  # the simulation tick it was recorded at
+    time: float
+    ego: EgoState
+    control: Control
+    plan: Plan
+    target_points: np.ndarray  # world frame
+    route_s: float
+    lateral: float
+    images: dict[str, bytes]  # topic -> JPEG
+    scene: bytes  # serialised foxglove.SceneUpdate
+    tf: list[bytes]  # serialised foxglove.FrameTransform
+
+    def state(self) -> dict:
+        e, c = self.ego, self.control
+        return {
+            "schema_version": SCHEMA_VERSION,
+            "frame": self.frame,
+            "time": round(self.time, 4),
+            "x": e.x,
+            "y": e.y,
+            "yaw": e.yaw,
+            "speed": e.speed,
+            "accel": e.accel,
+            "yaw_rate": e.yaw_rate,
+            "steer_angle": e.steer_angle,
+            "steer": c.steer,
+            "throttle": c.throttle,
+            "brake": c.brake,
+            "route_s": self.route_s,
+            "lateral": self.lateral,
+        }
+
+    def labels(self, future_xy: np.ndarray) -> dict:
+        """The labels, given the ego's world positions at time + 0.25 k s for k = 1..10."""
+        p, e, c = self.plan, self.ego, self.control
+        return {
+            "schema_version": SCHEMA_VERSION,
+            "frame": self.frame,
+            "time": round(self.time, 4),
+            "waypoints": _r(to_ego(future_xy, e)),
+            "path": _r(p.path),
+            "path_original": _r(p.path_original),
+            "changed_route": p.changed_route,
+            "target_points": _r(to_ego(self.target_points, e)),
+            "command": p.command.value,
+            "next_command": p.next_command.value,
+            "speed": e.speed,
+            "target_speed": p.target_speed,
+            "speed_limit": p.speed_limit,
+            "accel": e.accel,
+            "steer": c.steer,
+            "throttle": c.throttle,
+            "brake": c.brake,
+            "leading": {
+                "type": p.leading.type,
+                "id": p.leading.id,
+                "distance": round(p.leading.distance, 3),
+                "relative_yaw": round(p.leading.relative_yaw, 4),
+                "speed": round(p.leading.speed, 3),
+            },
+            "hazards": {k: bool(v) for k, v in asdict(p.hazards).items()},
+            "commentary": p.commentary,
+            "route_s": round(self.route_s, 3),
+        }

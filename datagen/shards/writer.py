@@ -1,0 +1,121 @@
+"""Writing one route as one MCAP shard that Foxglove opens as it is.
+
+Layout, for training: images go into uncompressed chunks of about 1 MiB (JPEG does not compress
+further, and an uncompressed chunk is the cheapest random read); after each such chunk, the state,
+labels, scene and transforms of the same frames go into a zstd chunk of their own, so reading all
+labels never touches an image and one frame's image is one chunk read.
+
+The shard is written as `<name>.mcap.partial` and renamed to `<name>.mcap` only once it is complete,
+closed and synced: a file named `.mcap` is always whole.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import build_file_descriptor_set
+
+from datagen.shards.labels import LABEL_SCHEMA, SCHEMA_VERSION, STATE_SCHEMA, PendingFrame
+
+IMAGE_CHUNK = 1 << 20
+PARTIAL = ".partial"
+IMAGE_TOPICS = ("/camera/front", "/camera/front_aug", "/camera/rear")
+
+
+def partial_path(final: Path) -> Path:
+    return final.with_name(final.name + PARTIAL)
+
+
+class ShardWriter:
+    def __init__(
+        self,
+        final: Path,
+        route_meta: dict[str, str],
+        dataset_meta: dict[str, str],
+        image_topics: tuple[str, ...] = IMAGE_TOPICS[:2],
+    ) -> None:
+        self.final = final
+        self.tmp = partial_path(final)
+        self.tmp.parent.mkdir(parents=True, exist_ok=True)
+        self.stream = open(self.tmp, "wb")  # noqa: SIM115 - closed in close()/abort()
+        # The writer never cuts chunks itself: _flush_images decides where images end.
+        self.mcap = Writer(self.stream, chunk_size=1 << 30, compression=CompressionType.NONE)
+        self.mcap.start(profile="", library=f"drivebuckets shards v{SCHEMA_VERSION}")
+        self.channels: dict[str, int] = {}
+        for topic in image_topics:
+            self._proto_channel(topic, CompressedImage)
+        self._proto_channel("/scene", SceneUpdate)
+        self._proto_channel("/tf", FrameTransform)
+        self._json_channel("/ego/state", STATE_SCHEMA)
+        self._json_channel("/expert/labels", LABEL_SCHEMA)
+        self.mcap.add_metadata("route", route_meta)
+        self.mcap.add_metadata("dataset", {**dataset_meta, "schema_version": str(SCHEMA_VERSION)})
+        self.pending_small: list[tuple[str, int, bytes]] = []
+        self.image_bytes = 0
+        self.frames = 0
+
+    def _proto_channel(self, topic: str, message) -> None:
+        schema = self.mcap.register_schema(
+            message.DESCRIPTOR.full_name, "protobuf", build_file_descriptor_set(message).SerializeToString()
+        )
+        self.channels[topic] = self.mcap.register_channel(topic, "protobuf", schema)
+
+    def _json_channel(self, topic: str, schema: dict) -> None:
+        sid = self.mcap.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
+        self.channels[topic] = self.mcap.register_channel(topic, "json", sid)
+
+    def add(self, frame: PendingFrame, labels: dict) -> None:
+        """One finished frame: its images now, its small messages with the next zstd chunk."""
+        t = int(round(frame.time * 1e9))
+        for topic, jpeg in frame.images.items():
+            msg = CompressedImage(frame_id=topic.rsplit("/", 1)[-1], data=jpeg, format="jpeg")
+            msg.timestamp.FromNanoseconds(t)
+            data = msg.SerializeToString()
+            self.mcap.add_message(
+                self.channels[topic], log_time=t, publish_time=t, data=data, sequence=frame.frame
+            )
+            self.image_bytes += len(data)
+        self.pending_small += [
+            ("/ego/state", t, json.dumps(frame.state()).encode()),
+            ("/expert/labels", t, json.dumps(labels).encode()),
+            ("/scene", t, frame.scene),
+            *[("/tf", t, tf) for tf in frame.tf],
+        ]
+        self.frames += 1
+        if self.image_bytes >= IMAGE_CHUNK:
+            self._flush_images()
+
+    def _flush_images(self) -> None:
+        """Close the image chunk, then write the small messages of its frames as one zstd chunk.
+
+        The mcap writer takes one compression for a whole file; it is switched for the small chunk
+        only (a private attribute: tests/test_shards.py checks the chunk layout, so a change in
+        mcap shows there)."""
+        self.mcap.flush()
+        self.mcap._Writer__compression = CompressionType.ZSTD  # noqa: SLF001
+        for topic, t, data in self.pending_small:
+            self.mcap.add_message(self.channels[topic], log_time=t, publish_time=t, data=data)
+        self.mcap.flush()
+        self.mcap._Writer__compression = CompressionType.NONE  # noqa: SLF001
+        self.pending_small, self.image_bytes = [], 0
+
+    def close(self, result: dict[str, str]) -> Path:
+        """Finish with the route's result, sync, and only then give the file its final name."""
+        self._flush_images()
+        self.mcap.add_metadata("result", result)
+        self.mcap.finish()
+        self.stream.flush()
+        os.fsync(self.stream.fileno())
+        self.stream.close()
+        os.replace(self.tmp, self.final)
+        return self.final
+
+    def abort(self) -> None:
+        self.stream.close()
+        self.tmp.unlink(missing_ok=True)
