@@ -34,9 +34,8 @@ def run(args: argparse.Namespace) -> int:
     failed = [r for r in rows if r["status"] == "failed"]
     for row in failed:
         print(f"route {row['id']} failed:\n{row.get('error', '')}")
-    print(
-        f"\nWrote {sum(r['status'] != 'failed' for r in rows)} shards under {data} and {data / 'collect_report.json'}"
-    )
+    shards = sum(r["status"] != "failed" for r in rows)
+    print(f"\nWrote {shards} shards under {data} and {data / 'collect_report.json'}")
     return 1 if failed else 0
 
 
@@ -64,7 +63,6 @@ def format_report(report: dict) -> str:
     width = max(map(len, rows))
     lines = [f"  {'scenario':<{width}}  routes  frames  expert DS  failed"]
     for name, r in rows.items():
-        lines.append(
-            f"  {name:<{width}}  {r['routes']:6d}  {r['frames']:6d}  {r['driving_score']:9.1f}  {r['failed']:6d}"
-        )
+        cells = f"{r['routes']:6d}  {r['frames']:6d}  {r['driving_score']:9.1f}  {r['failed']:6d}"
+        lines.append(f"  {name:<{width}}  {cells}")
     return "\n".join(lines)
