@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
@@ -50,10 +51,8 @@ class ShardReader:
 
     def image(self, log_time_ns: int, topic: str = "/camera/front") -> bytes:
         """The JPEG bytes of the frame at `log_time_ns` (one chunk read)."""
-        from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
-
         for _, _, message in self.reader.iter_messages(
-            topics=[topic], start_time=log_time_ns, end_time=log_time_ns + 1
+            topics=[topic], starting_at=log_time_ns, ending_at=log_time_ns
         ):
             return CompressedImage.FromString(message.data).data
         raise KeyError(f"{self.path}: no {topic} image at {log_time_ns}")

@@ -1,0 +1,60 @@
+"""Recorded frames per second of one collect worker, end to end: SUMO, the expert, the renders
+(front and augmented front at 512x256), JPEG encoding and the shard writer; and bytes per frame.
+
+Peer, in the same run: the same routes driven by the expert without recording (simulation and
+expert only), so the ratio shows what recording costs. Target (issue 6): >= 100 frames/s per core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+
+from datagen.collect import CollectConfig, collect_route
+from datagen.drive import drive_route
+from datagen.routes.file import RouteFile
+from datagen.routes.generate import GenerateConfig, generate_routes
+from expert.agents import ExpertAgent
+
+SCENARIOS = ("PedestrianCrossing", "StopSign", "SignalizedJunctionStraight", "ParkedObstacle")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--per-scenario", type=int, default=1)
+    args = ap.parse_args()
+    cv2.setNumThreads(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        routes = generate_routes(GenerateConfig(SCENARIOS, args.per_scenario, split="eval"), tmp / "maps")
+        paths = []
+        for route in routes:
+            route.save(tmp / f"{route.id}.toml")
+            paths.append(tmp / f"{route.id}.toml")
+        collect_route(paths[0], tmp / "warm", tmp / "maps", CollectConfig())  # builds maps and scenes once
+        frames = size = 0
+        t = time.perf_counter()
+        for path in paths:
+            row = collect_route(path, tmp / "data", tmp / "maps", CollectConfig())
+            frames += row["frames"]
+            size += Path(row["shard"]).stat().st_size
+        record = time.perf_counter() - t
+        t = time.perf_counter()
+        for path in paths:
+            drive_route(RouteFile.load(path), ExpertAgent(), tmp / "maps")
+        drive = time.perf_counter() - t
+    print(f"routes: {len(paths)} town routes ({', '.join(SCENARIOS)}), {frames} recorded frames at 5 Hz")
+    print(
+        f"collect (sim + expert + 2 renders 512x256 + JPEG + write): {frames / record:7.1f} frames/s   target >= 100"
+    )
+    print(f"drive only (sim + expert, peer):                          {frames / drive:7.1f} frames/s")
+    print(f"ratio collect / drive only:                               {drive / record:7.2f}")
+    print(f"bytes per frame: {size / frames:,.0f} (front + augmented JPEG q90, state, labels, scene, tf)")
+
+
+if __name__ == "__main__":
+    main()

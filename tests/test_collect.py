@@ -1,0 +1,143 @@
+"""Shards and `drivebuckets datagen collect`: a plain MCAP reader decodes them, the labels are the
+ego's own future, a killed collect reruns to a complete dataset, a rerun reproduces the labels."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from cli.main import main
+from datagen.collect import CollectConfig, collect_route, shard_path
+from datagen.routes.file import RouteFile
+from datagen.shards.reader import ShardReader, is_complete
+
+TOPICS = {"/camera/front", "/camera/front_aug", "/scene", "/tf", "/ego/state", "/expert/labels"}
+
+
+@pytest.fixture(scope="module")
+def routes(tmp_path_factory):
+    out = tmp_path_factory.mktemp("collect-routes")
+    assert (
+        main(
+            ["datagen", "routes", "--out", str(out), "--scenarios", "HardBrake,StopSign", "--split", "train"]
+        )
+        == 0
+    )
+    return out
+
+
+@pytest.fixture(scope="module")
+def shard(routes, tmp_path_factory):
+    data = tmp_path_factory.mktemp("data")
+    row = collect_route(routes / "HardBrake-train-0000.toml", data, data / "maps", CollectConfig())
+    return row
+
+
+def test_shard_decodes_in_a_plain_mcap_reader_with_every_topic(shard):
+    seen: dict[str, int] = {}
+    with open(shard["shard"], "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, message in reader.iter_messages():
+            seen[channel.topic] = seen.get(channel.topic, 0) + 1
+        assert {m.name for m in reader.iter_metadata()} == {"route", "dataset", "result"}
+        f.seek(0)
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, _, decoded in reader.iter_decoded_messages(topics=["/camera/front"]):
+            assert decoded.format == "jpeg" and decoded.data[:2] == b"\xff\xd8"
+            break
+    assert set(seen) == TOPICS
+    frames = shard["frames"]
+    assert frames > 50 and seen["/camera/front"] == seen["/expert/labels"] == seen["/ego/state"] == frames
+
+
+def test_images_and_small_messages_sit_in_their_own_chunks(shard):
+    with open(shard["shard"], "rb") as f:
+        summary = make_reader(f).get_summary()
+    images = {cid for cid, c in summary.channels.items() if c.topic.startswith("/camera")}
+    for index in summary.chunk_indexes:
+        channels = set(index.message_index_offsets)
+        if channels & images:
+            assert channels <= images and index.compression == ""
+            assert index.uncompressed_size < 2 << 20  # about 1 MiB
+        else:
+            assert index.compression == "zstd"
+
+
+def test_waypoints_are_the_egos_own_future_in_the_frames_ego_frame(shard):
+    with ShardReader(shard["shard"]) as reader:
+        labels, states = reader.labels(), reader.states()
+    by_time = {round(s["time"], 2): s for s in states}
+    checked = 0
+    for lab in labels:
+        here = by_time[round(lab["time"], 2)]
+        c, s = math.cos(here["yaw"]), math.sin(here["yaw"])
+        for k in (4, 8):  # 1.0 s and 2.0 s ahead fall on recorded frames (5 Hz)
+            later = by_time.get(round(lab["time"] + 0.25 * k, 2))
+            if later is None:
+                continue
+            dx, dy = later["x"] - here["x"], later["y"] - here["y"]
+            expected = (dx * c + dy * s, -dx * s + dy * c)
+            assert lab["waypoints"][k - 1] == pytest.approx(expected, abs=1e-3)
+            checked += 1
+        assert len(lab["waypoints"]) == 10 and len(lab["path"]) == 20 and lab["path"][0] == [0.0, 0.0]
+    assert checked > 50
+    # Frames at the end without 2.5 s of future were dropped.
+    assert (
+        labels[-1]["time"] <= states[-1]["time"] and max(s["time"] for s in states) - labels[-1]["time"] < 0.3
+    )
+
+
+def test_the_same_route_file_gives_the_same_labels(routes, shard, tmp_path):
+    again = collect_route(routes / "HardBrake-train-0000.toml", tmp_path, tmp_path / "maps", CollectConfig())
+    with ShardReader(shard["shard"]) as a, ShardReader(again["shard"]) as b:
+        assert a.labels() == b.labels()
+        first = a.labels()[20]["time"]
+        assert a.image(int(round(first * 1e9))) == b.image(int(round(first * 1e9)))
+
+
+def test_a_killed_collect_reruns_to_complete_shards(routes, tmp_path):
+    data = tmp_path / "data"
+    cmd = [sys.executable, "-m", "cli", "datagen", "collect", str(routes), "--out", str(data)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not any(data.rglob("*.mcap.partial")):
+        time.sleep(0.05)
+    time.sleep(0.5)  # mid-way through writing a shard
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    for path in data.rglob("*.mcap"):  # whatever looks complete is complete
+        assert is_complete(path)
+    assert main(["datagen", "collect", str(routes), "--out", str(data)]) == 0
+    report = json.loads((data / "collect_report.json").read_text())
+    assert all(r["status"] in ("collected", "skipped") for r in report["routes"])
+    for route_file in sorted(routes.glob("*.toml")):
+        assert is_complete(shard_path(data, RouteFile.load(route_file)))
+    assert not list(data.rglob("*.partial"))
+
+
+def test_a_bad_route_file_exits_2_with_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('schema = 1\nid = "x"\nsplit = "test"\n')
+    assert main(["datagen", "collect", str(bad), "--out", str(tmp_path / "data")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(bad) in err[0]
+
+
+def test_truncated_shard_is_not_complete(shard, tmp_path):
+    from pathlib import Path
+
+    data = Path(shard["shard"]).read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    assert not is_complete(cut) and is_complete(Path(shard["shard"]))
+    assert np.frombuffer(data[:8], dtype=np.uint8)[0] == 0x89  # MCAP magic
