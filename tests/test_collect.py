@@ -47,12 +47,12 @@ def test_shard_decodes_in_a_plain_mcap_reader_with_every_topic(shard):
     seen: dict[str, int] = {}
     with open(shard["shard"], "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _, channel, message in reader.iter_messages():
+        for _, channel, _ in reader.iter_messages():
             seen[channel.topic] = seen.get(channel.topic, 0) + 1
         assert {m.name for m in reader.iter_metadata()} == {"route", "dataset", "result"}
         f.seek(0)
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _, channel, _, decoded in reader.iter_decoded_messages(topics=["/camera/front"]):
+        for _, _, _, decoded in reader.iter_decoded_messages(topics=["/camera/front"]):
             assert decoded.format == "jpeg" and decoded.data[:2] == b"\xff\xd8"
             break
     assert set(seen) == TOPICS
