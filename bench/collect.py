@@ -48,9 +48,8 @@ def main() -> None:
             drive_route(RouteFile.load(path), ExpertAgent(), tmp / "maps")
         drive = time.perf_counter() - t
     print(f"routes: {len(paths)} town routes ({', '.join(SCENARIOS)}), {frames} recorded frames at 5 Hz")
-    print(
-        f"collect (sim + expert + 2 renders 512x256 + JPEG + write): {frames / record:7.1f} frames/s   target >= 100"
-    )
+    what = "collect (sim + expert + 2 renders 512x256 + JPEG + write)"
+    print(f"{what}: {frames / record:7.1f} frames/s   target >= 100")
     print(f"drive only (sim + expert, peer):                          {frames / drive:7.1f} frames/s")
     print(f"ratio collect / drive only:                               {drive / record:7.2f}")
     print(f"bytes per frame: {size / frames:,.0f} (front + augmented JPEG q90, state, labels, scene, tf)")
