@@ -17,6 +17,7 @@ from tqdm import tqdm
 
 from cli.summary import agents_table, map_summary, mean, table
 from datagen.camera.topdown import render_topdown
+from datagen.collect import CollectConfig, collect
 from datagen.evaluate import evaluate
 from datagen.maps import MapSpec, build_map
 from datagen.routes.generate import GenerateConfig, generate_routes
@@ -102,6 +103,16 @@ def run_demo(
         summary[f"routes_{split}"] = len(routes)
         mean_length = sum(r.length_m for r in routes) / len(routes)
         print(f"  {split:5s}  {len(routes)} routes in {folder}, {mean_length:.0f} m long on average")
+    print("\nCollect: the expert drives the train routes, one MCAP shard each (open them in Foxglove)")
+    started = time.perf_counter()
+    rows = collect(
+        sorted((out / "routes" / "train").glob("*.toml")), out / "data", CollectConfig(), workers=workers
+    )
+    frames = sum(r.get("frames", 0) for r in rows)
+    summary["shards"], summary["frames"] = sum(r["status"] != "failed" for r in rows), frames
+    wall = time.perf_counter() - started
+    rate = frames / wall
+    print(f"  {summary['shards']} shards, {frames} frames in {out / 'data'} ({rate:.0f} frames/s, all workers)")
     print("\nClosed loop on the eval routes (CARLA Leaderboard 2.0 metrics; DS(B2D) without min speed)")
     eval_routes = sorted((out / "routes" / "eval").glob("*.toml"))
     rows = []
