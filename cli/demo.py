@@ -112,7 +112,7 @@ def run_demo(
     summary["shards"], summary["frames"] = sum(r["status"] != "failed" for r in rows), frames
     wall = time.perf_counter() - started
     rate = frames / wall
-    print(f"  {summary['shards']} shards, {frames} frames in {out / 'data'} ({rate:.0f} frames/s, all workers)")
+    print(f"  {summary['shards']} shards, {frames} frames in {out / 'data'} ({rate:.0f} frames/s)")
     print("\nClosed loop on the eval routes (CARLA Leaderboard 2.0 metrics; DS(B2D) without min speed)")
     eval_routes = sorted((out / "routes" / "eval").glob("*.toml"))
     rows = []
