@@ -18,7 +18,6 @@ PENDING = {
     ("buckets", "build"): "issue 7 (the bucket index)",
     ("buckets", "stats"): "issue 7 (the bucket index)",
     ("train",): "issue 8 (the model and the trainer)",
-    ("view",): "issue 6 (MCAP shards and collect)",
 }
 
 
@@ -96,7 +95,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="the expert sees other actors' positions with this much Gaussian noise (metres)",
     )
     ev.set_defaults(run=_eval)
-    _pending(groups.add_parser("view", help="render a shard to a preview video or contact sheet"), ("view",))
+    view = groups.add_parser("view", help="render a shard to a preview video or contact sheet")
+    view.add_argument("shard", type=Path, help="a shard (.mcap) written by datagen collect")
+    view.add_argument(
+        "--out", type=Path, required=True, help="preview.mp4 (every frame) or contact.png (12 frames)"
+    )
+    view.add_argument("--every", type=int, default=1, metavar="N", help="video: every Nth recorded frame")
+    view.add_argument("--maps", type=Path, help="map cache to build into (default: a temporary folder)")
+    view.set_defaults(run=_view)
 
     demo = groups.add_parser("demo", help="the main job on the embedded default, end to end")
     demo.add_argument("--out", type=Path, default=Path("demo_out"), help="folder for everything it writes")
@@ -154,6 +160,12 @@ def _datagen_check(args: argparse.Namespace) -> int:
 
 def _eval(args: argparse.Namespace) -> int:
     from cli.evaluate import run
+
+    return run(args)
+
+
+def _view(args: argparse.Namespace) -> int:
+    from cli.view import run
 
     return run(args)
 
