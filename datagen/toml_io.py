@@ -15,6 +15,13 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 
+def parse_toml(text: str, source: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{source}: not valid TOML ({exc})") from None
+
+
 def read_toml(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     try:

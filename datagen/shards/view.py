@@ -18,7 +18,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import tomllib
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from datagen.camera.contact import contact_sheet
@@ -29,6 +28,7 @@ from datagen.maps.roadmap import load_roadmap
 from datagen.routes.file import RouteFile
 from datagen.routes.plan import plan_route
 from datagen.shards.reader import ShardReader
+from datagen.toml_io import parse_toml
 from datagen.worlds.ego import VehicleParams
 from expert.world import ActorKind, Actors, EgoState, RoadMap, StaticObstacle, WorldView
 
@@ -58,10 +58,9 @@ class _Scene:
     def __init__(self, reader: ShardReader, map_cache: str | Path) -> None:
         meta = reader.metadata["route"]
         source = f"{reader.path}: route metadata"
-        try:
-            doc = tomllib.loads(meta["toml"])
-        except (KeyError, tomllib.TOMLDecodeError) as exc:
-            raise InputError(f"{source}: no readable route TOML ({type(exc).__name__}: {exc})") from None
+        if "toml" not in meta:
+            raise InputError(f"{source}: no route TOML")
+        doc = parse_toml(meta["toml"], source)
         route_file = RouteFile.from_dict(doc, source)
         self.map: RoadMap = load_roadmap(build_map(route_file.map, map_cache).net_file)
         route = plan_route(
