@@ -10,14 +10,12 @@ from pathlib import Path
 from tqdm import tqdm
 
 from cli.routes import route_paths
-from datagen.collect import CollectConfig, collect
+from datagen.collect import CollectConfig, collect, collect_on_ray
 from datagen.errors import InputError
 from datagen.routes.file import RouteFile
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.ray:
-        raise InputError("--ray: collecting on a Ray cluster is not available yet (local workers are)")
     if args.workers < 1:
         raise InputError("--workers must be at least 1")
     paths = route_paths(args.routes)
@@ -27,7 +25,18 @@ def run(args: argparse.Namespace) -> int:
     data.mkdir(parents=True, exist_ok=True)
     cfg = CollectConfig(rear=args.rear, augmented=not args.no_augmented)
     with tqdm(total=len(paths), desc="collect", unit="route", leave=False) as bar:
-        rows = collect(paths, data, cfg, workers=args.workers, progress=lambda row: bar.update())
+        frames = 0
+
+        def progress(row: dict) -> None:
+            nonlocal frames
+            frames += row.get("frames", 0)
+            bar.set_postfix(frames=frames)
+            bar.update()
+
+        if args.ray:
+            rows = collect_on_ray(paths, data, cfg, args.ray, progress=progress)
+        else:
+            rows = collect(paths, data, cfg, workers=args.workers, progress=progress)
     report = {"routes": rows, "per_scenario": per_scenario(rows)}
     (data / "collect_report.json").write_text(json.dumps(report, indent=1))
     print(format_report(report))

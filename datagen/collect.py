@@ -31,6 +31,7 @@ from datagen.camera.augment import CameraShift, draw_shift
 from datagen.camera.camera import CameraSpec
 from datagen.camera.render import Renderer
 from datagen.drive import Tick, drive_route
+from datagen.errors import InputError
 from datagen.routes.file import RouteFile
 from datagen.shards.labels import WAYPOINT_DT, WAYPOINTS, PendingFrame
 from datagen.shards.reader import ShardReader, is_complete
@@ -242,6 +243,41 @@ def _task(args) -> dict:
         return collect_route(route_path, data, cache, cfg)
     except Exception:
         return {"id": route_path.stem, "status": "failed", "error": traceback.format_exc(limit=4)}
+
+
+def collect_on_ray(
+    routes: list[Path],
+    data: Path,
+    cfg: CollectConfig,
+    address: str,
+    progress: Callable[[dict], None] | None = None,
+) -> list[dict]:
+    """The same per-route task on an existing Ray cluster (`address` as `ray.init` takes it). Every
+    node must see DATA and the route files at the same paths (a shared file system). Ray re-runs a
+    task whose worker died, up to RETRIES times."""
+    try:
+        import ray
+    except ImportError:
+        raise InputError("--ray: Ray is not installed (pip install 'drivebuckets[ray]')") from None
+    try:
+        ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+    except (ConnectionError, ValueError, RuntimeError) as exc:
+        raise InputError(f"--ray {address}: no Ray cluster there ({exc})") from None
+    task = ray.remote(num_cpus=1, max_retries=RETRIES)(_task)
+    cache = data / "maps"
+    refs = {task.remote((p, data, cache, cfg)): p for p in routes}
+    rows: dict[Path, dict] = {}
+    while refs:
+        done, _ = ray.wait(list(refs), num_returns=1)
+        for ref in done:
+            path = refs.pop(ref)
+            try:
+                rows[path] = ray.get(ref)
+            except ray.exceptions.RayError as exc:
+                rows[path] = {"id": path.stem, "status": "failed", "error": f"{type(exc).__name__}: {exc}"}
+            if progress:
+                progress(rows[path])
+    return [rows[p] for p in routes]
 
 
 def collect(

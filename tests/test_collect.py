@@ -6,9 +6,11 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -141,3 +143,38 @@ def test_truncated_shard_is_not_complete(shard, tmp_path):
     cut.write_bytes(data[: len(data) // 2])
     assert not is_complete(cut) and is_complete(Path(shard["shard"]))
     assert np.frombuffer(data[:8], dtype=np.uint8)[0] == 0x89  # MCAP magic
+
+
+def test_collect_on_a_ray_cluster_started_here(routes, tmp_path):
+    ray = pytest.importorskip("ray")  # the dev extras install it; users get it with drivebuckets[ray]
+    ray_cli = os.path.join(os.path.dirname(sys.executable), "ray")
+    port = 20000 + os.getpid() % 20000
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
+    temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's socket paths must fit in 107 bytes
+    subprocess.run(
+        [
+            ray_cli,
+            "start",
+            "--head",
+            f"--port={port}",
+            "--num-cpus=2",
+            "--include-dashboard=false",
+            f"--temp-dir={temp}",
+        ],
+        check=True,
+        capture_output=True,
+        env=env,
+    )
+    try:
+        data = tmp_path / "data"
+        assert (
+            main(["datagen", "collect", str(routes), "--out", str(data), "--ray", f"127.0.0.1:{port}"]) == 0
+        )
+        for route_file in sorted(routes.glob("*.toml")):
+            assert is_complete(shard_path(data, RouteFile.load(route_file)))
+        report = json.loads((data / "collect_report.json").read_text())
+        assert {r["status"] for r in report["routes"]} == {"collected"}
+    finally:
+        ray.shutdown()
+        subprocess.run([ray_cli, "stop", "--force"], capture_output=True, env=env)
+        shutil.rmtree(temp, ignore_errors=True)
