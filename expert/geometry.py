@@ -96,10 +96,6 @@ def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-def polyline_length(points: np.ndarray) -> float:
-    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
-
-
 def point_along(points: np.ndarray, s: float) -> tuple[np.ndarray, float]:
     """The point at arc length `s` along a polyline (clamped to its ends) and the heading there."""
     seg = np.diff(points, axis=0)
