@@ -1,0 +1,157 @@
+"""The bucket definitions, in one place: the 15 default buckets of CarLLaVA/SimLingo, their
+thresholds and weights, readable from and overridable by a TOML file, and the vectorised rules
+that tag frames from their features.
+
+Features are columns (numpy arrays, one row per frame) that the index stores, so re-bucketing with
+other thresholds needs the index alone:
+  accel            m/s², the ego's acceleration, smoothed, at the true frame interval
+  speed            m/s
+  target_speed     m/s, the expert's
+  lateral          m, |lateral offset| of the last waypoint (2.5 s ahead): how much the ego steers
+  leading_type     str, the expert's leading object (vehicle, walker, red_light, stop_sign, obstacle, none)
+  leading_distance m
+  leading_yaw      rad, its heading relative to the ego's
+  changed_route    bool, the expert is swerving
+  usable           bool, the route and glitch filters
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from datagen.errors import InputError
+from datagen.toml_io import read_toml
+
+# name -> weight (SimLingo's public weights; treated as shares of an epoch's draws, renormalised)
+DEFAULT_WEIGHTS = {
+    "accel_strong_brake": 0.03,
+    "accel_brake": 0.03,
+    "accel_gentle": 0.03,
+    "accel_strong": 0.03,
+    "start_from_stop": 0.07,
+    "steer_slight": 0.12,
+    "steer_strong": 0.12,
+    "vehicle_oncoming": 0.04,
+    "vehicle_crossing": 0.08,
+    "vehicle_leading": 0.09,
+    "stop_sign": 0.07,
+    "red_light": 0.07,
+    "walker": 0.05,
+    "swerving": 0.08,
+    "all": 0.082,
+}
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    accel_bins: tuple[float, ...] = (-20.0, -5.0, -1.0, 1.0, 5.0, 20.0)  # [-20,-5) [-5,-1) gap [1,5) [5,20)
+    start_speed: float = 0.5  # start from stop: speed below this ...
+    start_target: float = 0.8  # ... and the expert's target speed above this
+    steer_slight: tuple[float, float] = (0.1, 2.0)  # |lateral| in [0.1, 2) m
+    steer_strong: float = 2.0  # |lateral| >= 2 m
+    oncoming_yaw: float = 0.6  # relative yaw within pi +- this
+    crossing_yaw: float = 0.5  # |relative yaw| above this (and not oncoming)
+    leading_distance: float = 30.0  # a leading vehicle within this many metres
+
+
+@dataclass(frozen=True)
+class BucketConfig:
+    thresholds: Thresholds = field(default_factory=Thresholds)
+    weights: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
+    epoch_fraction: float = 650 / 2900  # an epoch draws this share of the usable frames
+
+    @property
+    def names(self) -> list[str]:
+        return list(DEFAULT_WEIGHTS)
+
+    @classmethod
+    def load(cls, path: str | Path | None) -> BucketConfig:
+        """The defaults, overridden by `[thresholds]`, `[weights]` and `epoch_fraction` of a TOML file."""
+        if path is None:
+            return cls()
+        doc = read_toml(path)
+        return cls.from_dict(doc, str(path))
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any], source: str) -> BucketConfig:
+        unknown = sorted(set(doc) - {"thresholds", "weights", "epoch_fraction"})
+        if unknown:
+            raise InputError(
+                f"{source}: unknown key {unknown[0]!r} (known: thresholds, weights, epoch_fraction)"
+            )
+        known = {f.name: f for f in fields(Thresholds)}
+        values = {}
+        for key, value in doc.get("thresholds", {}).items():
+            if key not in known:
+                raise InputError(f"{source}: thresholds.{key} is not a threshold (known: {', '.join(known)})")
+            default = getattr(Thresholds(), key)
+            if isinstance(default, tuple):
+                if (
+                    not isinstance(value, list)
+                    or len(value) != len(default)
+                    or not all(_num(v) for v in value)
+                ):
+                    raise InputError(f"{source}: thresholds.{key} must be a list of {len(default)} numbers")
+                value = tuple(float(v) for v in value)
+            elif not _num(value):
+                raise InputError(f"{source}: thresholds.{key} must be a number, got {value!r}")
+            values[key] = value
+        weights = dict(DEFAULT_WEIGHTS)
+        for key, value in doc.get("weights", {}).items():
+            if key not in weights:
+                raise InputError(f"{source}: weights.{key} is not a bucket (known: {', '.join(weights)})")
+            if not _num(value) or value < 0:
+                raise InputError(f"{source}: weights.{key} must be a non-negative number, got {value!r}")
+            weights[key] = float(value)
+        if sum(weights.values()) <= 0:
+            raise InputError(f"{source}: the weights sum to zero")
+        fraction = doc.get("epoch_fraction", 650 / 2900)
+        if not _num(fraction) or not 0 < fraction <= 10:
+            raise InputError(f"{source}: epoch_fraction must be a number in (0, 10], got {fraction!r}")
+        bins = values.get("accel_bins", Thresholds().accel_bins)
+        if list(bins) != sorted(bins):
+            raise InputError(f"{source}: thresholds.accel_bins must increase")
+        return cls(replace(Thresholds(), **values), weights, float(fraction))
+
+
+def _num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def tag(features: dict[str, np.ndarray], cfg: BucketConfig | None = None) -> dict[str, np.ndarray]:
+    """Bucket membership, one boolean column per bucket, for every frame (unusable frames in none)."""
+    cfg = cfg or BucketConfig()
+    t = cfg.thresholds
+    usable = np.asarray(features["usable"], dtype=bool)
+    accel = np.asarray(features["accel"], dtype=float)
+    lateral = np.abs(np.asarray(features["lateral"], dtype=float))
+    kind = np.asarray(features["leading_type"])
+    distance = np.asarray(features["leading_distance"], dtype=float)
+    yaw = np.abs((np.asarray(features["leading_yaw"], dtype=float) + np.pi) % (2 * np.pi) - np.pi)
+    vehicle = kind == "vehicle"
+    oncoming = vehicle & (yaw >= np.pi - t.oncoming_yaw)
+    b = t.accel_bins
+    out = {
+        "accel_strong_brake": (accel >= b[0]) & (accel < b[1]),
+        "accel_brake": (accel >= b[1]) & (accel < b[2]),
+        "accel_gentle": (accel >= b[3]) & (accel < b[4]),
+        "accel_strong": (accel >= b[4]) & (accel < b[5]),
+        "start_from_stop": (np.asarray(features["speed"]) < t.start_speed)
+        & (np.asarray(features["target_speed"]) > t.start_target),
+        "steer_slight": (lateral >= t.steer_slight[0]) & (lateral < t.steer_slight[1]),
+        "steer_strong": lateral >= t.steer_strong,
+        "vehicle_oncoming": oncoming,
+        "vehicle_crossing": vehicle & ~oncoming & (yaw > t.crossing_yaw),
+        "vehicle_leading": vehicle & (yaw <= t.crossing_yaw) & (distance <= t.leading_distance),
+        "stop_sign": kind == "stop_sign",
+        "red_light": kind == "red_light",
+        "walker": kind == "walker",
+        "swerving": np.asarray(features["changed_route"], dtype=bool),
+        "all": np.ones(len(usable), dtype=bool),
+    }
+    return {name: column & usable for name, column in out.items()}
