@@ -15,8 +15,6 @@ from datagen.errors import InputError
 
 # Commands of DESIGN.md whose issue has not landed yet: name -> what brings them.
 PENDING = {
-    ("buckets", "build"): "issue 7 (the bucket index)",
-    ("buckets", "stats"): "issue 7 (the bucket index)",
     ("train",): "issue 8 (the model and the trainer)",
 }
 
@@ -76,8 +74,17 @@ def build_parser() -> argparse.ArgumentParser:
     buckets = groups.add_parser("buckets", help="the Parquet index of frame tags and its stats")
     bsub = buckets.add_subparsers(dest="action", metavar="ACTION", parser_class=_Parser)
     bsub.required = True
-    _pending(bsub.add_parser("build", help="index the shards of DATA"), ("buckets", "build"))
-    _pending(bsub.add_parser("stats", help="bucket sizes, shares and a chart"), ("buckets", "stats"))
+    bb = bsub.add_parser("build", help="index the shards of DATA into a Parquet file")
+    bb.add_argument("data", type=Path, help="the DATA folder of a collect")
+    bb.add_argument("--out", type=Path, help="index file (default DATA/index.parquet)")
+    bb.add_argument("--config", type=Path, help="bucket thresholds and weights (TOML)")
+    bb.add_argument("--strict", action="store_true", help="a truncated or corrupt shard is an error")
+    bb.set_defaults(run=_buckets_build)
+    bs = bsub.add_parser("stats", help="bucket sizes, shares and a chart")
+    bs.add_argument("index", type=Path)
+    bs.add_argument("--config", type=Path, help="re-bucket with these thresholds and weights first")
+    bs.add_argument("--plot", type=Path, help="write a bar chart (PNG)")
+    bs.set_defaults(run=_buckets_stats)
 
     _pending(
         groups.add_parser("train", help="train the CarLLaVA-style model on weighted buckets"), ("train",)
@@ -156,6 +163,18 @@ def _datagen_check(args: argparse.Namespace) -> int:
     from cli.routes import check
 
     return check(args)
+
+
+def _buckets_build(args: argparse.Namespace) -> int:
+    from cli.buckets import build
+
+    return build(args)
+
+
+def _buckets_stats(args: argparse.Namespace) -> int:
+    from cli.buckets import stats
+
+    return stats(args)
 
 
 def _eval(args: argparse.Namespace) -> int:
