@@ -202,9 +202,13 @@ class Expert:
             target = idm_target_speed(ego.speed, desired, None, 0.0, "vehicle")
 
         # Unblock: standing for a forecast conflict that never clears (a car waiting for us).
-        # Never against a car coming head-on: pushing on there is the collision the wait avoids.
-        head_on = abs(leading.relative_yaw) > math.pi - 0.6
-        forecast_block = leading.type == "vehicle" and leading.id.startswith(("hazard:", "yield:")) and not head_on
+        # Never against a car coming head-on while out in the oncoming lane: pushing on there is the
+        # collision the wait avoids.
+        sw = self.swerve
+        passing = sw is not None and sw.committed and sw.reason == "obstacle" and s > sw.a0
+        head_on = passing and abs(leading.relative_yaw) > math.pi - 0.6
+        conflict = leading.type == "vehicle" and leading.id.startswith(("hazard:", "yield:"))
+        forecast_block = conflict and not head_on
         self.stuck = self.stuck + 1 if (ego.speed < 0.1 and target < 0.1 and forecast_block) else 0
         if self.stuck > cfg.stuck_ticks:
             self.push_on_until = view.time + 2.0
