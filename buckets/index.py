@@ -32,8 +32,18 @@ from datagen.toml_io import parse_toml
 
 SKIP_FIRST_S = 1.0  # the first frames of a route: the ego starting up, not the data we want
 GLITCH_DISTANCE = 10.0
-FEATURES = ("speed", "target_speed", "accel", "lateral", "leading_type", "leading_distance", "leading_yaw",
-            "changed_route", "command", "usable")  # fmt: skip
+FEATURES = (
+    "speed",
+    "target_speed",
+    "accel",
+    "lateral",
+    "leading_type",
+    "leading_distance",
+    "leading_yaw",
+    "changed_route",
+    "command",
+    "usable",
+)
 
 
 @dataclass
@@ -111,13 +121,20 @@ def _glitches(leading: list[dict], speeds: np.ndarray) -> np.ndarray:
     bad = np.zeros(len(leading), dtype=bool)
     for i in range(len(leading) - 1):
         a, b = leading[i], leading[i + 1]
-        if a["type"] == "vehicle" and a["distance"] < GLITCH_DISTANCE and speeds[i] < 0.5 and b["id"] != a["id"]:
+        if (
+            a["type"] == "vehicle"
+            and a["distance"] < GLITCH_DISTANCE
+            and speeds[i] < 0.5
+            and b["id"] != a["id"]
+        ):
             if b["type"] == "none":
                 bad[max(0, i - 2) : i + 3] = True
     return bad
 
 
-def build_index(data: Path, out: Path, cfg: BucketConfig, strict: bool = False) -> tuple[pa.Table, BuildReport]:
+def build_index(
+    data: Path, out: Path, cfg: BucketConfig, strict: bool = False
+) -> tuple[pa.Table, BuildReport]:
     """Index every shard under `data`, reusing the rows of shards unchanged since `out` was built."""
     report = BuildReport()
     old = pq.read_table(out) if out.exists() else None
@@ -144,15 +161,21 @@ def build_index(data: Path, out: Path, cfg: BucketConfig, strict: bool = False) 
         report.indexed.append(rel)
     tables = []
     if old is not None:
-        keep = np.isin(old.column("shard").to_numpy(zero_copy_only=False), [s for s in stamps if s not in report.indexed])
+        keep = np.isin(
+            old.column("shard").to_numpy(zero_copy_only=False), [s for s in stamps if s not in report.indexed]
+        )
         tables.append(old.filter(pa.array(keep)).select(_columns(cfg)))
     tables += [pa.table(p) for p in parts]
     if not tables:
         raise InputError(f"{data}: no shards (*.mcap) to index")
-    features = pa.concat_tables([t.select([c for c in t.column_names if c not in cfg.names]) for t in tables],
-                                promote_options="default")  # fmt: skip
+    features = pa.concat_tables(
+        [t.select([c for c in t.column_names if c not in cfg.names]) for t in tables],
+        promote_options="default",
+    )
     table = rebucket(features, cfg)
-    table = table.replace_schema_metadata({"shards": json.dumps(stamps), "bucket_config": json.dumps(cfg_dict(cfg))})
+    table = table.replace_schema_metadata(
+        {"shards": json.dumps(stamps), "bucket_config": json.dumps(cfg_dict(cfg))}
+    )
     tmp = out.with_name(out.name + ".tmp")
     pq.write_table(table, tmp)
     os.replace(tmp, out)
@@ -174,4 +197,8 @@ def rebucket(table: pa.Table, cfg: BucketConfig) -> pa.Table:
 
 
 def cfg_dict(cfg: BucketConfig) -> dict:
-    return {"thresholds": asdict(cfg.thresholds), "weights": cfg.weights, "epoch_fraction": cfg.epoch_fraction}
+    return {
+        "thresholds": asdict(cfg.thresholds),
+        "weights": cfg.weights,
+        "epoch_fraction": cfg.epoch_fraction,
+    }

@@ -34,17 +34,29 @@ def bucket_stats(table: pa.Table, cfg: BucketConfig) -> dict:
     per_scenario = {}
     for scen in sorted(set(scenarios.tolist())):
         sel = scenarios == scen
-        per_scenario[scen] = {n: int(table.column(n).to_numpy(zero_copy_only=False)[sel].sum()) for n in cfg.names}
-    return {"frames": table.num_rows, "usable": n_usable, "epoch_size": epoch, "buckets": rows,
-            "per_scenario": per_scenario}  # fmt: skip
+        per_scenario[scen] = {
+            n: int(table.column(n).to_numpy(zero_copy_only=False)[sel].sum()) for n in cfg.names
+        }
+    return {
+        "frames": table.num_rows,
+        "usable": n_usable,
+        "epoch_size": epoch,
+        "buckets": rows,
+        "per_scenario": per_scenario,
+    }
 
 
 def format_stats(stats: dict) -> str:
     head = f"  {'bucket':<20} {'frames':>8} {'usable %':>9} {'weight':>7} {'epoch %':>8} {'epochs/all':>11}"
-    lines = [f"  {stats['frames']} frames, {stats['usable']} usable, epoch = {stats['epoch_size']} draws", head]
+    lines = [
+        f"  {stats['frames']} frames, {stats['usable']} usable, epoch = {stats['epoch_size']} draws",
+        head,
+    ]
     for name, r in stats["buckets"].items():
-        lines.append(f"  {name:<20} {r['frames']:>8d} {100 * r['share_of_usable']:>9.1f} {r['weight']:>7.3f}"
-                     f" {100 * r['share_of_epoch']:>8.1f} {r['epochs_to_see_all']:>11.1f}")  # fmt: skip
+        lines.append(
+            f"  {name:<20} {r['frames']:>8d} {100 * r['share_of_usable']:>9.1f} {r['weight']:>7.3f}"
+            f" {100 * r['share_of_epoch']:>8.1f} {r['epochs_to_see_all']:>11.1f}"
+        )
     return "\n".join(lines)
 
 

@@ -25,13 +25,16 @@ def build(args: argparse.Namespace) -> int:
     table, report = build_index(data, out, cfg, strict=args.strict)
     wall = time.perf_counter() - started
     usable = int(table.column("usable").to_numpy(zero_copy_only=False).sum())
-    print(f"  indexed {len(report.indexed)} shards, reused {report.reused}, skipped {len(report.skipped)}: "
-          f"{table.num_rows} frames, {usable} usable, in {wall:.1f} s")  # fmt: skip
+    print(
+        f"  indexed {len(report.indexed)} shards, reused {report.reused}, skipped {len(report.skipped)}: "
+        f"{table.num_rows} frames, {usable} usable, in {wall:.1f} s"
+    )
     for shard, why in report.skipped.items():
         print(f"  warning: skipped {shard}: {why}")
     print(format_stats(bucket_stats(table, cfg)))
-    (out.with_suffix(".report.json")).write_text(json.dumps({"indexed": report.indexed, "reused": report.reused,
-                                                            "skipped": report.skipped}, indent=1))  # fmt: skip
+    (out.with_suffix(".report.json")).write_text(
+        json.dumps({"indexed": report.indexed, "reused": report.reused, "skipped": report.skipped}, indent=1)
+    )
     print(f"\nWrote {out}")
     return 0
 

@@ -41,7 +41,9 @@ def test_demo_runs_traffic_and_writes_only_under_out(tmp_path, monkeypatch):
     assert summary["simulated_s"] == pytest.approx(5.0)
     assert summary["mean_vehicles"] > 50 and summary["walked_km"] > 0
     assert summary["routes_train"] == summary["routes_eval"] == 2
-    assert summary["shards"] == 2 and summary["frames"] > 100 and len(list((out / "data").rglob("*.mcap"))) == 2
+    assert (
+        summary["shards"] == 2 and summary["frames"] > 100 and len(list((out / "data").rglob("*.mcap"))) == 2
+    )
     # The expert beats the naive agent on the same routes.
     assert summary["eval_expert"]["driving_score_b2d"] > summary["eval_naive"]["driving_score_b2d"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["demo"]

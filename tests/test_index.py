@@ -19,7 +19,10 @@ from datagen.collect import CollectConfig, collect_route
 def dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("index")
     routes = root / "routes"
-    assert main(["datagen", "routes", "--out", str(routes), "--scenarios", "HardBrake,StopSign,ParkedObstacle"]) == 0
+    assert (
+        main(["datagen", "routes", "--out", str(routes), "--scenarios", "HardBrake,StopSign,ParkedObstacle"])
+        == 0
+    )
     data = root / "data"
     cfg = CollectConfig(augmented=False)
     paths = sorted(routes.glob("*.toml"))
@@ -110,11 +113,17 @@ def test_smoothed_acceleration_uses_the_true_interval_and_ignores_a_jolt():
 def test_route_filter():
     ok = {"driving_score_b2d": "100.0", "route_completion": "100.0", "infractions": "[]"}
     assert route_usable(ok)
-    minor = {"driving_score_b2d": "90.0", "route_completion": "96.0",
-             "infractions": json.dumps([{"type": "outside_route_lanes"}])}  # fmt: skip
+    minor = {
+        "driving_score_b2d": "90.0",
+        "route_completion": "96.0",
+        "infractions": json.dumps([{"type": "outside_route_lanes"}]),
+    }
     assert route_usable(minor)
-    crash = {"driving_score_b2d": "60.0", "route_completion": "100.0",
-             "infractions": json.dumps([{"type": "collisions_vehicle"}])}  # fmt: skip
+    crash = {
+        "driving_score_b2d": "60.0",
+        "route_completion": "100.0",
+        "infractions": json.dumps([{"type": "collisions_vehicle"}]),
+    }
     assert not route_usable(crash)
     short = {"driving_score_b2d": "90.0", "route_completion": "90.0", "infractions": "[]"}
     assert not route_usable(short)
