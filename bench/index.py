@@ -25,7 +25,7 @@ from buckets.definitions import BucketConfig, tag
 from buckets.index import build_index, rebucket
 from datagen.maps.spec import MapSpec
 from datagen.routes.file import RouteFile
-from datagen.shards.labels import LABEL_SCHEMA, SCHEMA_VERSION, STATE_SCHEMA
+from datagen.shards.labels import SCHEMA_VERSION, features
 from datagen.shards.writer import ShardWriter
 
 FRAMES_PER_SHARD = 250
@@ -87,17 +87,19 @@ def write_dataset(root: Path, frames: int) -> None:
     }
     for s in range(frames // FRAMES_PER_SHARD):
         writer = ShardWriter(
-            root / "bench" / f"s{s:05d}.mcap", {"toml": route.to_toml(), "id": f"s{s}"}, {}, image_topics=()
+            root / "bench" / f"s{s:05d}.mcap",
+            {"toml": route.to_toml(), "id": f"s{s}", "scenario": "HardBrake", "weather": "clear"},
+            {},
+            image_topics=(),
         )
-        labels = writer.channels["/expert/labels"]
+        channel = writer.channels["/expert/labels"]
         for k in range(FRAMES_PER_SHARD):
             t = int(0.2e9 * k)
-            writer.mcap.add_message(
-                labels, log_time=t, publish_time=t, data=json.dumps(label(k, rng)).encode()
-            )
+            lab = label(k, rng)
+            writer.mcap.add_message(channel, log_time=t, publish_time=t, data=json.dumps(lab).encode())
+            writer.features.append(features(lab))  # what ShardWriter.add collects for the attachment
         writer.frames = FRAMES_PER_SHARD
         writer.close(result)
-    assert LABEL_SCHEMA and STATE_SCHEMA
 
 
 def carla_style(root: Path, frames: int) -> float:

@@ -1,9 +1,10 @@
 """The Parquet index of a dataset: one row per recorded frame, the features the bucket rules use,
 one boolean column per bucket, and `usable`.
 
-Built from the labels alone (the zstd chunks of each shard; no image is decoded). Acceleration is
-the ego's speed through a Rauch-Tung-Striebel smoother (filterpy; constant-acceleration model at the
-true frame interval), so a one-frame jolt does not make a braking frame. `usable` is the route filter
+Built from the labels alone (each shard's feature attachment, or its label messages; no image is
+decoded). Acceleration is the ego's speed through a Rauch-Tung-Striebel smoother (constant-
+acceleration model at the true frame intervals, all routes at once), so a one-frame jolt does not
+make a braking frame. `usable` is the route filter
 (the expert's route scored DS 100, or RC > 94 with only minor infractions), the glitch filter (a
 leading vehicle within 10 m that vanishes from one frame to the next while the ego stands) and the
 first second of every route. A rebuild reads only shards that are new or changed since the last one;
@@ -20,8 +21,6 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import KalmanFilter, rts_smoother
 
 from buckets.definitions import BucketConfig, tag
 from datagen.errors import InputError
@@ -53,22 +52,63 @@ class BuildReport:
     skipped: dict[str, str] = field(default_factory=dict)  # shard -> why
 
 
-def smoothed_accel(times: np.ndarray, speeds: np.ndarray) -> np.ndarray:
-    """Acceleration from speed with an RTS smoother over [v, a] at the true frame intervals."""
-    n = len(speeds)
-    if n < 3:
-        return np.zeros(n)
-    dts = np.diff(times, prepend=times[0] - (times[1] - times[0]))
-    kf = KalmanFilter(dim_x=2, dim_z=1)
-    kf.x = np.array([speeds[0], 0.0])
-    kf.H = np.array([[1.0, 0.0]])
-    kf.R *= 0.05**2
-    kf.P = np.diag([1.0, 25.0])
-    Fs = [np.array([[1.0, dt], [0.0, 1.0]]) for dt in dts]
-    Qs = [Q_discrete_white_noise(dim=2, dt=max(dt, 1e-3), var=4.0) for dt in dts]
-    xs, ps, _, _ = kf.batch_filter(speeds.reshape(-1, 1), Fs=Fs, Qs=Qs)
-    smooth, _, _, _ = rts_smoother(xs, ps, Fs=Fs, Qs=Qs)
-    return smooth[:, 1]
+ACCEL_NOISE = 4.0  # variance of the white-noise acceleration (m/s²)² in the smoother's model
+SPEED_NOISE = 0.05  # m/s, the speed observation's standard deviation
+
+
+def smoothed_accel(series: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+    """Acceleration from speed for many routes at once: a Kalman filter and Rauch-Tung-Striebel
+    smoother over [v, a] (constant-acceleration model at each route's true frame intervals).
+
+    The same equations as filterpy's KalmanFilter.batch_filter + rts_smoother with
+    Q_discrete_white_noise (tests/test_index.py checks them against filterpy), run for all routes in
+    one pass of numpy operations per frame index instead of one Python loop per route.
+    """
+    if not series:
+        return []
+    lengths = np.array([len(v) for _, v in series])
+    n, m = len(series), int(lengths.max()) if len(series) else 0
+    dt = np.full((n, m), 0.2)
+    z = np.zeros((n, m))
+    for j, (t, v) in enumerate(series):
+        z[j, : len(v)] = v
+        if len(t) > 1:
+            dt[j, : len(t)] = np.diff(t, prepend=t[0] - (t[1] - t[0]))
+    F = np.zeros((n, m, 2, 2))
+    F[..., 0, 0] = F[..., 1, 1] = 1.0
+    F[..., 0, 1] = dt
+    Q = ACCEL_NOISE * np.stack([np.stack([dt**4 / 4, dt**3 / 2], -1), np.stack([dt**3 / 2, dt**2], -1)], -2)
+    x = np.stack([z[:, 0], np.zeros(n)], axis=1)
+    P = np.broadcast_to(np.diag([1.0, 25.0]), (n, 2, 2)).copy()
+    xs, ps = np.zeros((n, m, 2)), np.zeros((n, m, 2, 2))
+    for k in range(m):
+        x = np.einsum("nij,nj->ni", F[:, k], x)
+        P = F[:, k] @ P @ F[:, k].transpose(0, 2, 1) + Q[:, k]
+        gain = P[:, :, 0] / (P[:, 0, 0] + SPEED_NOISE**2)[:, None]
+        x = x + gain * (z[:, k] - x[:, 0])[:, None]
+        P = P - gain[:, :, None] * P[:, None, 0, :]
+        xs[:, k], ps[:, k] = x, P
+    for k in range(m - 2, -1, -1):
+        live = k + 1 < lengths  # routes still inside their own frames
+        f, q = F[:, k + 1], Q[:, k + 1]
+        prior = f @ ps[:, k] @ f.transpose(0, 2, 1) + q
+        det = prior[:, 0, 0] * prior[:, 1, 1] - prior[:, 0, 1] * prior[:, 1, 0]
+        inv = (
+            np.stack(
+                [
+                    np.stack([prior[:, 1, 1], -prior[:, 0, 1]], -1),
+                    np.stack([-prior[:, 1, 0], prior[:, 0, 0]], -1),
+                ],
+                -2,
+            )
+            / det[:, None, None]
+        )
+        gain = ps[:, k] @ f.transpose(0, 2, 1) @ inv
+        dx = xs[:, k + 1] - np.einsum("nij,nj->ni", f, xs[:, k])
+        new_x = xs[:, k] + np.einsum("nij,nj->ni", gain, dx)
+        new_p = ps[:, k] + gain @ (ps[:, k + 1] - prior) @ gain.transpose(0, 2, 1)
+        xs[live, k], ps[live, k] = new_x[live], new_p[live]
+    return [xs[j, : lengths[j], 1] for j in range(n)]
 
 
 def route_usable(result: dict[str, str]) -> bool:
@@ -79,56 +119,55 @@ def route_usable(result: dict[str, str]) -> bool:
     return float(result["route_completion"]) > 94.0 and all(i["type"] in MINOR for i in infractions)
 
 
-def shard_rows(path: Path, root: Path) -> dict[str, list]:
-    """The index rows of one shard (raises InputError for a truncated or foreign file)."""
+def shard_rows(path: Path, root: Path) -> pa.Table:
+    """The index rows of one shard, with `time` and without the smoothed acceleration (raises
+    InputError for a truncated or foreign file)."""
     with ShardReader(path) as reader:
-        labels = reader.labels()
+        feats = reader.feature_table()
         route_meta, result = reader.metadata["route"], reader.metadata["result"]
-    if not labels:
+    if feats.num_rows == 0:
         raise InputError(f"{path}: no frames")
-    route = RouteFile.from_dict(parse_toml(route_meta["toml"], str(path)), str(path))
-    times = np.array([lab["time"] for lab in labels])
-    speeds = np.array([lab["speed"] for lab in labels])
-    leading = [lab["leading"] for lab in labels]
-    usable = np.full(len(labels), route_usable(result))
+    route_id, scenario, weather = _route_facts(route_meta, path)
+    times = feats.column("time").to_numpy()
+    speeds = feats.column("speed").to_numpy()
+    usable = np.full(len(times), route_usable(result))
     usable &= times - times[0] >= SKIP_FIRST_S
-    usable &= ~_glitches(leading, speeds)
-    n = len(labels)
-    rel = str(path.relative_to(root))
-    return {
-        "shard": [rel] * n,
-        "frame": [lab["frame"] for lab in labels],
-        "log_time_ns": [int(round(t * 1e9)) for t in times],
-        "route_id": [route.id] * n,
-        "scenario": [route.scenario_types[0] if len(route.scenarios) == 1 else "multi"] * n,
-        "weather": [route.weather] * n,
-        "speed": speeds.tolist(),
-        "target_speed": [lab["target_speed"] for lab in labels],
-        "accel": smoothed_accel(times, speeds).tolist(),
-        "lateral": [abs(lab["waypoints"][-1][1]) for lab in labels],
-        "leading_type": [ld["type"] for ld in leading],
-        "leading_distance": [ld["distance"] for ld in leading],
-        "leading_yaw": [ld["relative_yaw"] for ld in leading],
-        "changed_route": [lab["changed_route"] for lab in labels],
-        "command": [lab["command"] for lab in labels],
-        "usable": usable.tolist(),
+    usable &= ~_glitches(feats, speeds)
+    n = len(times)
+    extra = {
+        "shard": pa.array([str(path.relative_to(root))] * n),
+        "log_time_ns": pa.array(np.round(times * 1e9).astype(np.int64)),
+        "route_id": pa.array([route_id] * n),
+        "scenario": pa.array([scenario] * n),
+        "weather": pa.array([weather] * n),
+        "usable": pa.array(usable),
     }
+    for name, column in extra.items():
+        feats = feats.append_column(name, column)
+    return feats
 
 
-def _glitches(leading: list[dict], speeds: np.ndarray) -> np.ndarray:
+def _route_facts(meta: dict[str, str], path: Path) -> tuple[str, str, str]:
+    """(route id, scenario type or "multi", weather): from the shard's route record, or from the
+    route TOML it carries where an older shard lacks the plain fields."""
+    if {"id", "scenario", "weather"} <= set(meta):
+        return meta["id"], meta["scenario"], meta["weather"]
+    route = RouteFile.from_dict(parse_toml(meta["toml"], str(path)), str(path))
+    return route.id, route.scenario_types[0] if len(route.scenarios) == 1 else "multi", route.weather
+
+
+def _glitches(feats: pa.Table, speeds: np.ndarray) -> np.ndarray:
     """Frames next to a leading vehicle within 10 m that is gone in the next frame while the ego
     stands: the car vanished (a simulator glitch), not drove away."""
-    bad = np.zeros(len(leading), dtype=bool)
-    for i in range(len(leading) - 1):
-        a, b = leading[i], leading[i + 1]
-        if (
-            a["type"] == "vehicle"
-            and a["distance"] < GLITCH_DISTANCE
-            and speeds[i] < 0.5
-            and b["id"] != a["id"]
-        ):
-            if b["type"] == "none":
-                bad[max(0, i - 2) : i + 3] = True
+    kind = feats.column("leading_type").to_numpy(zero_copy_only=False)
+    ids = feats.column("leading_id").to_numpy(zero_copy_only=False)
+    dist = feats.column("leading_distance").to_numpy()
+    bad = np.zeros(len(kind), dtype=bool)
+    vanished = (
+        (kind[:-1] == "vehicle") & (dist[:-1] < GLITCH_DISTANCE) & (speeds[:-1] < 0.5) & (kind[1:] == "none")
+    )
+    for i in np.flatnonzero(vanished & (ids[1:] != ids[:-1])):
+        bad[max(0, i - 2) : i + 3] = True
     return bad
 
 
@@ -164,14 +203,14 @@ def build_index(
         keep = np.isin(
             old.column("shard").to_numpy(zero_copy_only=False), [s for s in stamps if s not in report.indexed]
         )
-        tables.append(old.filter(pa.array(keep)).select(_columns(cfg)))
-    tables += [pa.table(p) for p in parts]
+        tables.append(old.filter(pa.array(keep)).select(_columns()))
+    accels = smoothed_accel([(p.column("time").to_numpy(), p.column("speed").to_numpy()) for p in parts])
+    tables += [
+        p.append_column("accel", pa.array(a)).select(_columns()) for p, a in zip(parts, accels, strict=True)
+    ]
     if not tables:
         raise InputError(f"{data}: no shards (*.mcap) to index")
-    features = pa.concat_tables(
-        [t.select([c for c in t.column_names if c not in cfg.names]) for t in tables],
-        promote_options="default",
-    )
+    features = pa.concat_tables(tables)
     table = rebucket(features, cfg)
     table = table.replace_schema_metadata(
         {"shards": json.dumps(stamps), "bucket_config": json.dumps(cfg_dict(cfg))}
@@ -182,8 +221,9 @@ def build_index(
     return table, report
 
 
-def _columns(cfg: BucketConfig) -> list[str]:
-    return ["shard", "frame", "log_time_ns", "route_id", "scenario", "weather", *FEATURES, *cfg.names]
+def _columns() -> list[str]:
+    """The index's columns before the bucket columns, in their order."""
+    return ["shard", "frame", "log_time_ns", "route_id", "scenario", "weather", *FEATURES]
 
 
 def rebucket(table: pa.Table, cfg: BucketConfig) -> pa.Table:

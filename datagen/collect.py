@@ -196,6 +196,8 @@ def collect_route(route_path: Path, data: Path, map_cache: Path, cfg: CollectCon
         route_meta={
             "file": route_path.name,
             "id": route.id,
+            "scenario": route.scenario_types[0] if len(route.scenarios) == 1 else "multi",
+            "weather": route.weather,
             "seed": str(route.seed),
             "toml": route.to_toml(),
         },

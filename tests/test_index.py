@@ -103,11 +103,40 @@ def test_rebucketing_needs_the_index_alone(dataset, tmp_path, capsys):
 def test_smoothed_acceleration_uses_the_true_interval_and_ignores_a_jolt():
     t = np.arange(0, 6, 0.2)
     v = np.maximum(12.0 - 3.0 * t, 0.0)  # braking at 3 m/s² until standstill at 4 s
-    a = smoothed_accel(t, v)
-    assert np.allclose(a[3:15], -3.0, atol=0.3)
     jolt = np.full(len(t), 8.0)
     jolt[10] += 0.6
-    assert np.abs(smoothed_accel(t, jolt)).max() < 1.0  # a raw difference would read +-3 m/s²
+    a, b = smoothed_accel([(t, v), (t, jolt)])
+    assert np.allclose(a[3:15], -3.0, atol=0.3)
+    assert np.abs(b).max() < 1.0  # a raw difference would read +-3 m/s²
+
+
+def test_batched_smoother_equals_filterpy_route_by_route():
+    from filterpy.common import Q_discrete_white_noise
+    from filterpy.kalman import KalmanFilter, rts_smoother
+
+    from buckets.index import ACCEL_NOISE, SPEED_NOISE
+
+    rng = np.random.default_rng(4)
+    series = []
+    for n, dt in ((40, 0.2), (17, 0.25), (60, 0.2)):  # different lengths and frame intervals
+        t = np.cumsum(np.full(n, dt)) + rng.uniform(0, 0.01, n)
+        series.append((t, np.abs(np.cumsum(rng.normal(0, 0.4, n))) + 3.0))
+    ours = smoothed_accel(series)
+    for (t, v), mine in zip(series, ours, strict=True):
+        dts = np.diff(t, prepend=t[0] - (t[1] - t[0]))
+        kf = KalmanFilter(dim_x=2, dim_z=1)
+        kf.x, kf.H, kf.R, kf.P = (
+            np.array([v[0], 0.0]),
+            np.array([[1.0, 0.0]]),
+            np.eye(1) * SPEED_NOISE**2,
+            np.diag([1.0, 25.0]),
+        )
+        Fs = [np.array([[1.0, d], [0.0, 1.0]]) for d in dts]
+        Qs = [Q_discrete_white_noise(dim=2, dt=d, var=ACCEL_NOISE) for d in dts]
+        xs, ps, _, _ = kf.batch_filter(v.reshape(-1, 1), Fs=Fs, Qs=Qs)
+        # batch_filter's Fs[k] leads into step k; rts_smoother's Fs[k] leads out of it: shift by one.
+        smooth, _, _, _ = rts_smoother(xs, ps, Fs=[*Fs[1:], Fs[-1]], Qs=[*Qs[1:], Qs[-1]])
+        assert np.allclose(mine, smooth[:, 1], atol=1e-8)
 
 
 def test_route_filter():

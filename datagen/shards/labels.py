@@ -78,6 +78,46 @@ LABEL_SCHEMA = {
 }
 
 
+# The per-frame features the bucket index needs, also written once per shard as a columnar
+# attachment, so indexing a dataset parses one small record per shard, not every frame's labels.
+FEATURE_ATTACHMENT = "features.arrow"  # an Arrow IPC stream, one column per feature
+
+
+def encode_features(rows: list[dict]) -> bytes:
+    """The features of all frames of a shard as one Arrow IPC stream."""
+    import pyarrow as pa
+
+    table = pa.table({k: [r[k] for r in rows] for k in (rows[0] if rows else {})})
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, table.schema) as writer:
+        writer.write_table(table)
+    return sink.getvalue().to_pybytes()
+
+
+def decode_features(data: bytes):
+    import pyarrow as pa
+
+    return pa.ipc.open_stream(data).read_all()
+
+
+def features(labels: dict) -> dict:
+    """The index's features of one frame's labels."""
+    lead = labels["leading"]
+    return {
+        "frame": labels["frame"],
+        "time": labels["time"],
+        "speed": labels["speed"],
+        "target_speed": labels["target_speed"],
+        "lateral": abs(labels["waypoints"][-1][1]),
+        "leading_type": lead["type"],
+        "leading_id": lead["id"],
+        "leading_distance": lead["distance"],
+        "leading_yaw": lead["relative_yaw"],
+        "changed_route": labels["changed_route"],
+        "command": labels["command"],
+    }
+
+
 def to_ego(points: np.ndarray, ego: EgoState) -> np.ndarray:
     """World points (N, 2) in the ego frame of `ego`."""
     c, s = math.cos(ego.yaw), math.sin(ego.yaw)

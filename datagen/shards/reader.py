@@ -14,7 +14,13 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from datagen.errors import InputError
-from datagen.shards.labels import SCHEMA_VERSION
+from datagen.shards.labels import (
+    FEATURE_ATTACHMENT,
+    SCHEMA_VERSION,
+    decode_features,
+    encode_features,
+    features,
+)
 
 
 class ShardReader:
@@ -45,6 +51,14 @@ class ShardReader:
 
     def labels(self) -> list[dict]:
         return [json.loads(m.data) for m in self.messages("/expert/labels")]
+
+    def feature_table(self):
+        """The index's features as an Arrow table, one row per frame: the shard's feature attachment
+        (one small read), or derived from every frame's labels where a shard has none."""
+        for attachment in self.reader.iter_attachments():
+            if attachment.name == FEATURE_ATTACHMENT:
+                return decode_features(attachment.data)
+        return decode_features(encode_features([features(lab) for lab in self.labels()]))
 
     def states(self) -> list[dict]:
         return [json.loads(m.data) for m in self.messages("/ego/state")]

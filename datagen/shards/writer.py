@@ -21,7 +21,15 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from datagen.shards.labels import LABEL_SCHEMA, SCHEMA_VERSION, STATE_SCHEMA, PendingFrame
+from datagen.shards.labels import (
+    FEATURE_ATTACHMENT,
+    LABEL_SCHEMA,
+    SCHEMA_VERSION,
+    STATE_SCHEMA,
+    PendingFrame,
+    encode_features,
+    features,
+)
 
 IMAGE_CHUNK = 1 << 20
 PARTIAL = ".partial"
@@ -57,6 +65,7 @@ class ShardWriter:
         self.mcap.add_metadata("route", route_meta)
         self.mcap.add_metadata("dataset", {**dataset_meta, "schema_version": str(SCHEMA_VERSION)})
         self.pending_small: list[tuple[str, int, bytes]] = []
+        self.features: list[dict] = []
         self.image_bytes = 0
         self.frames = 0
 
@@ -87,6 +96,7 @@ class ShardWriter:
             ("/scene", t, frame.scene),
             *[("/tf", t, tf) for tf in frame.tf],
         ]
+        self.features.append(features(labels))
         self.frames += 1
         if self.image_bytes >= IMAGE_CHUNK:
             self._flush_images()
@@ -108,6 +118,8 @@ class ShardWriter:
     def close(self, result: dict[str, str]) -> Path:
         """Finish with the route's result, sync, and only then give the file its final name."""
         self._flush_images()
+        self.mcap.add_attachment(0, 0, FEATURE_ATTACHMENT, "application/vnd.apache.arrow.stream",
+                                 encode_features(self.features))  # fmt: skip
         self.mcap.add_metadata("result", result)
         self.mcap.finish()
         self.stream.flush()
