@@ -31,6 +31,17 @@ from datagen.toml_io import parse_toml
 
 SKIP_FIRST_S = 1.0  # the first frames of a route: the ego starting up, not the data we want
 GLITCH_DISTANCE = 10.0
+TAG_INPUTS = (
+    "speed",
+    "target_speed",
+    "accel",
+    "lateral",
+    "leading_type",
+    "leading_distance",
+    "leading_yaw",
+    "changed_route",
+    "usable",
+)
 FEATURES = (
     "speed",
     "target_speed",
@@ -228,12 +239,21 @@ def _columns() -> list[str]:
 
 def rebucket(table: pa.Table, cfg: BucketConfig) -> pa.Table:
     """The same rows with the bucket columns recomputed from the features (no shard is read)."""
-    features = {c: table.column(c).to_numpy(zero_copy_only=False) for c in FEATURES}
+    features = {}
+    for name in TAG_INPUTS:
+        column = table.column(name)
+        if pa.types.is_string(column.type) or pa.types.is_large_string(column.type):
+            # Few distinct strings: decode once, then index a fixed-width array (fast comparisons).
+            encoded = column.combine_chunks().dictionary_encode()
+            words = np.array(encoded.dictionary.to_pylist(), dtype=str)
+            features[name] = words[encoded.indices.to_numpy()] if len(words) else np.array([], dtype=str)
+        else:
+            features[name] = column.to_numpy()
     buckets = tag(features, cfg)
     base = table.select([c for c in table.column_names if c not in cfg.names])
-    for name, column in buckets.items():
-        base = base.append_column(name, pa.array(column))
-    return base
+    return pa.Table.from_arrays(
+        [*base.columns, *(pa.array(b) for b in buckets.values())], names=[*base.column_names, *buckets]
+    )
 
 
 def cfg_dict(cfg: BucketConfig) -> dict:
