@@ -15,6 +15,9 @@ from pathlib import Path
 import cv2
 from tqdm import tqdm
 
+from buckets.definitions import BucketConfig
+from buckets.index import build_index
+from buckets.stats import bucket_stats
 from cli.summary import agents_table, map_summary, mean, table
 from datagen.camera.topdown import render_topdown
 from datagen.collect import CollectConfig, collect
@@ -113,6 +116,15 @@ def run_demo(
     wall = time.perf_counter() - started
     rate = frames / wall
     print(f"  {summary['shards']} shards, {frames} frames in {out / 'data'} ({rate:.0f} frames/s)")
+    print("\nIndex: one row per frame, 15 bucket columns (drivebuckets buckets stats for the full table)")
+    index, _ = build_index(out / "data", out / "data" / "index.parquet", BucketConfig())
+    stats = bucket_stats(index, BucketConfig())
+    summary["index_frames"], summary["index_usable"] = stats["frames"], stats["usable"]
+    filled = {name: row["frames"] for name, row in stats["buckets"].items() if row["frames"]}
+    print(
+        f"  {stats['frames']} frames, {stats['usable']} usable; "
+        + ", ".join(f"{k} {v}" for k, v in filled.items())
+    )
     print("\nClosed loop on the eval routes (CARLA Leaderboard 2.0 metrics; DS(B2D) without min speed)")
     eval_routes = sorted((out / "routes" / "eval").glob("*.toml"))
     rows = []

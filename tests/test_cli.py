@@ -44,6 +44,7 @@ def test_demo_runs_traffic_and_writes_only_under_out(tmp_path, monkeypatch):
     assert (
         summary["shards"] == 2 and summary["frames"] > 100 and len(list((out / "data").rglob("*.mcap"))) == 2
     )
+    assert summary["index_frames"] == summary["frames"] and (out / "data" / "index.parquet").exists()
     # The expert beats the naive agent on the same routes.
     assert summary["eval_expert"]["driving_score_b2d"] > summary["eval_naive"]["driving_score_b2d"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["demo"]
