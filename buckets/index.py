@@ -31,29 +31,10 @@ from datagen.toml_io import parse_toml
 
 SKIP_FIRST_S = 1.0  # the first frames of a route: the ego starting up, not the data we want
 GLITCH_DISTANCE = 10.0
-TAG_INPUTS = (
-    "speed",
-    "target_speed",
-    "accel",
-    "lateral",
-    "leading_type",
-    "leading_distance",
-    "leading_yaw",
-    "changed_route",
-    "usable",
-)
-FEATURES = (
-    "speed",
-    "target_speed",
-    "accel",
-    "lateral",
-    "leading_type",
-    "leading_distance",
-    "leading_yaw",
-    "changed_route",
-    "command",
-    "usable",
-)
+# What the bucket rules read (buckets/definitions.py), and every feature the index keeps.
+TAG_INPUTS = ("speed", "target_speed", "accel", "lateral", "leading_type", "leading_distance", "leading_yaw",
+              "changed_route", "usable")  # fmt: skip
+FEATURES = (*TAG_INPUTS, "command")
 
 
 @dataclass
