@@ -41,6 +41,12 @@ def drive(episode: Episode, speed: float, seconds: float = 60.0):
             return
 
 
+def scenario_passage(episode: Episode):
+    """The junction passage the route's scenario is centred on."""
+    trigger = episode.file.scenarios[0].trigger_s
+    return next(p for p in junction_passages(episode.route, episode.map) if abs(p.s_in - trigger) < 1)
+
+
 def ego_front_s(episode: Episode, view) -> float:
     return episode.ego_s + view.ego.length / 2
 
@@ -57,9 +63,7 @@ def test_catalogue_has_the_sixteen_types():
 def test_light_turns_red_as_the_ego_arrives(routes):
     cache, made = routes
     ep = Episode(made["SignalizedJunctionStraight"], cache)
-    passage = next(
-        p for p in junction_passages(ep.route, ep.map) if abs(p.s_in - ep.file.scenarios[0].trigger_s) < 1
-    )
+    passage = scenario_passage(ep)
     seen_green = False
     for view in drive(ep, 9.0):
         signal = view.lane_signal(passage.entry_lane, ep.map.lanes[passage.exit_lane].road)
@@ -73,9 +77,7 @@ def test_light_turns_red_as_the_ego_arrives(routes):
 def test_left_turn_on_green_meets_oncoming_traffic(routes):
     cache, made = routes
     ep = Episode(made["SignalizedJunctionLeftTurn"], cache)
-    passage = next(
-        p for p in junction_passages(ep.route, ep.map) if abs(p.s_in - ep.file.scenarios[0].trigger_s) < 1
-    )
+    passage = scenario_passage(ep)
     centre = np.array(ep.map.junctions[passage.junction].centre)
     for view in drive(ep, 8.0):
         if ego_front_s(ep, view) >= passage.s_in:
@@ -90,9 +92,7 @@ def test_left_turn_on_green_meets_oncoming_traffic(routes):
 def test_priority_traffic_arrives_at_the_unsignalised_junction(routes):
     cache, made = routes
     ep = Episode(made["NonSignalizedJunction"], cache)
-    passage = next(
-        p for p in junction_passages(ep.route, ep.map) if abs(p.s_in - ep.file.scenarios[0].trigger_s) < 1
-    )
+    passage = scenario_passage(ep)
     assert ep.map.lanes[passage.via_lane].must_yield
     centre = np.array(ep.map.junctions[passage.junction].centre)
     closest = np.inf
@@ -107,9 +107,7 @@ def test_priority_traffic_arrives_at_the_unsignalised_junction(routes):
 def test_opposite_vehicle_runs_its_red_light(routes):
     cache, made = routes
     ep = Episode(made["OppositeVehicleTakingPriority"], cache)
-    passage = next(
-        p for p in junction_passages(ep.route, ep.map) if abs(p.s_in - ep.file.scenarios[0].trigger_s) < 1
-    )
+    passage = scenario_passage(ep)
     sim = ep.world.sim
     for view in drive(ep, 8.0):
         runners = [v for v in view.vehicles.ids if v.startswith("scn.")]
@@ -126,9 +124,7 @@ def test_opposite_vehicle_runs_its_red_light(routes):
 def test_stop_sign_junction_gets_other_traffic(routes):
     cache, made = routes
     ep = Episode(made["StopSign"], cache)
-    passage = next(
-        p for p in junction_passages(ep.route, ep.map) if abs(p.s_in - ep.file.scenarios[0].trigger_s) < 1
-    )
+    passage = scenario_passage(ep)
     assert passage.entry_lane in ep.map.lane_stop_signs
     centre = np.array(ep.map.junctions[passage.junction].centre)
     closest = np.inf
@@ -233,9 +229,7 @@ def test_highway_merge_meets_mainline_traffic(routes):
     cache, made = routes
     ep = Episode(made["HighwayMerge"], cache)
     assert ep.map.lanes[ep.route.lane_at(0.0)].road.startswith("onramp")
-    passage = next(
-        p for p in junction_passages(ep.route, ep.map) if abs(p.s_in - ep.file.scenarios[0].trigger_s) < 1
-    )
+    passage = scenario_passage(ep)
     merge = ep.route.point_at(passage.s_in)
     for view in drive(ep, 14.0):
         if ego_front_s(ep, view) >= passage.s_in:
