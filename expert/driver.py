@@ -10,7 +10,6 @@ shared controllers. The plan it returns is what the labels, buckets and commenta
 from __future__ import annotations
 
 import math
-import random
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -117,7 +116,6 @@ class Expert:
         self.waiting_since: float | None = None  # standing still since (for the gap margin)
         self.stuck = 0
         self.push_on_until = -1.0
-        self.random = random.Random(self.cfg.seed)
 
     # -- route geometry, once ------------------------------------------------------------------
 

@@ -8,8 +8,6 @@ import numpy as np
 
 from expert.route import Command
 
-LEADING_TYPES = ("vehicle", "walker", "red_light", "stop_sign", "obstacle", "none")
-
 
 @dataclass(frozen=True)
 class LeadingObject:

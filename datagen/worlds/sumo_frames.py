@@ -2,7 +2,7 @@
 
 - Frame: SUMO's network coordinates are metres, x east, y north, already shifted by netconvert's
   `netOffset` so the network starts near the origin. We use them as the world frame as they are;
-  `to_original` undoes the offset for anyone who needs the source coordinates.
+  the offset is kept as `RoadMap.source_offset` (subtract it to get the source coordinates).
 - Heading: SUMO gives compass degrees (0 = north, clockwise); the world frame uses radians
   counter-clockwise from +x (east).
 - Position: SUMO places a vehicle at the centre of its front bumper; the world frame places every
@@ -33,11 +33,6 @@ def centre_from_front(x, y, yaw, length):
 def front_from_centre(x: float, y: float, yaw: float, length: float) -> tuple[float, float]:
     half = 0.5 * length
     return x + half * float(np.cos(yaw)), y + half * float(np.sin(yaw))
-
-
-def to_original(xy: np.ndarray, net_offset: tuple[float, float]) -> np.ndarray:
-    """World (network) coordinates -> the coordinates the network was built from."""
-    return np.asarray(xy, dtype=float) - np.asarray(net_offset, dtype=float)
 
 
 # SUMO's per-link signal letters -> the world view's five (expert.world.Signal). Red-yellow ('u')
