@@ -112,9 +112,9 @@ class RouteMonitor:
         if background:
             self.checkpoint_speeds[k].append((ego.speed, float(view.vehicles.speed[background].mean())))
         # The emergency vehicle: remembered, to check at the end that the ego let it pass.
-        for i, kind in enumerate(view.vehicles.kinds):
-            if kind is ActorKind.EMERGENCY:
-                self.emergency = (view.vehicles.xy[i].copy(), float(view.vehicles.yaw[i]), xy.copy())
+        if ActorKind.EMERGENCY in view.vehicles.kinds:  # rare: scan only when there is one
+            i = view.vehicles.kinds.index(ActorKind.EMERGENCY)
+            self.emergency = (view.vehicles.xy[i].copy(), float(view.vehicles.yaw[i]), xy.copy())
         for j, (a, b, name) in enumerate(self.scenario_stretch):
             if a <= s <= b:
                 self.stretch_time[j] += dt
