@@ -1,17 +1,28 @@
 """Reading shards: metadata, all labels of a route (small chunks only), one frame's image.
 
 Keep a reader open per worker: opening reads the summary section once (~1 ms); after that a
-label pass touches only the zstd chunks and one image costs one chunk read.
+label pass touches only the zstd chunks and one image is one read of its own ~30 KB message.
+
+Images sit in uncompressed chunks, so a message's bytes lie in the file as they are: on the first
+image of a topic the reader reads that topic's message index records once (their offsets are
+relative to the chunk's records, which start a fixed header length into the chunk record) and from
+then on reads a frame's Message record straight at its file offset. mcap's own `iter_messages`
+would read and walk the whole 1 MiB chunk per frame (~0.4 ms). A topic with any compressed chunk
+(a shard not written by ShardWriter) is read through `iter_messages`.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import struct
 from pathlib import Path
 
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
+from mcap.summary import Summary
 
 from datagen.errors import InputError
 from datagen.shards.labels import (
@@ -22,11 +33,62 @@ from datagen.shards.labels import (
     features,
 )
 
+# A Chunk record: opcode, record length, start time, end time, uncompressed size, crc, then the
+# compression string (4-byte length + text) and the 8-byte length of the records that follow.
+_CHUNK_HEADER = 1 + 8 + 8 + 8 + 8 + 4 + 4 + 8
+# A Message record: opcode, record length, channel id, sequence, log time, publish time, data.
+_MESSAGE_HEADER = 1 + 8 + 2 + 4 + 8 + 8
+_RECORD = struct.Struct("<BQ")
+_INDEX_HEAD = struct.Struct("<HI")  # a MessageIndex record's channel id and records length
+
+
+def message_slots(stream, summary: Summary, topic: str) -> dict[int, tuple[int, int]] | None:
+    """log_time -> (file offset of the Message record, bytes certain to hold it) for every message
+    of `topic`, from the chunk indexes and message index records alone; None where a chunk holding
+    the topic is compressed. The length bound is the distance to the next message of the chunk (of
+    any channel) or to the end of its records; the record's own length is read with it."""
+    ids = {cid for cid, c in summary.channels.items() if c.topic == topic}
+    slots: dict[int, tuple[int, int]] = {}
+    for chunk in summary.chunk_indexes:
+        if not ids & set(chunk.message_index_offsets):
+            continue
+        if chunk.compression:
+            return None
+        start = chunk.chunk_start_offset + _CHUNK_HEADER + len(chunk.compression.encode())
+        end = start + chunk.uncompressed_size
+        mine, every = _message_index(stream, chunk, ids)
+        bounds = dict(zip(every, [*every[1:], end - start], strict=True))
+        for log_time, offset in mine:
+            slots.setdefault(log_time, (start + offset, bounds[offset]))
+    return slots
+
+
+def _message_index(stream, chunk, ids: set[int]) -> tuple[list[tuple[int, int]], list[int]]:
+    """The (log_time, offset) entries of channels `ids` in one chunk, and every message offset of
+    the chunk, sorted, from the chunk's message index records (one read)."""
+    stream.seek(chunk.chunk_start_offset + chunk.chunk_length)
+    data = stream.read(chunk.message_index_length)
+    mine, every, pos = [], [], 0
+    while pos < len(data):
+        opcode, length = _RECORD.unpack_from(data, pos)
+        if opcode == Opcode.MESSAGE_INDEX:
+            channel, size = _INDEX_HEAD.unpack_from(data, pos + _RECORD.size)
+            first = pos + _RECORD.size + _INDEX_HEAD.size
+            entries = list(struct.iter_unpack("<QQ", data[first : first + size]))
+            every += [offset for _, offset in entries]
+            if channel in ids:
+                mine += entries
+        pos += _RECORD.size + length
+    return mine, sorted(every)
+
 
 class ShardReader:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        self.stream = open(self.path, "rb")  # noqa: SIM115 - closed in close()
+        try:
+            self.stream = open(self.path, "rb")  # noqa: SIM115 - closed in close()
+        except OSError as exc:
+            raise InputError(f"{self.path}: cannot open the shard ({exc.strerror})") from None
         try:
             self.reader = make_reader(self.stream)
             self.summary = self.reader.get_summary()
@@ -44,6 +106,7 @@ class ShardReader:
             self.stream.close()
             raise InputError(f"{self.path}: label schema {version}, this version reads {SCHEMA_VERSION}")
         self.topics = {c.topic for c in self.summary.channels.values()}
+        self._slots: dict[str, dict[int, tuple[int, int]] | None] = {}
 
     def messages(self, topic: str):
         for _, _, message in self.reader.iter_messages(topics=[topic], log_time_order=True):
@@ -64,7 +127,24 @@ class ShardReader:
         return [json.loads(m.data) for m in self.messages("/ego/state")]
 
     def image(self, log_time_ns: int, topic: str = "/camera/front") -> bytes:
-        """The JPEG bytes of the frame at `log_time_ns` (one chunk read)."""
+        """The JPEG bytes of the frame at `log_time_ns`: one read of its message (see the module
+        docstring), or one chunk read where the topic's chunks are compressed."""
+        if topic not in self._slots:
+            self._slots[topic] = message_slots(self.stream, self.summary, topic)
+        slots = self._slots[topic]
+        if slots is None:
+            return self._image_from_chunk(log_time_ns, topic)
+        try:
+            offset, bound = slots[log_time_ns]
+        except KeyError:
+            raise KeyError(f"{self.path}: no {topic} image at {log_time_ns}") from None
+        record = os.pread(self.stream.fileno(), bound, offset)
+        opcode, length = _RECORD.unpack_from(record)
+        if opcode != Opcode.MESSAGE or _RECORD.size + length > len(record):
+            raise InputError(f"{self.path}: no message record at offset {offset} ({topic}, {log_time_ns})")
+        return CompressedImage.FromString(record[_MESSAGE_HEADER : _RECORD.size + length]).data
+
+    def _image_from_chunk(self, log_time_ns: int, topic: str) -> bytes:
         for _, _, message in self.reader.iter_messages(
             topics=[topic], starting_at=log_time_ns, ending_at=log_time_ns
         ):
