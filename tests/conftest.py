@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from cli.main import main
 from datagen.maps import MapSpec, build_map
 from datagen.worlds.sumo import EgoStart, SumoWorld
 from datagen.worlds.traffic import TrafficSpec
@@ -16,6 +17,15 @@ EMPTY = TrafficSpec(vehicles=0, walkers=0)
 @pytest.fixture(scope="session")
 def map_cache(tmp_path_factory):
     return tmp_path_factory.mktemp("maps")
+
+
+@pytest.fixture(scope="session")
+def routes(tmp_path_factory):
+    """Two short train route files (HardBrake-train-0000, StopSign-train-0000); read them only."""
+    out = tmp_path_factory.mktemp("routes")
+    args = ["datagen", "routes", "--out", str(out), "--scenarios", "HardBrake,StopSign", "--split", "train"]
+    assert main(args) == 0
+    return out
 
 
 def _world(map_cache, **junctions) -> SumoWorld:

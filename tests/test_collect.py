@@ -27,18 +27,6 @@ TOPICS = {"/camera/front", "/camera/front_aug", "/scene", "/tf", "/ego/state", "
 
 
 @pytest.fixture(scope="module")
-def routes(tmp_path_factory):
-    out = tmp_path_factory.mktemp("collect-routes")
-    assert (
-        main(
-            ["datagen", "routes", "--out", str(out), "--scenarios", "HardBrake,StopSign", "--split", "train"]
-        )
-        == 0
-    )
-    return out
-
-
-@pytest.fixture(scope="module")
 def shard(routes, tmp_path_factory):
     data = tmp_path_factory.mktemp("data")
     row = collect_route(routes / "HardBrake-train-0000.toml", data, data / "maps", CollectConfig())

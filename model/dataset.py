@@ -1,0 +1,219 @@
+"""The training reader: one sample per row of the bucket index, read from the MCAP shards.
+
+Row i of the index (buckets/index.py) is sample i, so the BucketSampler's indices address the
+Dataset directly. A sample is the front image (or the augmented camera's view, with its labels
+moved into that camera's frame), optionally the previous recorded frame (C1T2) and the rear view
+(C2T1), and the labels as tensors.
+
+Readers are opened lazily, once per process and shard, and kept open: the Dataset is pickled to
+DataLoader workers (also with the spawn start method), so `__init__` keeps only plain arrays, and a
+forked worker drops whatever its parent had opened. On a shard's first use its labels are parsed
+once into arrays (the label chunks are small), and an image is then one read of its message (see
+datagen/shards/reader.py) and one JPEG decode.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+
+from datagen.camera.augment import CameraShift
+from datagen.camera.weather import WEATHERS, Weather
+from datagen.errors import InputError
+from datagen.shards.reader import ShardReader
+
+FRONT, AUGMENTED, REAR = "/camera/front", "/camera/front_aug", "/camera/rear"
+CAMERAS = ("front", "augmented", "mixed")
+NIGHT = frozenset(w for w in WEATHERS if Weather.preset(w).night)
+# The label points of a frame, stacked so that one CameraShift.to_frame call moves them all.
+POINTS = {"target_points": slice(0, 2), "path": slice(2, 22), "waypoints": slice(22, 32)}
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    camera: str = "mixed"  # "front", "augmented", or "mixed": augmented with aug_prob where a shard has it
+    aug_prob: float = 0.5
+    previous_frame: bool = False  # C1T2: also the previous recorded frame (the same frame at the start)
+    rear: bool = False  # C2T1: also /camera/rear
+    equalize_night: bool = False  # histogram equalisation of the luma of night-weather images
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.camera not in CAMERAS:
+            raise InputError(f"camera {self.camera!r}: one of {', '.join(CAMERAS)}")
+        if not 0.0 <= self.aug_prob <= 1.0:
+            raise InputError(f"aug_prob {self.aug_prob}: a probability in [0, 1]")
+
+
+def worker_init_fn(worker_id: int) -> None:
+    """For DataLoader(worker_init_fn=...): one OpenCV thread per worker, the workers are the
+    parallelism (OpenCV's own pool would only contend with them)."""
+    cv2.setNumThreads(1)
+
+
+def decode_rgb(jpeg: bytes, equalize: bool = False) -> np.ndarray:
+    """A JPEG as uint8 (3, H, W) RGB; with `equalize`, its luma histogram-equalised.
+
+    The planes are written straight into the channel-first array by cv2.split (~30 us at 512x256),
+    where a transposing copy in numpy or torch costs ~250 us, half a decode."""
+    bgr = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError("not a decodable JPEG")
+    if equalize:
+        y, cr, cb = cv2.split(cv2.cvtColor(bgr, cv2.COLOR_BGR2YCrCb))
+        bgr = cv2.cvtColor(cv2.merge([cv2.equalizeHist(y), cr, cb]), cv2.COLOR_YCrCb2BGR)
+    out = np.empty((3, *bgr.shape[:2]), np.uint8)
+    cv2.split(bgr, mv=[out[2], out[1], out[0]])
+    return out
+
+
+@dataclass
+class _Shard:
+    """One shard as this process reads it: the open reader and its labels as arrays, by frame."""
+
+    reader: ShardReader
+    position: dict[int, int]  # frame -> position in the arrays (frames in recorded order)
+    log_time: np.ndarray  # (n,) int64, the image messages' log time
+    points: (
+        np.ndarray
+    )  # (2, n, 32, 2) float32: the labels' points, in the front camera's and the augmented one's frame
+    speed: np.ndarray  # (n,) float32
+    augmented: bool  # whether the shard has /camera/front_aug
+
+    @classmethod
+    def open(cls, path: Path, cfg: DatasetConfig) -> _Shard:
+        reader = ShardReader(path)
+        try:
+            return cls._read(reader, path, cfg)
+        except BaseException:
+            reader.close()
+            raise
+
+    @classmethod
+    def _read(cls, reader: ShardReader, path: Path, cfg: DatasetConfig) -> _Shard:
+        augmented = AUGMENTED in reader.topics
+        if cfg.camera == "augmented" and not augmented:
+            raise InputError(f"{path}: no {AUGMENTED} (camera 'augmented' needs a shard collected with it)")
+        if cfg.rear and REAR not in reader.topics:
+            raise InputError(f"{path}: no {REAR} (the rear view needs a shard collected with --rear)")
+        labels = reader.labels()
+        try:
+            points = np.array([[*lab["target_points"], *lab["path"], *lab["waypoints"]] for lab in labels])
+        except (KeyError, ValueError) as exc:
+            raise InputError(
+                f"{path}: labels without 2 target points, 20 path points, 10 waypoints ({exc})"
+            ) from None
+        if points.shape[1:] != (32, 2):
+            raise InputError(f"{path}: labels without 2 target points, 20 path points, 10 waypoints")
+        moved = points
+        if augmented:
+            shift = json.loads(reader.metadata["dataset"]["augmented_shift"])
+            moved = CameraShift(shift["lateral"], shift["yaw"]).to_frame(points)
+        return cls(
+            reader=reader,
+            position={int(lab["frame"]): k for k, lab in enumerate(labels)},
+            log_time=np.round(np.array([lab["time"] for lab in labels]) * 1e9).astype(np.int64),
+            points=np.stack([points, moved]).astype(np.float32),
+            speed=np.array([lab["speed"] for lab in labels], dtype=np.float32),
+            augmented=augmented,
+        )
+
+
+class ShardDataset(torch.utils.data.Dataset):
+    """Sample i is row i of the bucket index; `data` is the root its `shard` column is relative to."""
+
+    def __init__(
+        self, index: pa.Table | str | Path, data: str | Path, config: DatasetConfig = DatasetConfig()
+    ) -> None:
+        table = _read_index(index)
+        shards = table.column("shard").combine_chunks().dictionary_encode()
+        self.data = Path(data)
+        self.config = config
+        self.shards: list[str] = shards.dictionary.to_pylist()
+        self.shard = shards.indices.to_numpy().astype(np.int32)
+        self.frame = table.column("frame").to_numpy().astype(np.int64)
+        self.night = np.isin(table.column("weather").to_numpy(zero_copy_only=False), list(NIGHT))
+        # The camera draw of every row, fixed by (seed, row): the row-th number of the seed's stream.
+        self.draw = np.random.default_rng(config.seed).random(len(self.frame)) < config.aug_prob
+        for rel in self.shards:
+            if not (self.data / rel).is_file():
+                raise InputError(f"{self.data / rel}: no such shard (named by the index)")
+        self._open: dict[int, _Shard] = {}
+        self._pid = os.getpid()
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        cfg = self.config
+        code, frame = int(self.shard[i]), int(self.frame[i])
+        shard = self._shard(code)
+        k = shard.position.get(frame)
+        if k is None:
+            raise InputError(
+                f"{self.data / self.shards[code]}: no frame {frame} (an index of another version?)"
+            )
+        augmented = shard.augmented and (
+            cfg.camera == "augmented" or (cfg.camera == "mixed" and bool(self.draw[i]))
+        )
+        topic = AUGMENTED if augmented else FRONT
+        equalize = cfg.equalize_night and bool(self.night[i])
+        points = shard.points[int(augmented), k]
+        sample = {"image": self._image(shard, code, k, topic, equalize)}
+        if cfg.previous_frame:
+            sample["image_prev"] = self._image(shard, code, max(k - 1, 0), topic, equalize)
+        if cfg.rear:
+            sample["image_rear"] = self._image(shard, code, k, REAR, equalize)
+        sample.update({name: torch.from_numpy(points[rows].copy()) for name, rows in POINTS.items()})
+        sample["speed"] = torch.tensor(shard.speed[k])
+        sample["augmented"] = torch.tensor(augmented)
+        sample["row"] = torch.tensor(i, dtype=torch.int64)
+        return sample
+
+    def _image(self, shard: _Shard, code: int, k: int, topic: str, equalize: bool) -> torch.Tensor:
+        log_time = int(shard.log_time[k])
+        try:
+            return torch.from_numpy(decode_rgb(shard.reader.image(log_time, topic), equalize))
+        except ValueError:
+            raise InputError(
+                f"{self.data / self.shards[code]}: the {topic} image at {log_time} ns does not decode"
+            ) from None
+
+    def _shard(self, code: int) -> _Shard:
+        """The shard open in this process (a forked worker starts afresh: its parent's readers
+        share file offsets with it)."""
+        if self._pid != os.getpid():
+            self._open, self._pid = {}, os.getpid()
+        shard = self._open.get(code)
+        if shard is None:
+            shard = self._open[code] = _Shard.open(self.data / self.shards[code], self.config)
+        return shard
+
+    def close(self) -> None:
+        """Close this process's readers (they reopen on the next sample)."""
+        for shard in self._open.values():
+            shard.reader.close()
+        self._open = {}
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_open": {}}
+
+
+def _read_index(index: pa.Table | str | Path) -> pa.Table:
+    if not isinstance(index, pa.Table):
+        try:
+            index = pq.read_table(index, columns=["shard", "frame", "weather"])
+        except (OSError, pa.ArrowInvalid) as exc:
+            raise InputError(f"{index}: not a readable index ({exc})") from None
+    missing = {"shard", "frame", "weather"} - set(index.column_names)
+    if missing:
+        raise InputError(f"the index has no column {', '.join(sorted(missing))}")
+    return index

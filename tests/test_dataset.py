@@ -1,0 +1,222 @@
+"""The training reader: samples from real collected shards, addressed by index row, through DataLoader
+workers and the BucketSampler; the reader's direct image reads against mcap's own iterator."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pytest
+import torch
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from buckets.definitions import BucketConfig
+from buckets.index import build_index
+from buckets.sampler import BucketSampler
+from datagen.camera.augment import CameraShift
+from datagen.collect import CollectConfig, collect_route
+from datagen.errors import InputError
+from datagen.shards.reader import ShardReader
+from model.dataset import AUGMENTED, FRONT, NIGHT, REAR, DatasetConfig, ShardDataset, worker_init_fn
+
+IMAGES = (FRONT, AUGMENTED, REAR)
+
+
+@pytest.fixture(scope="module")
+def data(routes, map_cache, tmp_path_factory):
+    """HardBrake with the front, augmented and rear cameras; StopSign with the front camera only."""
+    root = tmp_path_factory.mktemp("dataset")
+    collect_route(routes / "HardBrake-train-0000.toml", root, map_cache, CollectConfig(rear=True))
+    collect_route(routes / "StopSign-train-0000.toml", root, map_cache, CollectConfig(augmented=False))
+    return root
+
+
+@pytest.fixture(scope="module")
+def index(data) -> pa.Table:
+    return build_index(data, data / "index.parquet", BucketConfig())[0]
+
+
+def rows_of(index: pa.Table, scenario: str) -> pa.Table:
+    return index.filter(pc.equal(index.column("scenario"), scenario))
+
+
+def bgr_to_chw_rgb(jpeg: bytes) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)[..., ::-1].transpose(2, 0, 1)
+
+
+def test_direct_image_reads_give_the_bytes_of_mcaps_iterator_for_every_frame(data):
+    path = data / "HardBrake" / "HardBrake-train-0000.mcap"
+    with open(path, "rb") as f:
+        expected = [
+            (channel.topic, message.log_time, CompressedImage.FromString(message.data).data)
+            for _, channel, message in make_reader(f).iter_messages(topics=list(IMAGES))
+        ]
+    assert Counter(topic for topic, _, _ in expected) == Counter({t: len(expected) // 3 for t in IMAGES})
+    with ShardReader(path) as reader:
+        for topic, log_time, jpeg in expected:
+            assert reader.image(log_time, topic) == jpeg
+
+
+def test_compressed_image_chunks_are_read_through_the_chunk(data, tmp_path):
+    path = data / "HardBrake" / "HardBrake-train-0000.mcap"
+    copy = tmp_path / "zstd.mcap"  # the same shard with every chunk zstd-compressed
+    with open(path, "rb") as src, open(copy, "wb") as dst:
+        reader = make_reader(src)
+        summary = reader.get_summary()
+        writer = Writer(dst, compression=CompressionType.ZSTD)
+        writer.start()
+        schemas = {
+            sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in summary.schemas.items()
+        }
+        channels = {
+            cid: writer.register_channel(c.topic, c.message_encoding, schemas[c.schema_id])
+            for cid, c in summary.channels.items()
+        }
+        for _, _, message in reader.iter_messages():
+            writer.add_message(
+                channels[message.channel_id], message.log_time, message.data, message.publish_time
+            )
+        for record in reader.iter_metadata():
+            writer.add_metadata(record.name, record.metadata)
+        writer.finish()
+    with ShardReader(path) as fast, ShardReader(copy) as slow:
+        assert {c.compression for c in slow.summary.chunk_indexes} == {"zstd"}
+        times = [int(round(lab["time"] * 1e9)) for lab in fast.labels()]
+        for t in times[::10]:
+            assert slow.image(t, AUGMENTED) == fast.image(t, AUGMENTED)
+
+
+@pytest.mark.parametrize(
+    ("config", "extra"),
+    [
+        (DatasetConfig(), {}),  # C1T1
+        (DatasetConfig(previous_frame=True), {"image_prev": (3, 256, 512)}),  # C1T2
+        (DatasetConfig(rear=True), {"image_rear": (3, 128, 256)}),  # C2T1
+    ],
+)
+def test_sample_shapes_and_dtypes(index, data, config, extra):
+    ds = ShardDataset(rows_of(index, "HardBrake"), data, config)
+    sample = ds[len(ds) // 2]
+    shapes = {
+        "image": (3, 256, 512),
+        **extra,
+        "target_points": (2, 2),
+        "speed": (),
+        "path": (20, 2),
+        "waypoints": (10, 2),
+        "augmented": (),
+        "row": (),
+    }
+    assert {k: tuple(v.shape) for k, v in sample.items()} == shapes
+    for name in ("image", *extra):
+        assert sample[name].dtype == torch.uint8
+    for name in ("target_points", "speed", "path", "waypoints"):
+        assert sample[name].dtype == torch.float32
+    assert sample["augmented"].dtype == torch.bool and sample["row"].dtype == torch.int64
+    assert int(sample["row"]) == len(ds) // 2
+
+
+def test_front_sample_is_the_shards_own_frame(index, data):
+    ds = ShardDataset(index, data, DatasetConfig(camera="front"))
+    shards, frames = index.column("shard").to_pylist(), index.column("frame").to_pylist()
+    for i in (0, 7, len(ds) - 1):
+        with ShardReader(data / shards[i]) as reader:
+            labels = next(lab for lab in reader.labels() if lab["frame"] == frames[i])
+            jpeg = reader.image(int(round(labels["time"] * 1e9)))
+        sample = ds[i]
+        assert not sample["augmented"]
+        for name in ("target_points", "path", "waypoints"):
+            assert np.array_equal(sample[name].numpy(), np.array(labels[name], dtype=np.float32))
+        assert sample["speed"].item() == pytest.approx(labels["speed"], rel=1e-6)
+        assert np.array_equal(sample["image"].numpy(), bgr_to_chw_rgb(jpeg))
+
+
+def test_augmented_sample_has_its_labels_in_the_shifted_cameras_frame(index, data):
+    table = rows_of(index, "HardBrake")
+    front = ShardDataset(table, data, DatasetConfig(camera="front"))
+    augmented = ShardDataset(table, data, DatasetConfig(camera="augmented"))
+    path = data / table.column("shard")[0].as_py()
+    with ShardReader(path) as reader:
+        recorded = json.loads(reader.metadata["dataset"]["augmented_shift"])
+        shift = CameraShift(recorded["lateral"], recorded["yaw"])
+        times = [int(round(lab["time"] * 1e9)) for lab in reader.labels()]
+        frame = table.column("frame")[5].as_py()
+        jpeg = reader.image(times[frame], AUGMENTED)
+    assert shift != CameraShift()
+    a, f = augmented[5], front[5]
+    assert a["augmented"]
+    for name in ("target_points", "path", "waypoints"):
+        assert np.allclose(a[name].numpy(), shift.to_frame(f[name].numpy()), atol=1e-5)
+    assert np.array_equal(a["image"].numpy(), bgr_to_chw_rgb(jpeg))
+
+
+def test_mixed_draws_are_fixed_by_seed_and_row_and_only_where_a_shard_has_the_view(index, data):
+    def flags(seed: int) -> np.ndarray:
+        ds = ShardDataset(index, data, DatasetConfig(seed=seed))
+        return np.array([bool(ds[i]["augmented"]) for i in range(len(ds))])
+
+    first, again, other = flags(0), flags(0), flags(1)
+    assert np.array_equal(first, again) and not np.array_equal(first, other)
+    hard_brake = np.array(index.column("scenario").to_pylist()) == "HardBrake"
+    assert not first[~hard_brake].any()  # StopSign was collected without the augmented view
+    assert 0.35 < first[hard_brake].mean() < 0.65
+
+
+def test_previous_frame_is_the_frame_before_and_the_first_frame_at_the_start(index, data):
+    table = rows_of(index, "HardBrake")
+    ds = ShardDataset(table, data, DatasetConfig(camera="front", previous_frame=True))
+    frames = table.column("frame").to_pylist()
+    first, later = frames.index(0), frames.index(10)
+    assert torch.equal(ds[first]["image_prev"], ds[first]["image"])
+    assert torch.equal(ds[later]["image_prev"], ds[frames.index(9)]["image"])
+
+
+def test_night_images_are_equalised_on_their_luma(index, data):
+    table = rows_of(index, "HardBrake")
+    night = table.set_column(
+        table.column_names.index("weather"), "weather", pa.array(["night"] * table.num_rows)
+    )
+    config = DatasetConfig(camera="front", equalize_night=True)
+    plain = ShardDataset(table, data, DatasetConfig(camera="front"))[3]["image"].numpy()
+    equalised = ShardDataset(night, data, config)[3]["image"].numpy()
+    assert table.column("weather")[0].as_py() not in NIGHT  # a day route: left as it is
+    assert np.array_equal(ShardDataset(table, data, config)[3]["image"].numpy(), plain)
+    luma = cv2.cvtColor(np.ascontiguousarray(plain.transpose(1, 2, 0)), cv2.COLOR_RGB2YCrCb)[..., 0]
+    out = cv2.cvtColor(np.ascontiguousarray(equalised.transpose(1, 2, 0)), cv2.COLOR_RGB2YCrCb)[..., 0]
+    assert np.abs(out.astype(int) - cv2.equalizeHist(luma).astype(int)).mean() < 2.0  # rounding only
+
+
+@pytest.mark.parametrize("start", ["fork", "spawn"])
+def test_dataloader_workers_over_the_bucket_sampler_yield_the_epoch_list_once(index, data, start):
+    cfg = BucketConfig()
+    membership = {name: index.column(name).to_numpy(zero_copy_only=False) for name in cfg.names}
+    sampler = BucketSampler(membership, cfg.weights, epoch_size=96, seed=4)
+    ds = ShardDataset(index, data, DatasetConfig(previous_frame=True))
+    ds[0]  # a reader open in the parent: a forked worker opens its own, a spawned one gets none
+    loader = torch.utils.data.DataLoader(
+        ds, batch_size=8, sampler=sampler, num_workers=2, worker_init_fn=worker_init_fn,
+        multiprocessing_context=start,
+    )  # fmt: skip
+    rows = torch.cat([batch["row"] for batch in loader]).tolist()
+    assert rows == sampler.epoch_list(0).tolist()  # each draw once, in the sampler's order
+    assert len(set(rows)) > 48
+    ds.close()
+
+
+def test_a_missing_shard_or_view_is_an_input_error_naming_the_shard(index, data, tmp_path):
+    with pytest.raises(InputError, match="StopSign-train-0000.mcap"):
+        ShardDataset(rows_of(index, "StopSign"), data, DatasetConfig(rear=True))[0]
+    with pytest.raises(InputError, match="StopSign-train-0000.mcap.*front_aug"):
+        ShardDataset(rows_of(index, "StopSign"), data, DatasetConfig(camera="augmented"))[0]
+    moved = tmp_path / "data"
+    moved.mkdir()
+    with pytest.raises(InputError, match=str(moved / "HardBrake" / "HardBrake-train-0000.mcap")):
+        ShardDataset(index, moved)
+    with pytest.raises(InputError, match=str(tmp_path / "none.parquet")):
+        ShardDataset(tmp_path / "none.parquet", data)
