@@ -1,0 +1,306 @@
+"""The CarLLaVA-style driving model, readable in one sitting.
+
+    front image ──tiles──> ViT ──concat, 2:1 merge, project──┐
+    (previous frame, rear view: the same ViT + an embedding) ─┤
+    target points, speed ──norm──> MLP ───────────────────────┤──> LLaMA decoder ──> path (20 x 1 m)
+    20 path queries, 10 waypoint queries ─────────────────────┘                 └──> waypoints (10 x 0.25 s)
+
+Images are split into square tiles ("anyres" without the global low-resolution tile: the wide
+front view keeps its detail instead of being squashed into one square), each tile goes through the
+same ViT, and the patch features of all tiles are laid side by side as one wide feature map. Pairs
+of horizontally adjacent features are merged (concatenated, then projected), which halves the
+tokens the decoder attends over at little cost in detail. The decoder is a LLaMA stack (RMSNorm,
+rotary position embeddings, SwiGLU) over [image tokens, measurement token, queries]; each query's
+output goes through an MLP that predicts a step, and the cumulative sum of steps gives the points,
+so the heads learn small, similar increments instead of absolute positions.
+
+The ViT mirrors CLIP's vision tower (pre-norm, a class token, learned positions, a pre- and a
+post-LayerNorm), so pretrained CLIP weights load into it (model/clip.py). Sizes: `tiny` for CPU
+tests and the demo, `small`, and `base` (the paper's shape: ViT-L/14 on 336 px tiles and a 50M
+LLaMA).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+# CLIP's image normalisation (the pretrained encoder expects it; harmless when training from scratch).
+CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
+CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
+CONFIGURATIONS = ("C1T1", "C1T2", "C2T1")  # cameras x time steps: front; front + previous; front + rear
+MEASUREMENTS = 5  # two target points (x, y) and the speed
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    # the vision encoder (a CLIP-shaped ViT), applied per square tile of `tile` pixels
+    tile: int = 64
+    patch: int = 16
+    vit_width: int = 64
+    vit_layers: int = 2
+    vit_heads: int = 2
+    vit_mlp: int = 256
+    quick_gelu: bool = False  # OpenAI's CLIP weights use x * sigmoid(1.702 x)
+    tiles: int = 2  # tiles across the front image (its height is resized to one tile)
+    # the LLaMA decoder
+    dim: int = 64
+    layers: int = 2
+    heads: int = 2
+    hidden: int = 176  # SwiGLU width
+    rope_base: float = 10000.0
+    # outputs and inputs
+    path_points: int = 20
+    waypoints: int = 10
+    configuration: str = "C1T1"
+    rear_tiles: int = 2  # tiles across the low-resolution rear view (C2T1)
+    path_loss: float = 1.0  # weight of the path term; 0 trains on waypoints alone (an ablation)
+
+    def __post_init__(self) -> None:
+        if self.configuration not in CONFIGURATIONS:
+            raise ValueError(f"configuration must be one of {CONFIGURATIONS}, got {self.configuration!r}")
+        if self.tile % self.patch or (self.grid * self.tiles) % 2 or (self.grid * self.rear_tiles) % 2:
+            raise ValueError("tiles must hold a whole number of patches, an even number across")
+
+    @property
+    def grid(self) -> int:
+        return self.tile // self.patch
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+SIZES = {
+    "tiny": ModelConfig(),
+    "small": ModelConfig(
+        tile=224, patch=16, vit_width=384, vit_layers=6, vit_heads=6, vit_mlp=1536,
+        dim=384, layers=6, heads=6, hidden=1024,
+    ),
+    # ViT-L/14-336 (OpenAI CLIP's shape) and a LLaMA of ~50M parameters
+    "base": ModelConfig(
+        tile=336, patch=14, vit_width=1024, vit_layers=24, vit_heads=16, vit_mlp=4096, quick_gelu=True,
+        dim=640, layers=10, heads=10, hidden=1728,
+    ),
+}  # fmt: skip
+
+
+def model_config(size: str, **overrides) -> ModelConfig:
+    if size not in SIZES:
+        raise ValueError(f"unknown model size {size!r} (known: {', '.join(SIZES)})")
+    return replace(SIZES[size], **overrides)
+
+
+# -- the vision encoder (CLIP's vision tower) ------------------------------------------------------
+
+
+class QuickGELU(nn.Module):
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * torch.sigmoid(1.702 * x)
+
+
+class VitBlock(nn.Module):
+    def __init__(self, width: int, heads: int, mlp: int, quick_gelu: bool) -> None:
+        super().__init__()
+        self.heads = heads
+        self.ln_1 = nn.LayerNorm(width)
+        self.qkv = nn.Linear(width, 3 * width)
+        self.proj = nn.Linear(width, width)
+        self.ln_2 = nn.LayerNorm(width)
+        self.fc = nn.Linear(width, mlp)
+        self.act = QuickGELU() if quick_gelu else nn.GELU()
+        self.fc_out = nn.Linear(mlp, width)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, n, c = x.shape
+        q, k, v = self.qkv(self.ln_1(x)).view(b, n, 3, self.heads, c // self.heads).permute(2, 0, 3, 1, 4)
+        x = x + self.proj(F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(b, n, c))
+        return x + self.fc_out(self.act(self.fc(self.ln_2(x))))
+
+
+class VisionTransformer(nn.Module):
+    """Square tiles (B, 3, tile, tile), normalised, to patch features (B, grid, grid, width)."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        w = cfg.vit_width
+        self.grid = cfg.grid
+        self.conv1 = nn.Conv2d(3, w, kernel_size=cfg.patch, stride=cfg.patch, bias=False)
+        self.class_embedding = nn.Parameter(torch.randn(w) * w**-0.5)
+        self.positional_embedding = nn.Parameter(torch.randn(cfg.grid**2 + 1, w) * w**-0.5)
+        self.ln_pre = nn.LayerNorm(w)
+        self.blocks = nn.ModuleList(
+            VitBlock(w, cfg.vit_heads, cfg.vit_mlp, cfg.quick_gelu) for _ in range(cfg.vit_layers)
+        )
+        self.ln_post = nn.LayerNorm(w)
+
+    def forward(self, tiles: torch.Tensor) -> torch.Tensor:
+        x = self.conv1(tiles).flatten(2).transpose(1, 2)  # (B, grid², width)
+        cls = self.class_embedding.expand(x.shape[0], 1, -1)
+        x = self.ln_pre(torch.cat([cls, x], dim=1) + self.positional_embedding)
+        for block in self.blocks:
+            x = block(x)
+        return self.ln_post(x[:, 1:]).unflatten(1, (self.grid, self.grid))
+
+
+# -- the LLaMA decoder -------------------------------------------------------------------------------
+
+
+class RMSNorm(nn.Module):
+    def __init__(self, dim: int, eps: float = 1e-6) -> None:
+        super().__init__()
+        self.eps = eps
+        self.weight = nn.Parameter(torch.ones(dim))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * torch.rsqrt(x.pow(2).mean(-1, keepdim=True) + self.eps) * self.weight
+
+
+def rotary(seq: int, head_dim: int, base: float, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """cos and sin (seq, head_dim / 2) of the rotary position embedding."""
+    inv = base ** (-torch.arange(0, head_dim, 2, device=device, dtype=torch.float32) / head_dim)
+    angles = torch.outer(torch.arange(seq, device=device, dtype=torch.float32), inv)
+    return angles.cos(), angles.sin()
+
+
+def apply_rotary(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+    """Rotate each (even, odd) pair of channels of x (B, heads, seq, head_dim) by its position's angle."""
+    x1, x2 = x[..., 0::2], x[..., 1::2]
+    cos, sin = cos.to(x.dtype), sin.to(x.dtype)
+    return torch.stack([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-1).flatten(-2)
+
+
+class LlamaBlock(nn.Module):
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.heads = cfg.heads
+        self.attention_norm = RMSNorm(cfg.dim)
+        self.wqkv = nn.Linear(cfg.dim, 3 * cfg.dim, bias=False)
+        self.wo = nn.Linear(cfg.dim, cfg.dim, bias=False)
+        self.ffn_norm = RMSNorm(cfg.dim)
+        self.w1 = nn.Linear(cfg.dim, cfg.hidden, bias=False)  # gate
+        self.w3 = nn.Linear(cfg.dim, cfg.hidden, bias=False)  # up
+        self.w2 = nn.Linear(cfg.hidden, cfg.dim, bias=False)  # down
+
+    def forward(self, x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+        b, n, c = x.shape
+        q, k, v = (
+            self.wqkv(self.attention_norm(x))
+            .view(b, n, 3, self.heads, c // self.heads)
+            .permute(2, 0, 3, 1, 4)
+        )
+        q, k = apply_rotary(q, cos, sin), apply_rotary(k, cos, sin)
+        # Causal, as LLaMA: the queries come last, so they still attend to every input token.
+        attended = F.scaled_dot_product_attention(q, k, v, is_causal=True)
+        x = x + self.wo(attended.transpose(1, 2).reshape(b, n, c))
+        h = self.ffn_norm(x)
+        return x + self.w2(F.silu(self.w1(h)) * self.w3(h))
+
+
+def mlp(inputs: int, hidden: int, outputs: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(inputs, hidden), nn.GELU(), nn.Linear(hidden, outputs))
+
+
+# -- the driving model ---------------------------------------------------------------------------------
+
+
+class CarLLaVA(nn.Module):
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.vit = VisionTransformer(cfg)
+        self.project = nn.Linear(2 * cfg.vit_width, cfg.dim)  # a merged pair of adjacent patch features
+        # which view a token came from: current front, previous front (C1T2) or rear (C2T1)
+        self.view_embedding = nn.Embedding(2, cfg.dim) if cfg.configuration != "C1T1" else None
+        self.measurement_norm = nn.BatchNorm1d(MEASUREMENTS)
+        self.measurement = mlp(MEASUREMENTS, cfg.dim, cfg.dim)
+        self.queries = nn.Parameter(torch.randn(cfg.path_points + cfg.waypoints, cfg.dim) * 0.02)
+        self.blocks = nn.ModuleList(LlamaBlock(cfg) for _ in range(cfg.layers))
+        self.norm = RMSNorm(cfg.dim)
+        self.path_head = mlp(cfg.dim, cfg.dim, 2)
+        self.waypoint_head = mlp(cfg.dim, cfg.dim, 2)
+        self.register_buffer("mean", torch.tensor(CLIP_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(CLIP_STD).view(1, 3, 1, 1), persistent=False)
+        self.apply(_init)
+
+    def image_tokens(self, image: torch.Tensor, tiles: int) -> torch.Tensor:
+        """uint8 images (B, 3, H, W) to decoder tokens (B, grid² · tiles / 2, dim)."""
+        t = self.cfg.tile
+        size = (t, t * tiles)
+        if image.device.type == "cpu" and image.dtype == torch.uint8:  # ~10x faster than resizing floats
+            x = F.interpolate(image, size=size, mode="bilinear", antialias=True).float() / 255.0
+        else:
+            x = F.interpolate(image.float() / 255.0, size=size, mode="bilinear", antialias=True)
+        x = (x - self.mean) / self.std
+        b = x.shape[0]
+        tiled = x.unflatten(3, (tiles, t)).permute(0, 3, 1, 2, 4).reshape(b * tiles, 3, t, t)
+        feats = self.vit(tiled)  # (B·tiles, grid, grid, width)
+        g, w = feats.shape[1], feats.shape[3]
+        wide = feats.view(b, tiles, g, g, w).permute(0, 2, 1, 3, 4).reshape(b, g, tiles * g, w)
+        merged = wide.reshape(b, g, tiles * g // 2, 2 * w)  # horizontally adjacent pairs, concatenated
+        return self.project(merged.flatten(1, 2))
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Predicted `path` (B, 20, 2) and `waypoints` (B, 10, 2) in the ego frame; with labels in the
+        batch also `loss`, `loss_path` and `loss_waypoints` (mean squared error)."""
+        cfg = self.cfg
+        tokens = [self.image_tokens(batch["image"], cfg.tiles)]
+        second = {"C1T2": ("image_prev", cfg.tiles), "C2T1": ("image_rear", cfg.rear_tiles)}
+        if cfg.configuration in second:
+            key, tiles = second[cfg.configuration]
+            views = self.view_embedding.weight
+            tokens = [tokens[0] + views[0], self.image_tokens(batch[key], tiles) + views[1]]
+        b = tokens[0].shape[0]
+        measurements = torch.cat([batch["target_points"].flatten(1), batch["speed"].view(b, 1)], dim=1)
+        tokens.append(self.measurement(self.measurement_norm(measurements.float())).unsqueeze(1))
+        tokens.append(self.queries.expand(b, -1, -1))
+        x = torch.cat(tokens, dim=1)
+        cos, sin = rotary(x.shape[1], cfg.dim // cfg.heads, cfg.rope_base, x.device)
+        for block in self.blocks:
+            x = block(x, cos, sin)
+        out = self.norm(x[:, -(cfg.path_points + cfg.waypoints) :])
+        path = self.path_head(out[:, : cfg.path_points]).float().cumsum(dim=1)
+        waypoints = self.waypoint_head(out[:, cfg.path_points :]).float().cumsum(dim=1)
+        result = {"path": path, "waypoints": waypoints}
+        if "path" in batch and "waypoints" in batch:
+            result["loss_path"] = F.mse_loss(path, batch["path"].float())
+            result["loss_waypoints"] = F.mse_loss(waypoints, batch["waypoints"].float())
+            result["loss"] = cfg.path_loss * result["loss_path"] + result["loss_waypoints"]
+        return result
+
+    def parameter_groups(self, weight_decay: float) -> list[dict]:
+        """AdamW groups: weight decay on matrices, none on norms, biases and embeddings of one vector."""
+        decay = [p for p in self.parameters() if p.requires_grad and p.dim() >= 2]
+        rest = [p for p in self.parameters() if p.requires_grad and p.dim() < 2]
+        return [{"params": decay, "weight_decay": weight_decay}, {"params": rest, "weight_decay": 0.0}]
+
+
+def _init(module: nn.Module) -> None:
+    if isinstance(module, nn.Linear):
+        nn.init.normal_(module.weight, std=0.02)
+        if module.bias is not None:
+            nn.init.zeros_(module.bias)
+    elif isinstance(module, nn.Embedding):
+        nn.init.normal_(module.weight, std=0.02)
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def build_model(cfg: ModelConfig, seed: int = 0) -> CarLLaVA:
+    """The model with weights drawn from `seed` (the same seed, the same initial weights)."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return CarLLaVA(cfg)
+
+
+def describe(cfg: ModelConfig) -> str:
+    """One line: the encoder, the tokens the decoder sees per image, the decoder."""
+    tokens = cfg.grid**2 * cfg.tiles // 2
+    return (
+        f"ViT {cfg.vit_layers}x{cfg.vit_width} on {cfg.tiles} tiles of {cfg.tile} px (patch {cfg.patch}), "
+        f"{tokens} tokens per front image; LLaMA {cfg.layers}x{cfg.dim}; {cfg.configuration}"
+    )

@@ -1,0 +1,194 @@
+"""The CarLLaVA-style model: shapes per configuration, it can learn, the paper's size builds, and
+pretrained CLIP weights load from a local file in both public layouts."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from datagen.errors import InputError
+from model.clip import load_clip_vision
+from model.model import RMSNorm, apply_rotary, build_model, count_parameters, model_config, rotary
+
+
+def batch(n: int = 4, rear: bool = False, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    t = torch.linspace(0, 1, 20)
+    bend = torch.rand(n, 1, generator=g) - 0.5
+    path = torch.stack([t.expand(n, -1) * 19, bend * (t * 19) ** 2 / 10], dim=-1)
+    out = {
+        "image": torch.randint(0, 256, (n, 3, 256, 512), dtype=torch.uint8, generator=g),
+        "image_prev": torch.randint(0, 256, (n, 3, 256, 512), dtype=torch.uint8, generator=g),
+        "image_rear": torch.randint(0, 256, (n, 3, 128, 256), dtype=torch.uint8, generator=g),
+        "target_points": torch.randn(n, 2, 2, generator=g) * 20,
+        "speed": torch.rand(n, generator=g) * 10,
+        "path": path,
+        "waypoints": path[:, :10] * 0.5,
+    }
+    return out
+
+
+@pytest.mark.parametrize("configuration", ["C1T1", "C1T2", "C2T1"])
+def test_outputs_are_points_in_the_ego_frame_for_every_configuration(configuration):
+    model = build_model(model_config("tiny", configuration=configuration)).eval()
+    out = model(batch())
+    assert out["path"].shape == (4, 20, 2) and out["waypoints"].shape == (4, 10, 2)
+    assert out["loss"] > 0 and torch.isfinite(out["loss"])
+
+
+def test_the_second_view_changes_the_prediction():
+    """C1T2 reads the previous frame: the same current frame with another previous one differs."""
+    model = build_model(model_config("tiny", configuration="C1T2")).eval()
+    a, b = batch(), batch()
+    b["image_prev"] = torch.flip(b["image_prev"], dims=[3])
+    assert not torch.allclose(model(a)["waypoints"], model(b)["waypoints"])
+
+
+def test_tiny_model_overfits_one_batch():
+    torch.manual_seed(0)
+    model = build_model(model_config("tiny"))
+    data = batch(8)
+    optimiser = torch.optim.AdamW(model.parameters(), lr=2e-3)
+    first = None
+    for _ in range(150):
+        loss = model(data)["loss"]
+        first = first if first is not None else loss.item()
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    assert loss.item() < first / 10, (first, loss.item())
+
+
+def test_waypoints_only_ablation_ignores_the_path_loss():
+    model = build_model(model_config("tiny", path_loss=0.0)).eval()
+    out = model(batch())
+    assert torch.allclose(out["loss"], out["loss_waypoints"])
+
+
+def test_same_seed_same_weights():
+    a, b = build_model(model_config("tiny"), seed=3), build_model(model_config("tiny"), seed=3)
+    assert all(
+        torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values(), strict=True)
+    )
+
+
+def test_rmsnorm_and_rotary_by_hand():
+    x = torch.tensor([[3.0, 4.0]])
+    assert torch.allclose(RMSNorm(2, eps=0.0)(x), x / (12.5**0.5))
+    cos, sin = rotary(3, 2, 10000.0, torch.device("cpu"))  # one channel pair, angle = position
+    v = torch.tensor([1.0, 0.0]).expand(1, 1, 3, 2)
+    turned = apply_rotary(v, cos, sin)[0, 0]
+    assert torch.allclose(
+        turned[2], torch.tensor([torch.cos(torch.tensor(2.0)), torch.sin(torch.tensor(2.0))])
+    )
+    # Relative positions: the dot product of two rotated vectors depends on their offset only.
+    q = torch.randn(1, 1, 1, 2).expand(1, 1, 3, 2)
+    r = apply_rotary(q, cos, sin)[0, 0]
+    assert torch.allclose(r[0] @ r[1], r[1] @ r[2], atol=1e-5)
+
+
+@pytest.mark.slow
+def test_base_builds_and_runs_one_forward_pass_at_batch_1():
+    model = build_model(model_config("base")).eval()
+    assert 45e6 < count_parameters(model.blocks) < 55e6  # the paper's 50M LLaMA
+    assert model.vit.grid == 24 and len(model.vit.blocks) == 24  # ViT-L/14 at 336 px
+    with torch.no_grad():
+        out = model({k: v[:1] for k, v in batch(1).items()})
+    assert out["waypoints"].shape == (1, 10, 2) and torch.isfinite(out["path"]).all()
+
+
+# -- pretrained CLIP weights -------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def hf_clip():
+    transformers = pytest.importorskip("transformers")
+    torch.manual_seed(1)
+    config = transformers.CLIPVisionConfig(
+        hidden_size=64,
+        intermediate_size=256,
+        num_hidden_layers=2,
+        num_attention_heads=2,
+        image_size=64,
+        patch_size=16,
+        hidden_act="quick_gelu",
+    )
+    return transformers.CLIPVisionModel(config).eval()
+
+
+def hf_patch_features(hf, x):
+    """What our ViT computes, from Hugging Face's model: the post-LayerNorm patch tokens."""
+    hidden = hf(pixel_values=x).last_hidden_state
+    return hf.post_layernorm(hidden[:, 1:]).unflatten(1, (4, 4))
+
+
+def test_hugging_face_clip_weights_give_the_same_features(hf_clip, tmp_path):
+    path = tmp_path / "clip.bin"
+    torch.save({f"vision_model.{k}": v for k, v in hf_clip.state_dict().items()}, path)
+    vit = build_model(model_config("tiny", quick_gelu=True)).vit.eval()
+    load_clip_vision(vit, path)
+    x = torch.randn(2, 3, 64, 64)
+    with torch.no_grad():
+        assert torch.allclose(vit(x), hf_patch_features(hf_clip, x), atol=1e-5)
+
+
+def test_open_clip_layout_loads_the_same_weights(hf_clip, tmp_path):
+    """The same weights written in open_clip's names (fused in_proj, c_fc/c_proj) load to the same
+    features."""
+    hf = hf_clip.state_dict()
+    oc = {
+        "visual.conv1.weight": hf["embeddings.patch_embedding.weight"],
+        "visual.class_embedding": hf["embeddings.class_embedding"],
+        "visual.positional_embedding": hf["embeddings.position_embedding.weight"],
+        "visual.proj": torch.zeros(64, 32),
+    }
+    for ours, theirs in (("ln_pre", "pre_layrnorm"), ("ln_post", "post_layernorm")):
+        for kind in ("weight", "bias"):
+            oc[f"visual.{ours}.{kind}"] = hf[f"{theirs}.{kind}"]
+    for i in range(2):
+        a, b = f"visual.transformer.resblocks.{i}.", f"encoder.layers.{i}."
+        for kind in ("weight", "bias"):
+            oc[f"{a}attn.in_proj_{kind}"] = torch.cat([hf[f"{b}self_attn.{x}_proj.{kind}"] for x in "qkv"])
+            oc[f"{a}attn.out_proj.{kind}"] = hf[f"{b}self_attn.out_proj.{kind}"]
+            oc[f"{a}ln_1.{kind}"], oc[f"{a}ln_2.{kind}"] = (
+                hf[f"{b}layer_norm1.{kind}"],
+                hf[f"{b}layer_norm2.{kind}"],
+            )
+            oc[f"{a}mlp.c_fc.{kind}"], oc[f"{a}mlp.c_proj.{kind}"] = (
+                hf[f"{b}mlp.fc1.{kind}"],
+                hf[f"{b}mlp.fc2.{kind}"],
+            )
+    path = tmp_path / "open_clip.pt"
+    torch.save({"state_dict": {f"module.{k}": v for k, v in oc.items()}}, path)
+    vit = build_model(model_config("tiny", quick_gelu=True)).vit.eval()
+    load_clip_vision(vit, path)
+    x = torch.randn(2, 3, 64, 64)
+    with torch.no_grad():
+        assert torch.allclose(vit(x), hf_patch_features(hf_clip, x), atol=1e-5)
+
+
+def test_positions_are_resized_to_another_tile_size(hf_clip, tmp_path):
+    path = tmp_path / "clip.bin"
+    torch.save(hf_clip.state_dict(), path)
+    vit = build_model(model_config("tiny", tile=96, quick_gelu=True)).vit  # a 6 x 6 grid from 4 x 4
+    load_clip_vision(vit, path)
+    assert vit.positional_embedding.shape == (37, 64)
+
+
+def test_missing_or_mismatched_weights_are_clear_errors(hf_clip, tmp_path):
+    vit = build_model(model_config("tiny")).vit
+    with pytest.raises(InputError, match="no such file"):
+        load_clip_vision(vit, tmp_path / "absent.pt")
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a checkpoint")
+    with pytest.raises(InputError, match="not a readable weights file"):
+        load_clip_vision(vit, garbage)
+    path = tmp_path / "clip.bin"
+    torch.save(hf_clip.state_dict(), path)
+    wide = build_model(model_config("tiny", vit_width=128)).vit
+    with pytest.raises(InputError, match="the model needs"):
+        load_clip_vision(wide, path)
+    other = tmp_path / "other.pt"
+    torch.save({"weight": torch.zeros(3)}, other)
+    with pytest.raises(InputError, match="not a CLIP vision checkpoint"):
+        load_clip_vision(vit, other)
