@@ -13,11 +13,6 @@ from pathlib import Path
 
 from datagen.errors import InputError
 
-# Commands of DESIGN.md whose issue has not landed yet: name -> what brings them.
-PENDING = {
-    ("train",): "issue 8 (the model and the trainer)",
-}
-
 
 class _Parser(argparse.ArgumentParser):
     """argparse, but usage errors are one line and exit status 2 like every other bad input."""
@@ -86,9 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--plot", type=Path, help="write a bar chart (PNG)")
     bs.set_defaults(run=_buckets_stats)
 
-    _pending(
-        groups.add_parser("train", help="train the CarLLaVA-style model on weighted buckets"), ("train",)
-    )
+    tr = groups.add_parser("train", help="train the CarLLaVA-style model on weighted buckets")
+    _train_arguments(tr)
+    tr.set_defaults(run=_train)
     ev = groups.add_parser("eval", help="drive routes closed-loop and score them (CARLA Leaderboard 2.0)")
     ev.add_argument("routes", type=Path, nargs="+", help="route files or folders of them")
     ev.add_argument("--agent", default="expert", help="expert, naive, or RUN/checkpoint.pt")
@@ -120,13 +115,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _pending(parser: argparse.ArgumentParser, name: tuple[str, ...]) -> None:
-    """A command of DESIGN.md whose issue has not landed: it takes any arguments and says so."""
-    parser.set_defaults(run=lambda args: _not_yet(name), pending=True)
+def _train_arguments(parser: argparse.ArgumentParser) -> None:
+    from cli.train import add_arguments
+
+    add_arguments(parser)
 
 
-def _not_yet(name: tuple[str, ...]) -> int:
-    raise InputError(f"drivebuckets {' '.join(name)}: not available yet; it lands with {PENDING[name]}")
+def _train(args: argparse.Namespace) -> int:
+    from cli.train import run
+
+    return run(args)
 
 
 def _datagen_map(args: argparse.Namespace) -> int:
@@ -201,9 +199,7 @@ def _demo(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         parser = build_parser()
-        args, unknown = parser.parse_known_args(argv)
-        if unknown and not getattr(args, "pending", False):
-            parser.error(f"unrecognized arguments: {' '.join(unknown)}")
+        args = parser.parse_args(argv)
         run: Callable[[argparse.Namespace], int] = args.run
         return run(args)
     except InputError as exc:

@@ -1,4 +1,4 @@
-"""The command line a user meets first: help, commands not landed yet, the demo."""
+"""The command line a user meets first: help, usage errors, the demo."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from cli.main import PENDING, main
+from cli.main import main
 
 
 def test_help_lists_the_command_groups():
@@ -17,13 +17,6 @@ def test_help_lists_the_command_groups():
     ).stdout
     for group in ("datagen", "buckets", "train", "eval", "view", "demo"):
         assert group in out
-
-
-@pytest.mark.parametrize("name", sorted(PENDING))
-def test_commands_not_landed_say_so_with_exit_2(capsys, name):
-    assert main([*name, "--out", "x"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "not available yet" in err[0] and "issue" in err[0]
 
 
 def test_usage_error_is_one_line_and_exit_2(capsys):

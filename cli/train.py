@@ -1,0 +1,83 @@
+"""`drivebuckets train`: the arguments to a TrainConfig, the run, a closing summary."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from model.model import CONFIGURATIONS, SIZES
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--index", type=Path, required=True, help="the Parquet index of `buckets build`")
+    parser.add_argument("--out", type=Path, required=True, help="RUN folder: checkpoint.pt, metrics.csv, tb/")
+    parser.add_argument(
+        "--data", type=Path, help="the DATA folder of the shards (default: the index's folder)"
+    )
+    parser.add_argument("--model", choices=sorted(SIZES), default="tiny")
+    parser.add_argument(
+        "--configuration",
+        choices=CONFIGURATIONS,
+        default="C1T1",
+        help="C1T1 front view; C1T2 also the previous frame; C2T1 also the rear view",
+    )
+    length = parser.add_mutually_exclusive_group()
+    length.add_argument("--steps", type=int, help="optimiser steps in all")
+    length.add_argument("--epochs", type=float, help="bucket-sampler epochs in all (default 10)")
+    parser.add_argument("--batch-size", type=int, default=16, help="per rank")
+    parser.add_argument("--lr", type=float, default=3e-4)
+    parser.add_argument("--warmup", type=int, default=100, help="warm-up steps")
+    parser.add_argument("--workers", type=int, default=2, help="DataLoader worker processes per rank")
+    parser.add_argument("--checkpoint-every", type=int, default=500, metavar="N")
+    parser.add_argument("--val-every", type=int, default=500, metavar="N")
+    parser.add_argument("--val-fraction", type=float, default=0.1, help="share of routes held out")
+    parser.add_argument("--sampling", choices=("buckets", "uniform"), default="buckets")
+    parser.add_argument("--buckets", type=Path, help="other bucket thresholds and weights (TOML)")
+    parser.add_argument("--camera", choices=("front", "augmented", "mixed"), default="mixed")
+    parser.add_argument(
+        "--path-loss", type=float, default=1.0, help="weight of the path loss (0: waypoints only)"
+    )
+    parser.add_argument("--equalize-night", action="store_true", help="histogram-equalise night images")
+    parser.add_argument("--clip-weights", type=Path, help="pretrained CLIP vision weights (a local file)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    parser.add_argument("--log-rows", action="store_true", help="write every trained index row per rank")
+
+
+def run(args: argparse.Namespace) -> int:
+    from model.train import TrainConfig, train
+
+    cfg = TrainConfig(
+        index=args.index,
+        out=args.out,
+        data=args.data,
+        model=args.model,
+        configuration=args.configuration,
+        steps=args.steps,
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        min_lr=args.lr / 10,
+        warmup=args.warmup,
+        workers=args.workers,
+        checkpoint_every=args.checkpoint_every,
+        val_every=args.val_every,
+        val_fraction=args.val_fraction,
+        sampling=args.sampling,
+        buckets=args.buckets,
+        camera=args.camera,
+        path_loss=args.path_loss,
+        equalize_night=args.equalize_night,
+        clip_weights=args.clip_weights,
+        seed=args.seed,
+        device=args.device,
+        resume=args.resume,
+        log_rows=args.log_rows,
+    )
+    metrics = train(cfg)
+    if metrics:
+        shown = {k: v for k, v in metrics.items() if k.startswith(("loss", "val_"))}
+        print("  step", metrics["step"], " ".join(f"{k} {v:.3f}" for k, v in shown.items()))
+    print(f"\nWrote {args.out / 'checkpoint.pt'}")
+    return 0

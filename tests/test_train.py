@@ -1,0 +1,155 @@
+"""`drivebuckets train`: it trains from the bucket index, resumes exactly, and splits draws over ranks."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+import model.train as trainer
+from buckets.definitions import BucketConfig
+from buckets.index import build_index
+from cli.main import main
+from datagen.collect import CollectConfig, collect_route
+from model.train import (
+    TrainConfig,
+    held_out_routes,
+    learning_rate,
+    load_model,
+    make_sampler,
+    read_metrics,
+    train,
+)
+
+
+@pytest.fixture(scope="module")
+def index(routes, map_cache, tmp_path_factory):
+    """Two collected routes and their index: one trains, one is held out for validation."""
+    data = tmp_path_factory.mktemp("train_data")
+    for name in ("HardBrake-train-0000", "StopSign-train-0000"):
+        collect_route(routes / f"{name}.toml", data, map_cache, CollectConfig())
+    build_index(data, data / "index.parquet", BucketConfig())
+    return data / "index.parquet"
+
+
+def config(index, out, **kw) -> TrainConfig:
+    base = dict(
+        steps=6,
+        batch_size=4,
+        workers=0,
+        warmup=2,
+        lr=1e-3,
+        checkpoint_every=3,
+        val_every=3,
+        val_fraction=0.5,
+        val_samples=16,
+        progress=False,
+    )
+    return TrainConfig(index=index, out=out, **(base | kw))
+
+
+def test_train_writes_a_checkpoint_metrics_and_validation(index, tmp_path):
+    metrics = train(config(index, tmp_path / "run"))
+    rows = read_metrics(tmp_path / "run")
+    assert [r["step"] for r in rows] == [1, 2, 3, 4, 5, 6]
+    assert {"val_waypoint_l2_1s", "val_waypoint_l2_2s", "val_path_l2_1s", "val_path_l2_2s"} <= set(rows[2])
+    assert "val_loss" not in rows[0]  # validation runs every val_every steps
+    assert list((tmp_path / "run" / "tb").iterdir())  # TensorBoard events
+    model, state = load_model(tmp_path / "run" / "checkpoint.pt")
+    assert state["step"] == 6 and metrics["step"] == 6 and not model.training
+
+
+def test_an_interrupted_run_resumes_to_the_same_losses(index, tmp_path, monkeypatch):
+    whole = tmp_path / "whole"
+    train(config(index, whole, workers=1))
+    cut = tmp_path / "cut"
+    real = trainer.learning_rate
+
+    def crash_at_step_5(step, total, cfg):
+        if step == 4:  # the fifth step: after the checkpoint of step 3 and one more logged step
+            raise KeyboardInterrupt
+        return real(step, total, cfg)
+
+    monkeypatch.setattr(trainer, "learning_rate", crash_at_step_5)
+    with pytest.raises(KeyboardInterrupt):
+        train(config(index, cut, workers=1))
+    monkeypatch.setattr(trainer, "learning_rate", real)
+    assert [r["step"] for r in read_metrics(cut)] == [1, 2, 3, 4]
+    train(config(index, cut, workers=1, resume=True))
+    a, b = read_metrics(whole), read_metrics(cut)
+    assert [r["step"] for r in b] == [1, 2, 3, 4, 5, 6]
+    assert [r["loss"] for r in a] == pytest.approx([r["loss"] for r in b], rel=1e-6)
+
+
+def test_the_sampler_trains_on_buckets_of_the_training_routes_only(index):
+    table = pq.read_table(index)
+    held = held_out_routes(table.column("route_id").to_pylist(), 0.5)
+    assert len(held) == 1
+    train_rows = ~np.isin(table.column("route_id").to_numpy(zero_copy_only=False), sorted(held))
+    sampler = make_sampler(table, config(index, None), train_rows, trainer.Ranks())
+    drawn = sampler.epoch_list(0)
+    assert train_rows[drawn].all() and table.column("usable").to_numpy()[drawn].all()
+    uniform = make_sampler(table, config(index, None, sampling="uniform"), train_rows, trainer.Ranks())
+    assert uniform.names == ["all"]
+
+
+def test_learning_rate_warms_up_then_decays_to_the_floor():
+    cfg = TrainConfig(index=None, out=None, lr=1.0, min_lr=0.1, warmup=10)
+    lrs = [learning_rate(s, 100, cfg) for s in range(100)]
+    assert lrs[0] == pytest.approx(0.1) and lrs[9] == pytest.approx(1.0)
+    assert all(a >= b for a, b in zip(lrs[10:], lrs[11:], strict=False)) and lrs[-1] > 0.1
+
+
+def test_two_ddp_ranks_on_cpu_draw_disjoint_halves_of_the_epoch(index, tmp_path):
+    out = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    command = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node=2",
+        "-m",
+        "cli",
+        "train",
+        "--index",
+        str(index),
+        "--out",
+        str(out),
+        "--steps",
+        "2",
+        "--batch-size",
+        "4",
+        "--workers",
+        "0",
+        "--val-fraction",
+        "0.5",
+        "--log-rows",
+        "--seed",
+        "3",
+    ]
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    seen = [np.loadtxt(out / "rows" / f"rank{r}.txt", dtype=int)[:, 1] for r in (0, 1)]
+    table = pq.read_table(index)
+    held = held_out_routes(table.column("route_id").to_pylist(), 0.5)
+    train_rows = ~np.isin(table.column("route_id").to_numpy(zero_copy_only=False), sorted(held))
+    epoch = make_sampler(table, config(index, None, seed=3), train_rows, trainer.Ranks()).epoch_list(0)
+    assert seen[0].tolist() == epoch[0::2][:8].tolist() and seen[1].tolist() == epoch[1::2][:8].tolist()
+    assert (out / "checkpoint.pt").exists()
+
+
+def test_bad_input_exits_2_with_one_line(index, tmp_path, capsys):
+    assert main(["train", "--index", str(tmp_path / "none.parquet"), "--out", str(tmp_path / "r")]) == 2
+    assert "no such index" in capsys.readouterr().err
+    assert main(["train", "--index", str(index), "--out", str(tmp_path / "r"), "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no checkpoint to resume from" in err[0]
+    not_parquet = tmp_path / "index.parquet"
+    not_parquet.write_text("hello")
+    assert main(["train", "--index", str(not_parquet), "--out", str(tmp_path / "r")]) == 2
+    assert "not a Parquet index" in capsys.readouterr().err
