@@ -1,6 +1,10 @@
 """One route driven once: the map built (or taken from the cache), the route planned on it, the world
 reset with the route's seed and traffic, the scenarios set up, and every tick the scenarios told
-where the ego has got to. The expert, the collector and the evaluator all drive through this."""
+where the ego has got to. The expert, the collector and the evaluator all drive through this.
+
+The route file's `world` picks the backend: SUMO (its scenarios are our classes, set up here) or
+highway-env (the environment is the scenario; imported only for such routes, so SUMO-only use never
+loads it). Both are a `datagen.worlds.base.World`."""
 
 from __future__ import annotations
 
@@ -10,14 +14,24 @@ from datagen.maps import build_map
 from datagen.routes.file import RouteFile
 from datagen.routes.plan import plan_route
 from datagen.scenarios import SCENARIOS, Scenario
-from datagen.worlds.sumo import EgoStart, SumoWorld
+from datagen.worlds.base import EgoStart, World
+from datagen.worlds.sumo import SumoWorld
 from expert.world import Control, WorldView
+
+
+def open_world(route_file: RouteFile, map_cache: str | Path) -> World:
+    """The world a route file asks for, on its map."""
+    if route_file.highway is not None:
+        from datagen.worlds.highway import HighwayWorld
+
+        return HighwayWorld(route_file.highway)
+    return SumoWorld(build_map(route_file.map, map_cache))
 
 
 class Episode:
     def __init__(self, route_file: RouteFile, map_cache: str | Path, source: str | None = None) -> None:
         self.file = route_file
-        self.world = SumoWorld(build_map(route_file.map, map_cache))
+        self.world = open_world(route_file, map_cache)
         self.route = plan_route(
             self.world.map,
             route_file.roads,
@@ -37,7 +51,9 @@ class Episode:
     def reset(self) -> WorldView:
         rf = self.file
         self.scenarios = [
-            SCENARIOS[spec.type](spec, self.world, self.route, rf.seed) for spec in rf.scenarios
+            SCENARIOS[spec.type](spec, self.world, self.route, rf.seed)
+            for spec in rf.scenarios
+            if rf.highway is None  # highway-env's scenario is the environment itself
         ]
         start = EgoStart(route=rf.roads, lane=rf.start_lane, s=rf.start_s, speed=rf.start_speed)
         view = self.world.reset(seed=rf.seed, traffic=rf.traffic, ego=start, prepare=self._setup_scenarios)

@@ -5,6 +5,11 @@ traffic density, the weather, and each scenario with its trigger and jittered pa
 not hold what can be derived (the lane-level path, commands, target points): those come from the
 map and the roads on load, so a file can never disagree with its map.
 
+`world` says which simulator runs it. A SUMO route has a [map] table and [traffic]; a highway-env
+route has a [highway] table instead, the environment's gymnasium id and the configuration it is made
+with (`env.reset` gets the route's seed), and one [[scenarios]] entry naming the scenario type
+(datagen.worlds.highway_scenes), whose parameters are that configuration.
+
 `RouteFile.load` validates everything that needs no map (fields, types, ranges, scenario names);
 `Episode` then plans the route on the map, which reports roads that do not connect. Either way a bad
 file is one InputError naming the file and the field.
@@ -24,11 +29,12 @@ from datagen.errors import InputError
 from datagen.maps.spec import MapSpec
 from datagen.scenarios import SCENARIOS, ScenarioSpec
 from datagen.toml_io import read_toml
+from datagen.worlds.highway_scenes import SIM_HZ, TYPES, HighwayScene
 from datagen.worlds.traffic import TrafficSpec
 
 SCHEMA = 1
 SPLITS = ("train", "eval")
-WORLDS = ("sumo",)
+WORLDS = ("sumo", "highway")
 
 
 @dataclass(frozen=True)
@@ -37,7 +43,7 @@ class RouteFile:
     split: str
     seed: int
     weather: str
-    map: MapSpec
+    map: MapSpec | None  # SUMO routes; None on highway-env routes, whose scene is `highway`
     roads: tuple[str, ...]
     start_lane: str
     start_s: float
@@ -47,6 +53,7 @@ class RouteFile:
     scenarios: tuple[ScenarioSpec, ...] = ()
     world: str = "sumo"
     length_m: float = 0.0  # derived (the planned route's length), written for the reader
+    highway: HighwayScene | None = None
 
     @property
     def scenario_types(self) -> list[str]:
@@ -61,7 +68,12 @@ class RouteFile:
             "world": self.world,
             "weather": self.weather,
             "length_m": round(self.length_m, 1),
-            "map": self.map.to_dict(),
+            **({"map": self.map.to_dict()} if self.map is not None else {}),
+            **(
+                {"highway": {"env": self.highway.env, "config": dict(self.highway.config)}}
+                if self.highway
+                else {}
+            ),
             "ego": {
                 "roads": list(self.roads),
                 "start_lane": self.start_lane,
@@ -69,7 +81,11 @@ class RouteFile:
                 "end_s": round(self.end_s, 3),
                 "start_speed": self.start_speed,
             },
-            "traffic": {"vehicles": self.traffic.vehicles, "walkers": self.traffic.walkers},
+            **(
+                {"traffic": {"vehicles": self.traffic.vehicles, "walkers": self.traffic.walkers}}
+                if self.highway is None
+                else {}
+            ),
             "scenarios": [
                 {"type": s.type, "trigger_s": round(s.trigger_s, 2), "params": dict(s.params)}
                 for s in self.scenarios
@@ -94,37 +110,60 @@ class RouteFile:
         if f.integer("schema", 1, SCHEMA) != SCHEMA:
             raise InputError(f"{source}: schema must be {SCHEMA}")
         ego = _Fields(f.table("ego"), source, "ego.")
-        traffic = _Fields(f.table("traffic"), source, "traffic.")
+        world = f.choice("world", WORLDS)
+        highway = _highway_scene(f, source) if world == "highway" else None
+        if highway is None:
+            traffic = _Fields(f.table("traffic"), source, "traffic.")
+            traffic_spec = TrafficSpec(
+                vehicles=traffic.integer("vehicles", 0, 1000), walkers=traffic.integer("walkers", 0, 1000)
+            )
         roads = ego.list_of_str("roads")
         scenarios = []
+        types = tuple(TYPES) if highway else tuple(SCENARIOS)
         for k, raw in enumerate(f.array_of_tables("scenarios")):
             sc = _Fields(raw, source, f"scenarios[{k}].")
-            name = sc.choice("type", tuple(SCENARIOS))
+            name = sc.choice("type", types)
             params = sc.table("params", required=False)
             for key, value in params.items():
-                if key not in SCENARIOS[name].defaults:
+                if highway or key not in SCENARIOS[name].defaults:
                     raise InputError(f"{source}: scenarios[{k}].params.{key} is not a parameter of {name}")
                 if not _is_number(value) or not math.isfinite(value) or value < 0:
                     raise InputError(f"{source}: scenarios[{k}].params.{key} must be a non-negative number")
             scenarios.append(ScenarioSpec(name, sc.number("trigger_s", 0.0, 10_000.0), dict(params)))
+        if highway and [s.type for s in scenarios] != [highway.kind.type]:
+            raise InputError(
+                f"{source}: scenarios must be one entry of type {highway.kind.type} for {highway.env}"
+            )
         return cls(
             id=f.string("id"),
             split=f.choice("split", SPLITS),
             seed=f.integer("seed", 0, 2**31 - 1),  # SUMO takes a C int
             weather=f.choice("weather", WEATHERS),
-            world=f.choice("world", WORLDS),
+            world=world,
             length_m=f.number("length_m", 0.0, 100_000.0, required=False) or 0.0,
-            map=MapSpec.from_dict(f.table("map"), source=f"{source}: map"),
+            map=None if highway else MapSpec.from_dict(f.table("map"), source=f"{source}: map"),
+            highway=highway,
             roads=tuple(roads),
             start_lane=ego.string("start_lane"),
             start_s=ego.number("start_s", 0.0, 10_000.0),
             end_s=ego.number("end_s", 0.0, 10_000.0),
             start_speed=ego.number("start_speed", 0.0, 40.0, required=False) or 0.0,
-            traffic=TrafficSpec(
-                vehicles=traffic.integer("vehicles", 0, 1000), walkers=traffic.integer("walkers", 0, 1000)
-            ),
+            traffic=TrafficSpec() if highway else traffic_spec,
             scenarios=tuple(scenarios),
         )
+
+
+def _highway_scene(f: _Fields, source: str) -> HighwayScene:
+    """The [highway] table: a known environment, made at the project's tick and driven at it."""
+    table = _Fields(f.table("highway"), source, "highway.")
+    env = table.choice("env", tuple(k.env for k in TYPES.values()))
+    config = table.table("config")
+    for key in ("simulation_frequency", "policy_frequency"):
+        if config.get(key) != SIM_HZ:
+            raise InputError(
+                f"{source}: highway.config.{key} must be {SIM_HZ} (the 20 Hz tick), got {config.get(key)!r}"
+            )
+    return HighwayScene(env, dict(config))
 
 
 class _Fields:

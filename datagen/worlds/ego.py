@@ -35,6 +35,18 @@ class VehicleParams:
         return self.wheelbase / 2
 
 
+def actuate(p: VehicleParams, control: Control, steer_angle: float, speed: float, dt: float):
+    """The road-wheel angle after one tick of steering (rate-limited towards the wheel's command) and
+    the longitudinal acceleration the pedals give at `speed`: (angle, m/s²). Every backend's ego goes
+    through this, so a Control means the same car whichever simulator moves it."""
+    c = control.clipped()
+    max_change = p.max_steer_rate * dt
+    steer_angle += max(-max_change, min(max_change, c.steer * p.max_steer - steer_angle))
+    drive = c.throttle * min(p.max_accel, p.power_per_mass / max(speed, 1e-3))
+    resist = (p.rolling + p.drag * speed**2) if speed > 0 else 0.0
+    return steer_angle, drive - c.brake * p.max_brake - resist
+
+
 class EgoVehicle:
     """Kinematic bicycle at 20 Hz: steer/throttle/brake in, EgoState out. No reverse gear."""
 
@@ -47,14 +59,7 @@ class EgoVehicle:
 
     def step(self, control: Control, dt: float) -> None:
         p = self.params
-        c = control.clipped()
-        target = c.steer * p.max_steer
-        max_change = p.max_steer_rate * dt
-        self.steer_angle += max(-max_change, min(max_change, target - self.steer_angle))
-
-        drive = c.throttle * min(p.max_accel, p.power_per_mass / max(self.speed, 1e-3))
-        resist = (p.rolling + p.drag * self.speed**2) if self.speed > 0 else 0.0
-        accel = drive - c.brake * p.max_brake - resist
+        self.steer_angle, accel = actuate(p, control, self.steer_angle, self.speed, dt)
         new_speed = min(p.max_speed, self.speed + accel * dt)
         if new_speed < 0.0:  # brakes and resistance stop the car; they never push it backwards
             distance = self.speed * (self.speed / -accel) / 2  # covered until standstill

@@ -10,7 +10,6 @@ and lets background traffic see and react to it.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import libsumo
@@ -18,6 +17,7 @@ import numpy as np
 
 from datagen.maps.build import BuiltMap
 from datagen.maps.roadmap import load_roadmap
+from datagen.worlds.base import EgoStart
 from datagen.worlds.ego import EgoVehicle, VehicleParams
 from datagen.worlds.events import Event, EventMonitor
 from datagen.worlds.sumo_frames import (
@@ -54,20 +54,6 @@ _VCLASS_KIND = {
     "authority": ActorKind.EMERGENCY,
 }
 _started = False
-
-
-@dataclass(frozen=True)
-class EgoStart:
-    """Where the ego begins: `s` metres along `lane` (its centre there), heading along the lane.
-
-    `route` is the sequence of roads (SUMO edges) it is meant to drive; the red-light check uses it
-    to know which movement's signal applies at a junction.
-    """
-
-    route: tuple[str, ...]
-    lane: str
-    s: float = 10.0
-    speed: float = 0.0
 
 
 class SumoWorld:
