@@ -30,8 +30,10 @@ from torch.utils.data import DataLoader
 from buckets.definitions import BucketConfig
 from buckets.index import rebucket
 from buckets.sampler import BucketSampler
+from datagen.collect import CollectConfig
 from datagen.errors import InputError
 from datagen.shards.labels import WAYPOINT_DT
+from datagen.shards.reader import ShardReader
 from model.dataset import DatasetConfig, ShardDataset, worker_init_fn
 from model.model import CarLLaVA, ModelConfig, build_model, count_parameters, describe, model_config
 
@@ -154,6 +156,7 @@ def train(cfg: TrainConfig) -> dict:
         pin_memory=device.type == "cuda",
         persistent_workers=cfg.workers > 0,  # readers stay open across epochs
     )
+    facts = data_facts(table, data)
     val = _validation_rows(table, in_val, cfg.val_samples)
     val_loader = (
         DataLoader(
@@ -225,7 +228,7 @@ def train(cfg: TrainConfig) -> dict:
                 bar.update(1)
                 bar.set_postfix(loss=f"{metrics['loss']:.3f}", samples_s=f"{metrics['samples_per_s']:.0f}")
             if step % cfg.checkpoint_every == 0 or step == total:
-                _save_checkpoint(path, model, optimizer, sampler, step, mcfg, dcfg, cfg, ranks)
+                _save_checkpoint(path, model, optimizer, sampler, step, mcfg, dcfg, cfg, facts, ranks)
             if step == total:
                 break
         else:
@@ -335,6 +338,20 @@ def _point_at(path: torch.Tensor, distance: torch.Tensor) -> torch.Tensor:
     return path[rows, lo] * (1 - frac) + path[rows, lo + 1] * frac
 
 
+def data_facts(table: pa.Table, data: Path) -> dict:
+    """What a learned agent must reproduce to see what the model saw: the camera and the frame rate
+    the shards were recorded with (from the first shard's `dataset` record)."""
+    first = data / table.column("shard")[0].as_py()
+    with ShardReader(first) as reader:
+        meta = reader.metadata["dataset"]
+    rear = meta.get("rear") == "True"
+    return {
+        "camera": json.loads(meta["camera"]),
+        "fps": float(meta["fps"]),
+        "rear_camera": asdict(CollectConfig().rear_camera) if rear else None,
+    }
+
+
 def _validation_rows(table: pa.Table, in_val: np.ndarray, limit: int) -> list[int]:
     """Up to `limit` usable frames of the held-out routes, evenly spaced (the same every run)."""
     rows = np.flatnonzero(in_val & table.column("usable").to_numpy(zero_copy_only=False))
@@ -346,7 +363,9 @@ def _validation_rows(table: pa.Table, in_val: np.ndarray, limit: int) -> list[in
 # -- checkpoints -------------------------------------------------------------------------------------
 
 
-def _save_checkpoint(path: Path, model, optimizer, sampler, step, mcfg, dcfg, cfg, ranks: Ranks) -> None:
+def _save_checkpoint(
+    path: Path, model, optimizer, sampler, step, mcfg, dcfg, cfg, data, ranks: Ranks
+) -> None:
     if ranks.main:
         state = {
             "step": step,
@@ -361,6 +380,7 @@ def _save_checkpoint(path: Path, model, optimizer, sampler, step, mcfg, dcfg, cf
             "model_config": mcfg.to_dict(),
             "dataset_config": asdict(dcfg),
             "train_config": cfg.to_dict(),
+            "data": data,
         }
         tmp = path.with_name(path.name + ".tmp")
         torch.save(state, tmp)

@@ -125,6 +125,13 @@ def to_ego(points: np.ndarray, ego: EgoState) -> np.ndarray:
     return np.stack([rel[:, 0] * c + rel[:, 1] * s, -rel[:, 0] * s + rel[:, 1] * c], axis=1)
 
 
+def from_ego(points: np.ndarray, ego: EgoState) -> np.ndarray:
+    """Points (N, 2) in the ego frame of `ego` back in the world frame (the inverse of `to_ego`)."""
+    c, s = math.cos(ego.yaw), math.sin(ego.yaw)
+    p = np.asarray(points, dtype=float)
+    return np.stack([ego.x + p[:, 0] * c - p[:, 1] * s, ego.y + p[:, 0] * s + p[:, 1] * c], axis=1)
+
+
 def _r(points: np.ndarray) -> list[list[float]]:
     return np.round(np.asarray(points, dtype=float), 4).tolist()
 

@@ -1,0 +1,156 @@
+"""The learned agent: a trained model drives a route through the expert's own controllers.
+
+Every frame of its training data (5 Hz by default) the agent renders the same synthetic camera the
+collector recorded (and JPEG-encodes it at the same quality, so the model sees the artefacts it was
+trained on), feeds the image, the next two route target points and the speed to the model, and
+keeps the predicted path in world coordinates. Every tick (20 Hz) the expert's RouteFollower steers
+along that path, interpolated to 0.1 m, and drives towards the speed the waypoints imply: twice the
+distance between the first and the third waypoint (0.5 s apart), zero under 0.4 m/s (the public
+CarLLaVA / TransFuser++ rule). Judging a model through the expert's controllers means its score
+measures its plan, not a different controller.
+
+`early_stop_m` is the paper's trick for long leaderboard routes (stop for good once that far along
+and driving straight); it is off by default.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from datagen.camera.camera import CameraSpec
+from datagen.camera.render import Renderer
+from datagen.camera.weather import Weather
+from datagen.shards.labels import WAYPOINT_DT, from_ego, to_ego
+from expert.controllers import RouteFollower
+from expert.plan import Hazards, LeadingObject, Plan
+from expert.world import Control, WorldView
+from model.dataset import decode_rgb
+from model.train import load_model
+
+STOP_BELOW = 0.4  # m/s: a desired speed under this is a stop
+JPEG_QUALITY = 90  # what the collector writes (datagen.collect.CollectConfig)
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    early_stop_m: float | None = None  # stop for good after this many metres driven, once |steer| is small
+    early_stop_steer: float = 0.05
+    threads: int = 1  # torch threads: eval runs one agent per worker process
+
+
+def desired_speed(waypoints: np.ndarray, dt: float = WAYPOINT_DT) -> float:
+    """The speed the waypoints imply: the distance from the first to the third over their 2 dt."""
+    return float(np.linalg.norm(waypoints[2] - waypoints[0]) / (2 * dt))
+
+
+def densify(points: np.ndarray, spacing: float = 0.1) -> np.ndarray:
+    """A polyline resampled every `spacing` metres along its length."""
+    seg = np.hypot(*np.diff(points, axis=0).T)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= spacing:
+        return points
+    at = np.arange(0.0, s[-1], spacing)
+    return np.stack([np.interp(at, s, points[:, 0]), np.interp(at, s, points[:, 1])], axis=1)
+
+
+class LearnedAgent:
+    """`drive_route`'s agent protocol (reset, act) around a checkpoint of `drivebuckets train`."""
+
+    def __init__(
+        self, checkpoint: str | Path, config: AgentConfig | None = None, device: str = "cpu"
+    ) -> None:
+        self.checkpoint = Path(checkpoint)
+        self.config = config or AgentConfig()
+        self.device = torch.device(device)
+        self.model = None  # loaded on the first reset: in the worker process, not in the parent
+        self.plan: Plan | None = None
+
+    def reset(self, episode) -> None:
+        if self.model is None:
+            torch.set_num_threads(self.config.threads)
+            cv2.setNumThreads(1)
+            self.model, state = load_model(self.checkpoint, self.device)
+            data = state["data"]
+            self.camera = CameraSpec(**data["camera"])
+            self.rear_camera = CameraSpec(**data["rear_camera"]) if data.get("rear_camera") else None
+            self.fps = float(data["fps"])
+            self.equalize = bool(state["dataset_config"]["equalize_night"])
+        self.episode = episode
+        self.weather = Weather.preset(episode.file.weather)
+        self.renderer = Renderer(episode.map, camera=self.camera)
+        self.follower = RouteFollower(dt=episode.world.dt)
+        self.every = max(1, round(1.0 / (self.fps * episode.world.dt)))
+        self.tick = 0
+        self.previous: torch.Tensor | None = None
+        self.path_world = np.zeros((2, 2))
+        self.speed = 0.0
+        self.driven, self.last_xy, self.stopped = 0.0, None, False
+
+    def act(self, view: WorldView) -> Control:
+        ego = view.ego
+        if self.last_xy is not None:
+            self.driven += float(np.hypot(ego.x - self.last_xy[0], ego.y - self.last_xy[1]))
+        self.last_xy = (ego.x, ego.y)
+        if self.tick % self.every == 0:
+            self._predict(view)
+        self.tick += 1
+        control = self.follower.control(ego, self.path_world, self.speed if self.speed >= STOP_BELOW else 0.0)
+        c = self.config
+        if (
+            c.early_stop_m is not None
+            and self.driven >= c.early_stop_m
+            and abs(control.steer) < c.early_stop_steer
+        ):
+            self.stopped = True
+        if self.stopped:
+            control = replace(control, throttle=0.0, brake=1.0)
+        return control
+
+    @torch.no_grad()
+    def _predict(self, view: WorldView) -> None:
+        ego, cfg = view.ego, self.model.cfg
+        image = self._image(view, self.camera)
+        targets = to_ego(self.episode.route.next_target_points(self.episode.ego_s), ego)
+        batch = {
+            "image": image[None],
+            "target_points": torch.as_tensor(targets, dtype=torch.float32)[None],
+            "speed": torch.tensor([ego.speed], dtype=torch.float32),
+        }
+        if cfg.configuration == "C1T2":
+            batch["image_prev"] = (self.previous if self.previous is not None else image)[None]
+        if cfg.configuration == "C2T1":
+            batch["image_rear"] = self._image(view, self.rear_camera)[None]
+        self.previous = image
+        out = self.model({k: v.to(self.device) for k, v in batch.items()})
+        path = out["path"][0].cpu().numpy()
+        waypoints = out["waypoints"][0].cpu().numpy()
+        self.speed = desired_speed(waypoints)
+        self.path_world = densify(from_ego(np.vstack([[0.0, 0.0], path]), ego))
+        self.plan = self._as_plan(path, waypoints)
+
+    def _image(self, view: WorldView, camera: CameraSpec) -> torch.Tensor:
+        bgr = self.renderer.render(view, self.weather, camera=camera)
+        ok, jpeg = cv2.imencode(".jpg", bgr, [int(cv2.IMWRITE_JPEG_QUALITY), JPEG_QUALITY])
+        return torch.from_numpy(decode_rgb(jpeg.tobytes(), equalize=self.equalize and self.weather.night))
+
+    def _as_plan(self, path: np.ndarray, waypoints: np.ndarray) -> Plan:
+        """The prediction in the expert's Plan record, so a recorded drive shows the model's path."""
+        route, s = self.episode.route, self.episode.ego_s
+        return Plan(
+            path=path,
+            path_original=path,
+            changed_route=False,
+            target_speed=self.speed,
+            speed_limit=0.0,
+            leading=LeadingObject(),
+            hazards=Hazards(),
+            command=route.command_at(s),
+            next_command=route.command_at(s + 20.0),
+            commentary=f"Drive at {self.speed * 3.6:.0f} km/h along the predicted path.",
+            route_s=s,
+        )
