@@ -9,18 +9,16 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from cli.routes import route_paths
+from cli.routes import load_routes, route_paths
 from datagen.collect import CollectConfig, collect, collect_on_ray
 from datagen.errors import InputError
-from datagen.routes.file import RouteFile
 
 
 def run(args: argparse.Namespace) -> int:
     if args.workers < 1:
         raise InputError("--workers must be at least 1")
     paths = route_paths(args.routes)
-    for path in paths:  # every route file is checked before any driving starts
-        RouteFile.load(path)
+    load_routes(paths, args.world)
     data: Path = args.out
     data.mkdir(parents=True, exist_ok=True)
     cfg = CollectConfig(rear=args.rear, augmented=not args.no_augmented)

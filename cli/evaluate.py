@@ -10,10 +10,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from cli.routes import route_paths
+from cli.routes import load_routes, route_paths
 from datagen.errors import InputError
 from datagen.evaluate import evaluate
-from datagen.routes.file import RouteFile
 from datagen.scoring import summarise
 from expert.agents import AGENTS, noisy_expert
 
@@ -47,8 +46,7 @@ def run(args: argparse.Namespace) -> int:
             raise InputError("--observation-noise applies to the expert only")
         make_agent = functools.partial(noisy_expert, args.observation_noise)
     paths = route_paths(args.routes)
-    for path in paths:  # every file is checked before any driving starts
-        RouteFile.load(path)
+    load_routes(paths, args.world)
     out: Path = args.out
     with tqdm(total=len(paths), desc=f"eval {args.agent}", unit="route", leave=False) as bar:
         scores, errors = evaluate(

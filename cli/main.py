@@ -52,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     routes.add_argument("--multi", type=int, default=0, help="routes with three scenarios each")
     routes.add_argument("--seed", type=int, default=0)
     routes.add_argument("--split", choices=("train", "eval"), default="train")
+    _world_option(routes, "simulator the routes are for (highway: highway-env's scenarios)", "sumo")
     routes.set_defaults(run=_datagen_routes)
     check = dsub.add_parser("check", help="validate route files on their maps and summarise them")
     check.add_argument("routes", type=Path, nargs="+", help="route files or folders of them")
@@ -64,6 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--ray", metavar="ADDRESS", help="run the same per-route task on a Ray cluster")
     col.add_argument("--rear", action="store_true", help="also record the low-resolution rear view")
     col.add_argument("--no-augmented", action="store_true", help="skip the shifted front view")
+    _world_option(col, "only accept route files for this simulator (default: whatever each file names)")
     col.set_defaults(run=_datagen_collect)
 
     buckets = groups.add_parser("buckets", help="the Parquet index of frame tags and its stats")
@@ -96,6 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="M",
         help="the expert sees other actors' positions with this much Gaussian noise (metres)",
     )
+    _world_option(ev, "only accept route files for this simulator (default: whatever each file names)")
     ev.set_defaults(run=_eval)
     view = groups.add_parser("view", help="render a shard to a preview video or contact sheet")
     view.add_argument("shard", type=Path, help="a shard (.mcap) written by datagen collect")
@@ -127,6 +130,10 @@ def _train(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _world_option(parser: argparse.ArgumentParser, help: str, default: str | None = None) -> None:
+    parser.add_argument("--world", choices=("sumo", "highway"), default=default, help=help)
+
+
 def _datagen_map(args: argparse.Namespace) -> int:
     from cli.summary import map_summary
     from datagen.maps import MapSpec, build_map
@@ -139,9 +146,12 @@ def _datagen_map(args: argparse.Namespace) -> int:
 
 def _scenario_list() -> str:
     from datagen.scenarios import SCENARIOS
+    from datagen.worlds.highway_scenes import KINDS
 
     width = max(map(len, SCENARIOS))
     lines = [f"  {name:<{width}}  {cls.summary} [{'/'.join(cls.worlds)}]" for name, cls in SCENARIOS.items()]
+    lines += ["", "with --world highway (highway-env 1.12):"]
+    lines += [f"  {k.name:<{width}}  {k.summary} [{k.env}]" for k in KINDS.values()]
     return "scenario types:\n" + "\n".join(lines)
 
 

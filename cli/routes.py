@@ -14,13 +14,15 @@ from datagen.errors import InputError
 from datagen.routes.file import RouteFile
 from datagen.routes.generate import GenerateConfig, GenerationError, generate_routes
 from datagen.scenarios import SCENARIOS
+from datagen.worlds.highway_scenes import KINDS
 
 
-def scenario_names(arg: str) -> tuple[str, ...]:
+def scenario_names(arg: str, catalogue=SCENARIOS) -> tuple[str, ...]:
+    """The scenario types `--scenarios` names, from the SUMO catalogue or highway-env's KINDS."""
     if arg == "all":
-        return tuple(SCENARIOS)
+        return tuple(catalogue)
     names = tuple(n.strip() for n in arg.split(",") if n.strip())
-    unknown = [n for n in names if n not in SCENARIOS]
+    unknown = [n for n in names if n not in catalogue]
     if unknown or not names:
         raise InputError(
             f"--scenarios: unknown scenario type {unknown[0] if unknown else arg!r} "
@@ -32,15 +34,24 @@ def scenario_names(arg: str) -> tuple[str, ...]:
 def generate(args: argparse.Namespace) -> int:
     if args.per_scenario < 0 or args.multi < 0 or args.seed < 0:
         raise InputError("--per-scenario, --multi and --seed must not be negative")
-    cfg = GenerateConfig(scenario_names(args.scenarios), args.per_scenario, args.multi, args.seed, args.split)
+    highway = args.world == "highway"
+    if highway and args.multi:
+        raise InputError("--multi: highway-env routes hold one scenario each (its environment)")
+    names = scenario_names(args.scenarios, KINDS if highway else SCENARIOS)
+    cfg = GenerateConfig(names, args.per_scenario, args.multi, args.seed, args.split)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     total = len(cfg.scenarios) * cfg.per_scenario + cfg.multi
     with tqdm(total=total, desc="routes", unit="route", leave=False) as bar:
-        try:
-            routes = generate_routes(cfg, out / "maps", progress=bar.update)
-        except GenerationError as exc:
-            raise InputError(f"--scenarios: {exc}") from None
+        if highway:
+            from datagen.routes.highway import highway_routes
+
+            routes = highway_routes(names, cfg.per_scenario, cfg.seed, cfg.split, progress=bar.update)
+        else:
+            try:
+                routes = generate_routes(cfg, out / "maps", progress=bar.update)
+            except GenerationError as exc:
+                raise InputError(f"--scenarios: {exc}") from None
     for route in routes:
         route.save(out / f"{route.id}.toml")
     index = [
@@ -49,7 +60,7 @@ def generate(args: argparse.Namespace) -> int:
             "file": f"{r.id}.toml",
             "scenarios": r.scenario_types,
             "length_m": round(r.length_m, 1),
-            "map": f"{r.map.kind}-{r.map.seed}",
+            "map": r.highway.env if r.highway else f"{r.map.kind}-{r.map.seed}",
             "weather": r.weather,
         }
         for r in routes
@@ -85,6 +96,16 @@ def route_paths(paths: list[Path]) -> list[Path]:
     if not files:
         raise InputError(f"{paths[0]}: no route files (*.toml) there")
     return files
+
+
+def load_routes(paths: list[Path], world: str | None) -> list[RouteFile]:
+    """Every route file loaded (and so checked) before any driving starts; with `world`, each must be
+    for that simulator."""
+    routes = [RouteFile.load(path) for path in paths]
+    for path, route in zip(paths, routes, strict=True):
+        if world is not None and route.world != world:
+            raise InputError(f"{path}: a {route.world} route, but --world {world}")
+    return routes
 
 
 def check(args: argparse.Namespace) -> int:
