@@ -6,13 +6,16 @@ import argparse
 import functools
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from tqdm import tqdm
 
 from cli.routes import load_routes, route_paths
+from datagen.collect import CollectConfig
+from datagen.drive import Agent
 from datagen.errors import InputError
-from datagen.evaluate import evaluate
+from datagen.evaluate import evaluate, plot_summaries
 from datagen.scoring import summarise
 from expert.agents import AGENTS, noisy_expert
 
@@ -30,37 +33,54 @@ COLUMNS = [
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.agent not in AGENTS:
-        if str(args.agent).endswith(".pt"):
-            raise InputError(
-                f"--agent {args.agent}: learned agents are not available yet; they land with issue 9"
-            )
-        raise InputError(f"--agent: unknown agent {args.agent!r} (expert, naive, or RUN/checkpoint.pt)")
     if args.workers < 1:
         raise InputError("--workers must be at least 1")
-    if args.observation_noise < 0:
-        raise InputError("--observation-noise must not be negative")
-    make_agent = AGENTS[args.agent]
-    if args.observation_noise > 0:
-        if args.agent != "expert":
-            raise InputError("--observation-noise applies to the expert only")
-        make_agent = functools.partial(noisy_expert, args.observation_noise)
+    make_agent, name = resolve_agent(args)
     paths = route_paths(args.routes)
     load_routes(paths, args.world)
     out: Path = args.out
-    with tqdm(total=len(paths), desc=f"eval {args.agent}", unit="route", leave=False) as bar:
+    record = CollectConfig(augmented=False) if args.record else None
+    with tqdm(total=len(paths), desc=f"eval {name}", unit="route", leave=False) as bar:
         scores, errors = evaluate(
-            paths, make_agent, out, workers=args.workers, progress=lambda _: bar.update()
+            paths, make_agent, out, workers=args.workers, progress=lambda _: bar.update(), record=record
         )
     summary = summarise(scores)
     summary["agent"] = args.agent
     summary["errors"] = errors
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    if scores:
+        plot_summaries({name: summary}, out / "summary.png")
     print(format_table(summary))
     for route_id, error in errors.items():
         print(f"route {route_id} crashed:\n{error}", file=sys.stderr)
-    print(f"\nWrote {out / 'summary.json'} and one result per route in {out / 'routes'}")
+    written = [out / "summary.json", out / "summary.png", f"a result per route in {out / 'routes'}"]
+    if record:
+        written.append(f"the drives as shards in {out / 'shards'}")
+    print(f"\nWrote {', '.join(map(str, written))}")
     return 1 if errors else 0
+
+
+def resolve_agent(args: argparse.Namespace) -> tuple[Callable[[], Agent], str]:
+    """The agent factory for `--agent` (expert, naive, or a checkpoint of `drivebuckets train`) and
+    its short name; a bad choice is refused before any driving starts."""
+    if args.observation_noise < 0:
+        raise InputError("--observation-noise must not be negative")
+    if args.observation_noise > 0 and args.agent != "expert":
+        raise InputError("--observation-noise applies to the expert only")
+    if args.early_stop is not None and args.agent in AGENTS:
+        raise InputError("--early-stop applies to a learned agent only")
+    if args.agent in AGENTS:
+        if args.observation_noise > 0:
+            return functools.partial(noisy_expert, args.observation_noise), args.agent
+        return AGENTS[args.agent], args.agent
+    path = Path(args.agent)
+    if path.suffix != ".pt":
+        raise InputError(f"--agent: unknown agent {args.agent!r} (expert, naive, or RUN/checkpoint.pt)")
+    from model.agent import AgentConfig, LearnedAgent
+    from model.train import load_model
+
+    load_model(path)  # a missing or foreign file is refused here, not in every worker
+    return functools.partial(LearnedAgent, path, AgentConfig(early_stop_m=args.early_stop)), path.parent.name
 
 
 def format_table(summary: dict) -> str:

@@ -99,6 +99,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="the expert sees other actors' positions with this much Gaussian noise (metres)",
     )
     _world_option(ev, "only accept route files for this simulator (default: whatever each file names)")
+    ev.add_argument(
+        "--record",
+        action="store_true",
+        help="also write each drive as a shard (OUT/shards) for `drivebuckets view`",
+    )
+    ev.add_argument(
+        "--early-stop",
+        type=float,
+        metavar="M",
+        help="learned agent: stop for good after M metres once driving straight (the paper's trick)",
+    )
     ev.set_defaults(run=_eval)
     view = groups.add_parser("view", help="render a shard to a preview video or contact sheet")
     view.add_argument("shard", type=Path, help="a shard (.mcap) written by datagen collect")

@@ -30,9 +30,10 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from datagen.camera.augment import CameraShift, draw_shift
 from datagen.camera.camera import CameraSpec
 from datagen.camera.render import Renderer
-from datagen.drive import Tick, drive_route
+from datagen.drive import Agent, Tick, drive_route
 from datagen.errors import InputError
 from datagen.routes.file import RouteFile
+from datagen.scoring import RouteScore
 from datagen.shards.labels import WAYPOINT_DT, WAYPOINTS, PendingFrame
 from datagen.shards.reader import ShardReader, is_complete
 from datagen.shards.writer import ShardWriter, partial_path
@@ -64,7 +65,7 @@ class Recorder:
     """The observer `drive_route` calls every tick: records frames, finishes their labels."""
 
     def __init__(
-        self, agent: ExpertAgent, writer: ShardWriter, cfg: CollectConfig, weather: str, shift: CameraShift
+        self, agent: Agent, writer: ShardWriter, cfg: CollectConfig, weather: str, shift: CameraShift
     ):
         self.agent, self.writer, self.cfg, self.weather, self.shift = agent, writer, cfg, weather, shift
         self.renderer: Renderer | None = None
@@ -188,6 +189,22 @@ def collect_route(route_path: Path, data: Path, map_cache: Path, cfg: CollectCon
             "frames": int(result["frames"]),
             "driving_score": float(result["driving_score"]),
         }
+    score, frames = record_route(route, route_path, final, map_cache, cfg, ExpertAgent())
+    return {
+        "id": route.id,
+        "scenarios": route.scenario_types,
+        "status": "collected",
+        "shard": str(final),
+        "frames": frames,
+        "driving_score": score.driving_score,
+    }
+
+
+def record_route(
+    route: RouteFile, route_path: Path, final: Path, map_cache: Path, cfg: CollectConfig, agent: Agent
+) -> tuple[RouteScore, int]:
+    """Drive `route` with `agent` (anything with a `plan` after each act: the expert, a learned
+    agent) and record it as the shard `final`; the route's score and the frames recorded."""
     partial_path(final).unlink(missing_ok=True)
     final.unlink(missing_ok=True)  # a file with the final name that is not whole
     shift = draw_shift(route.seed)
@@ -212,7 +229,6 @@ def collect_route(route_path: Path, data: Path, map_cache: Path, cfg: CollectCon
         + (("/camera/front_aug",) if cfg.augmented else ())
         + (("/camera/rear",) if cfg.rear else ()),
     )
-    agent = ExpertAgent()
     recorder = Recorder(agent, writer, cfg, route.weather, shift)
     try:
         score = drive_route(route, agent, map_cache, source=str(route_path), observer=recorder)
@@ -229,14 +245,7 @@ def collect_route(route_path: Path, data: Path, map_cache: Path, cfg: CollectCon
         "infractions": json.dumps([asdict(i) for i in score.infractions]),
     }
     writer.close(result)
-    return {
-        "id": route.id,
-        "scenarios": route.scenario_types,
-        "status": "collected",
-        "shard": str(final),
-        "frames": writer.frames,
-        "driving_score": score.driving_score,
-    }
+    return score, writer.frames
 
 
 def _task(args) -> dict:

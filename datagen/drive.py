@@ -132,10 +132,13 @@ class RouteMonitor:
             if (ego_xy - ev_xy) @ (math.cos(ev_yaw), math.sin(ev_yaw)) > 0:  # still ahead of it: not yielded
                 infractions.append(Infraction("yield_emergency_vehicle_infraction", view.time, *ego_xy))
         reached = int(self.best_s / max(route.length, 1e-6) * CHECKPOINTS + 0.05)  # checkpoints passed
+        ratios = []
         for k, samples in enumerate(self.checkpoint_speeds[: max(reached, 1)]):
             if not samples:
                 continue
             ego_mean, traffic_mean = np.mean(samples, axis=0)
+            if traffic_mean > 1.0:
+                ratios.append(100.0 * ego_mean / traffic_mean)
             if traffic_mean > 1.0 and ego_mean < traffic_mean:
                 infractions.append(
                     Infraction(
@@ -170,6 +173,7 @@ class RouteMonitor:
             self.driven,
             view.time,
             self._comfort(view.dt),
+            float(np.mean(ratios)) if ratios else None,
         )
 
     def _comfort(self, dt: float) -> float:

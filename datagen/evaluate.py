@@ -3,6 +3,8 @@
 libsumo holds one simulation per process, so each worker drives its routes one after another; the
 parent only collects scores. Every route's result is written to OUT/routes/<id>.json as soon as it
 is in, so an interrupted evaluation rerun with the same OUT drives only the routes still missing.
+With `record`, each drive is also written as a shard (the agent's own plan as its labels) that
+`drivebuckets view` shows.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+from datagen.collect import CollectConfig, record_route, shard_path
 from datagen.drive import Agent, drive_route
 from datagen.routes.file import RouteFile
 from datagen.scoring import Infraction, RouteScore
@@ -26,6 +29,7 @@ class EvalJob:
     out: Path
     map_cache: Path
     make_agent: Callable[[], Agent]
+    record: CollectConfig | None = None  # also record the drive as OUT/shards/<scenario>/<id>.mcap
 
 
 def result_path(out: Path, route_id: str) -> Path:
@@ -39,7 +43,12 @@ def _run(job: EvalJob) -> tuple[str, dict | None, str]:
     cv2.setNumThreads(1)
     route = RouteFile.load(job.route)
     try:
-        score = drive_route(route, job.make_agent(), job.map_cache, source=str(job.route))
+        agent = job.make_agent()
+        if job.record is None:
+            score = drive_route(route, agent, job.map_cache, source=str(job.route))
+        else:
+            final = shard_path(job.out / "shards", route)
+            score, _ = record_route(route, job.route, final, job.map_cache, job.record, agent)
     except Exception:  # a crash in one route must not lose the others: report it and go on
         return route.id, None, traceback.format_exc(limit=3)
     record = score.to_dict()
@@ -62,6 +71,7 @@ def evaluate(
     out: Path,
     workers: int = 1,
     progress: Callable[[str], None] | None = None,
+    record: CollectConfig | None = None,
 ) -> tuple[list[RouteScore], dict[str, str]]:
     """Scores of all `routes` (from earlier runs where OUT already has them) and the errors by route."""
     (out / "routes").mkdir(parents=True, exist_ok=True)
@@ -74,7 +84,7 @@ def evaluate(
             if progress:
                 progress(route_id)
             continue
-        jobs.append(EvalJob(path, out, out / "maps", make_agent))
+        jobs.append(EvalJob(path, out, out / "maps", make_agent, record))
     for route_id, record, error in _map(jobs, workers):
         if record is None:
             errors[route_id] = error
@@ -92,3 +102,34 @@ def _map(jobs: list[EvalJob], workers: int) -> Iterable[tuple[str, dict | None, 
         return
     with mp.get_context("spawn").Pool(workers, maxtasksperchild=50) as pool:
         yield from pool.imap_unordered(_run, jobs)
+
+
+def plot_summaries(summaries: dict[str, dict], path: Path) -> None:
+    """Agents side by side: DS, Bench2Drive's DS and RC per scenario type and over all routes (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    types = sorted({t for s in summaries.values() for t in s.get("per_scenario", {})}) + ["all"]
+    metrics = (("driving_score", "DS"), ("driving_score_b2d", "DS (Bench2Drive)"), ("route_completion", "RC"))
+    fig, axes = plt.subplots(
+        len(metrics), 1, figsize=(max(8, 0.6 * len(types) * len(summaries)), 9), sharex=True
+    )
+    width = 0.8 / max(1, len(summaries))
+    x = np.arange(len(types))
+    for ax, (key, title) in zip(axes, metrics, strict=True):
+        for k, (name, summary) in enumerate(summaries.items()):
+            rows = summary.get("per_scenario", {})
+            values = [(summary if t == "all" else rows.get(t, {})).get(key, np.nan) for t in types]
+            ax.bar(x + (k - (len(summaries) - 1) / 2) * width, values, width, label=name)
+        ax.set_ylabel(title)
+        ax.set_ylim(0, 105)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(loc="lower left", ncols=len(summaries))
+    axes[-1].set_xticks(x, types, rotation=40, ha="right")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

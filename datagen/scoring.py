@@ -74,6 +74,9 @@ class RouteScore:
     duration_s: float
     infractions: list[Infraction] = field(default_factory=list)
     comfort: float = 1.0  # Bench2Drive: share of 2 s windows within nuPlan's comfort bounds
+    # Bench2Drive: the ego's mean speed over the traffic's around it, percent, averaged over the
+    # min-speed checkpoints that had moving traffic (None where none had)
+    efficiency: float | None = None
 
     @property
     def success(self) -> bool:
@@ -106,6 +109,7 @@ def score_route(
     driven_m: float,
     duration_s: float,
     comfort: float = 1.0,
+    efficiency: float | None = None,
 ) -> RouteScore:
     penalty = float(np.prod([i.factor for i in infractions]))
     b2d = float(np.prod([i.factor for i in infractions if i.type != "min_speed_infraction"]))
@@ -123,6 +127,7 @@ def score_route(
         duration_s,
         infractions,
         comfort,
+        efficiency,
     )
 
 
@@ -139,10 +144,8 @@ def summarise(scores: list[RouteScore]) -> dict:
             by_type.setdefault(t, []).append(s)
     return {
         **table_row(scores),
-        "success_rate": 100.0 * float(np.mean([s.success for s in scores])),
         "collision_free": 100.0
         * float(np.mean([not any(i.type in COLLISIONS for i in s.infractions) for s in scores])),
-        "comfort": 100.0 * float(np.mean([s.comfort for s in scores])),
         "km_driven": km,
         "infractions": dict(sorted(counts.items())),
         "infractions_per_km": {k: v / km for k, v in sorted(counts.items())},
@@ -165,6 +168,9 @@ def table_row(scores: list[RouteScore]) -> dict:
         "red_lights": counts["red_light"],
         "stop_signs": counts["stop_infraction"],
         "timeouts": sum(s.status in ended for s in scores) + counts["scenario_timeout"],
+        "success_rate": 100.0 * float(np.mean([s.success for s in scores])),
+        "comfort": 100.0 * float(np.mean([s.comfort for s in scores])),
+        "efficiency": _mean_or_none([s.efficiency for s in scores]),
     }
 
 
@@ -173,3 +179,8 @@ def _counts(scores: list[RouteScore]) -> Counter:
     for s in scores:
         counts.update(s.counts())
     return counts
+
+
+def _mean_or_none(values: list[float | None]) -> float | None:
+    known = [v for v in values if v is not None]
+    return float(np.mean(known)) if known else None
