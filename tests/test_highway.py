@@ -118,8 +118,8 @@ def test_sumo_only_use_does_not_import_highway_env():
 
 @pytest.mark.slow
 def test_the_expert_drives_merge_and_intersection_without_collision_on_most_seeds(tmp_path):
-    """Six eval seeds each of highway-env's merge and intersection, driven by the expert: measured
-    12 of 12 collision-free on merge and 11 of 12 on intersection over twelve; at least 5 of 6 each."""
+    """Six eval seeds each of highway-env's merge and intersection, driven by the expert: at least 5 of
+    6 collision-free each. Measured over more seeds: merge 10 of 10, intersection 11 of 16 (69 %)."""
     for name in ("merge", "intersection"):
         kind = KINDS[name]
         free = 0
