@@ -59,7 +59,7 @@ def worker_init_fn(worker_id: int) -> None:
     cv2.setNumThreads(1)
 
 
-def decode_rgb(jpeg: bytes, equalize: bool = False) -> np.ndarray:
+def decode_rgb(jpeg: bytes | memoryview, equalize: bool = False) -> np.ndarray:
     """A JPEG as uint8 (3, H, W) RGB; with `equalize`, its luma histogram-equalised.
 
     The planes are written straight into the channel-first array by cv2.split (~30 us at 512x256),
@@ -181,7 +181,7 @@ class ShardDataset(torch.utils.data.Dataset):
     def _image(self, shard: _Shard, code: int, k: int, topic: str, equalize: bool) -> torch.Tensor:
         log_time = int(shard.log_time[k])
         try:
-            return torch.from_numpy(decode_rgb(shard.reader.image(log_time, topic), equalize))
+            return torch.from_numpy(decode_rgb(shard.reader.image_view(log_time, topic), equalize))
         except ValueError:
             raise InputError(
                 f"{self.data / self.shards[code]}: the {topic} image at {log_time} ns does not decode"

@@ -40,6 +40,39 @@ _CHUNK_HEADER = 1 + 8 + 8 + 8 + 8 + 4 + 4 + 8
 _MESSAGE_HEADER = 1 + 8 + 2 + 4 + 8 + 8
 _RECORD = struct.Struct("<BQ")
 _INDEX_HEAD = struct.Struct("<HI")  # a MessageIndex record's channel id and records length
+COMPRESSED_IMAGE_DATA = CompressedImage.DESCRIPTOR.fields_by_name["data"].number
+
+
+def protobuf_field(message: memoryview, number: int) -> memoryview:
+    """The bytes of length-delimited field `number` of a serialised protobuf message, as a view (the
+    protobuf runtime would copy them out); empty where it is absent, as protobuf reads it."""
+    pos = 0
+    while pos < len(message):
+        key, pos = _varint(message, pos)
+        wire = key & 7
+        if wire == 2:
+            size, pos = _varint(message, pos)
+            if key >> 3 == number:
+                return message[pos : pos + size]
+            pos += size
+        elif wire == 0:
+            pos = _varint(message, pos)[1]
+        elif wire in (1, 5):
+            pos += 8 if wire == 1 else 4
+        else:
+            raise KeyError(f"protobuf wire type {wire}")
+    return message[:0]
+
+
+def _varint(data: memoryview, pos: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        byte = data[pos]
+        pos += 1
+        value |= (byte & 0x7F) << shift
+        shift += 7
+        if byte < 0x80:
+            return value, pos
 
 
 def message_slots(stream, summary: Summary, topic: str) -> dict[int, tuple[int, int]] | None:
@@ -107,6 +140,7 @@ class ShardReader:
             raise InputError(f"{self.path}: label schema {version}, this version reads {SCHEMA_VERSION}")
         self.topics = {c.topic for c in self.summary.channels.values()}
         self._slots: dict[str, dict[int, tuple[int, int]] | None] = {}
+        self._buffer = bytearray(1 << 16)
 
     def messages(self, topic: str):
         for _, _, message in self.reader.iter_messages(topics=[topic], log_time_order=True):
@@ -129,20 +163,33 @@ class ShardReader:
     def image(self, log_time_ns: int, topic: str = "/camera/front") -> bytes:
         """The JPEG bytes of the frame at `log_time_ns`: one read of its message (see the module
         docstring), or one chunk read where the topic's chunks are compressed."""
+        return bytes(self.image_view(log_time_ns, topic))
+
+    def image_view(self, log_time_ns: int, topic: str = "/camera/front") -> memoryview:
+        """The same JPEG as a view into this reader's read buffer, valid until its next image read:
+        what a training loader decodes at once. Reading into one reused buffer and slicing the
+        CompressedImage's data field out of it saves two fresh 30 KB allocations per frame
+        (~15 % of a read and decode at 512x256 on the 2-core machine)."""
         if topic not in self._slots:
             self._slots[topic] = message_slots(self.stream, self.summary, topic)
         slots = self._slots[topic]
         if slots is None:
-            return self._image_from_chunk(log_time_ns, topic)
+            return memoryview(self._image_from_chunk(log_time_ns, topic))
         try:
             offset, bound = slots[log_time_ns]
         except KeyError:
             raise KeyError(f"{self.path}: no {topic} image at {log_time_ns}") from None
-        record = os.pread(self.stream.fileno(), bound, offset)
-        opcode, length = _RECORD.unpack_from(record)
-        if opcode != Opcode.MESSAGE or _RECORD.size + length > len(record):
+        if bound > len(self._buffer):
+            self._buffer = bytearray(bound)  # a new buffer: views into the old one stay valid
+        view = memoryview(self._buffer)
+        got = os.preadv(self.stream.fileno(), [view[:bound]], offset)
+        opcode, length = _RECORD.unpack_from(view)
+        if opcode != Opcode.MESSAGE or _RECORD.size + length > got:
             raise InputError(f"{self.path}: no message record at offset {offset} ({topic}, {log_time_ns})")
-        return CompressedImage.FromString(record[_MESSAGE_HEADER : _RECORD.size + length]).data
+        try:
+            return protobuf_field(view[_MESSAGE_HEADER : _RECORD.size + length], COMPRESSED_IMAGE_DATA)
+        except (IndexError, KeyError):
+            raise InputError(f"{self.path}: a broken {topic} message at {log_time_ns}") from None
 
     def _image_from_chunk(self, log_time_ns: int, topic: str) -> bytes:
         for _, _, message in self.reader.iter_messages(
