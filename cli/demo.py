@@ -1,13 +1,16 @@
-"""`drivebuckets demo`: the main job on the embedded default map, as far as the pipeline exists.
+"""`drivebuckets demo`: the main job on the embedded default map, end to end.
 
-Today: build the default town, run its traffic (IDM cars, walkers on sidewalks and crossings,
-cycling lights) for a simulated minute and print what happened, then generate one scenario-centred
-route per scenario type for the train and the eval split. It grows with each issue into
-routes -> collect -> index -> train -> eval.
+Build the default town and run its traffic (IDM cars, walkers on sidewalks and crossings, cycling
+lights) for a simulated minute; generate one scenario-centred route per scenario type for the train
+and the eval split; the expert collects the train routes into shards; index them into buckets;
+train the tiny model from the buckets; then drive the eval routes with the expert, the naive
+baseline and the trained model, and print them side by side. Rerunning it with the same OUT reuses
+what is done (shards, index rows, the checkpoint, per-route results).
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from pathlib import Path
@@ -17,25 +20,32 @@ from tqdm import tqdm
 
 from buckets.definitions import BucketConfig
 from buckets.index import build_index
-from buckets.stats import bucket_stats
+from buckets.stats import bucket_stats, plot_stats
 from cli.summary import agents_table, map_summary, mean, table
 from datagen.camera.topdown import render_topdown
 from datagen.collect import CollectConfig, collect
-from datagen.evaluate import evaluate
+from datagen.evaluate import evaluate, plot_summaries
 from datagen.maps import MapSpec, build_map
 from datagen.routes.generate import GenerateConfig, generate_routes
 from datagen.scenarios import SCENARIOS
 from datagen.scoring import summarise
+from datagen.shards.view import write_preview
 from datagen.worlds.sumo import SumoWorld
 from datagen.worlds.traffic import TrafficSpec
 from expert.agents import AGENTS
+from model.agent import LearnedAgent
+from model.train import TrainConfig, train
 
 DEFAULT_MAP = MapSpec(kind="grid", seed=0, size=5, block=150.0, lanes=(1, 2), speeds_kmh=(30.0, 60.0))
 DEFAULT_TRAFFIC = TrafficSpec(vehicles=120, walkers=80)
 
 
 def run_demo(
-    out: Path, seconds: float = 60.0, scenarios: tuple[str, ...] = tuple(SCENARIOS), workers: int = 2
+    out: Path,
+    seconds: float = 60.0,
+    scenarios: tuple[str, ...] = tuple(SCENARIOS),
+    workers: int = 2,
+    train_steps: int = 1500,
 ) -> int:
     out.mkdir(parents=True, exist_ok=True)
     built = build_map(DEFAULT_MAP, out / "maps")
@@ -125,26 +135,61 @@ def run_demo(
         f"  {stats['frames']} frames, {stats['usable']} usable; "
         + ", ".join(f"{k} {v}" for k, v in filled.items())
     )
+    plot_stats(stats, out / "buckets.png")
+    shards = [r["shard"] for r in rows if "shard" in r]
+    if shards:
+        write_preview(shards[0], out / "preview.mp4", out / "maps", every=2)
+
+    print(f"\nTrain: the tiny model, {train_steps} steps from the buckets (a held-out route validates)")
+    started = time.perf_counter()
+    run = out / "run"
+    done = run / "train.json"  # written at the end of a run: a rerun of the demo reuses it
+    if done.exists():
+        trained = json.loads(done.read_text())
+    else:
+        cfg = TrainConfig(
+            index=out / "data" / "index.parquet",
+            out=run,
+            steps=train_steps,
+            lr=1e-3,
+            min_lr=1e-4,
+            workers=1,
+            checkpoint_every=max(1, train_steps // 4),
+            val_every=max(1, train_steps // 4),
+            resume=(run / "checkpoint.pt").exists(),
+        )
+        trained = train(cfg)
+    summary["train"] = {k: v for k, v in trained.items() if k.startswith(("loss", "val_"))}
+    summary["train"]["wall_s"] = round(time.perf_counter() - started, 1)
+    print(
+        f"  loss {trained.get('loss', float('nan')):.2f}, held-out waypoint error at 1 s "
+        f"{trained.get('val_waypoint_l2_1s', float('nan')):.2f} m ({summary['train']['wall_s']:.0f} s)"
+    )
+
     print("\nClosed loop on the eval routes (CARLA Leaderboard 2.0 metrics; DS(B2D) without min speed)")
     eval_routes = sorted((out / "routes" / "eval").glob("*.toml"))
-    rows = []
-    for name in ("expert", "naive"):
-        scores, _ = evaluate(eval_routes, AGENTS[name], out / "eval" / name, workers=workers)
-        result = summarise(scores)
-        summary[f"eval_{name}"] = {
-            k: result[k]
-            for k in (
-                "driving_score",
-                "driving_score_b2d",
-                "route_completion",
-                "success_rate",
-                "collision_free",
-            )
-        }
-        rows.append((name, result))
-    print(agents_table(rows))
+    agents = {
+        "expert": AGENTS["expert"],
+        "naive": AGENTS["naive"],
+        "model": functools.partial(LearnedAgent, run / "checkpoint.pt"),
+    }
+    results = {}
+    for name, make_agent in agents.items():
+        record = CollectConfig(augmented=False) if name == "model" else None
+        scores, _ = evaluate(eval_routes, make_agent, out / "eval" / name, workers=workers, record=record)
+        results[name] = summarise(scores)
+        summary[f"eval_{name}"] = {k: results[name][k] for k in SHOWN}
+    print(agents_table(list(results.items())))
+    plot_summaries(results, out / "eval.png")
+    drives = sorted((out / "eval" / "model" / "shards").rglob("*.mcap"))
+    if drives:
+        write_preview(drives[0], out / "model_drive.mp4", out / "maps", every=2)
     (out / "demo_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(
-        f"\nWrote {out / 'demo_summary.json'}, {out / 'town.png'} and per-route results under {out / 'eval'}"
+        f"\nWrote {out / 'demo_summary.json'}; pictures town.png, buckets.png, eval.png; videos preview.mp4 "
+        f"(an expert shard) and model_drive.mp4 (the model on an eval route); results under {out / 'eval'}"
     )
     return 0
+
+
+SHOWN = ("driving_score", "driving_score_b2d", "route_completion", "success_rate", "collision_free")

@@ -125,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seconds", type=float, default=60.0, help="simulated seconds of traffic")
     demo.add_argument("--scenarios", default="all", help="all, or a comma-separated list of scenario types")
     demo.add_argument("--workers", type=int, default=2, help="parallel worker processes for driving")
+    demo.add_argument("--train-steps", type=int, default=1500, help="training steps of the tiny model")
     demo.set_defaults(run=_demo)
     return parser
 
@@ -213,7 +214,11 @@ def _demo(args: argparse.Namespace) -> int:
     from cli.routes import scenario_names
 
     return run_demo(
-        args.out, seconds=args.seconds, scenarios=scenario_names(args.scenarios), workers=args.workers
+        args.out,
+        seconds=args.seconds,
+        scenarios=scenario_names(args.scenarios),
+        workers=args.workers,
+        train_steps=args.train_steps,
     )
 
 

@@ -105,6 +105,8 @@ def train(cfg: TrainConfig) -> dict:
     """Train to `cfg.steps` (or `cfg.epochs`) and return the final metrics."""
     ranks = _init_distributed()
     device = _device(cfg.device, ranks)
+    if device.type == "cpu":
+        torch.set_num_threads(cpu_threads(cfg.workers))
     table = _read_index(cfg.index)
     data = cfg.data or cfg.index.parent
     held_out = held_out_routes(table.column("route_id").to_pylist(), cfg.val_fraction)
@@ -443,6 +445,15 @@ def _device(name: str, ranks: Ranks) -> torch.device:
         torch.cuda.set_device(ranks.local)
         return torch.device("cuda", ranks.local)
     return torch.device(name)
+
+
+def cpu_threads(workers: int) -> int:
+    """Torch threads for a CPU rank: the cores this rank's share leaves after its loader workers.
+    Oversubscribed OpenMP threads spin against each other: on 2 loaded cores a tiny-model step
+    took 1.3 s with 2 threads and 0.06 s with 1."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    per_rank = cores // max(1, int(os.environ.get("LOCAL_WORLD_SIZE", "1")))
+    return max(1, per_rank - workers)
 
 
 def _read_index(path: Path) -> pa.Table:

@@ -79,3 +79,18 @@ def controlled_lane(roadmap: RoadMap, lanes: dict) -> str:
 def start_before_line(roadmap: RoadMap, lane_id: str, metres: float, speed: float) -> EgoStart:
     lane = roadmap.lanes[lane_id]
     return EgoStart(route=straight_on(roadmap, lane_id), lane=lane_id, s=lane.length - metres, speed=speed)
+
+
+@pytest.fixture(scope="session")
+def train_index(routes, map_cache, tmp_path_factory):
+    """Two collected routes (HardBrake, StopSign) and their bucket index, for the trainer and the
+    learned agent: with a validation fraction of 0.5 one route trains and one is held out."""
+    from buckets.definitions import BucketConfig
+    from buckets.index import build_index
+    from datagen.collect import CollectConfig, collect_route
+
+    data = tmp_path_factory.mktemp("train_data")
+    for name in ("HardBrake-train-0000", "StopSign-train-0000"):
+        collect_route(routes / f"{name}.toml", data, map_cache, CollectConfig())
+    build_index(data, data / "index.parquet", BucketConfig())
+    return data / "index.parquet"

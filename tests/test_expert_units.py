@@ -133,7 +133,9 @@ def test_leaderboard_scores_from_hand_made_events():
         Infraction("min_speed_infraction", 3.0, 0, 0, value=80.0),
         Infraction("outside_route_lanes", 4.0, 0, 0, value=10.0),
     ]
-    score = score_route("r", ["HardBrake"], "Completed", 90.0, inf, 300.0, 270.0, 40.0)
+    score = score_route(
+        "r", ["HardBrake"], "Completed", 90.0, inf, 300.0, 270.0, 40.0, comfort=0.5, efficiency=80.0
+    )
     penalty = 0.6 * 0.7 * (1 - 0.3 * 0.2) * 0.9
     assert score.infraction_penalty == pytest.approx(penalty)
     assert score.driving_score == pytest.approx(90.0 * penalty)
@@ -148,11 +150,14 @@ def test_leaderboard_scores_from_hand_made_events():
         200.0,
         200.0,
         30.0,
-    )
+    )  # comfort 1, no efficiency measured (no moving traffic)
     assert clean.success and clean.driving_score == pytest.approx(85.0) and clean.driving_score_b2d == 100.0
     summary = summarise([score, clean])
     assert summary["driving_score"] == pytest.approx((90.0 * penalty + 85.0) / 2)
     assert summary["success_rate"] == 50.0 and summary["collision_free"] == 50.0
+    assert summary["comfort"] == pytest.approx(75.0) and summary["efficiency"] == pytest.approx(80.0)
+    assert summary["per_scenario"]["StopSign"]["efficiency"] is None
+    assert summary["per_scenario"]["StopSign"]["success_rate"] == 100.0
     assert summary["infractions_per_km"]["collisions_vehicle"] == pytest.approx(1 / 0.47)
     assert (
         summary["per_scenario"]["HardBrake"]["collisions"] == 1

@@ -11,10 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 
 import model.train as trainer
-from buckets.definitions import BucketConfig
-from buckets.index import build_index
 from cli.main import main
-from datagen.collect import CollectConfig, collect_route
 from model.train import (
     TrainConfig,
     held_out_routes,
@@ -27,13 +24,8 @@ from model.train import (
 
 
 @pytest.fixture(scope="module")
-def index(routes, map_cache, tmp_path_factory):
-    """Two collected routes and their index: one trains, one is held out for validation."""
-    data = tmp_path_factory.mktemp("train_data")
-    for name in ("HardBrake-train-0000", "StopSign-train-0000"):
-        collect_route(routes / f"{name}.toml", data, map_cache, CollectConfig())
-    build_index(data, data / "index.parquet", BucketConfig())
-    return data / "index.parquet"
+def index(train_index):
+    return train_index
 
 
 def config(index, out, **kw) -> TrainConfig:

@@ -1,0 +1,94 @@
+"""The learned agent: a checkpoint drives closed loop through the expert's controllers."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from cli.main import main
+from datagen.drive import drive_route
+from datagen.routes.file import RouteFile
+from datagen.shards.reader import ShardReader
+from model.agent import AgentConfig, LearnedAgent, densify, desired_speed
+from model.train import TrainConfig, train
+
+ENDINGS = {
+    "Completed",
+    "Failed - Agent collided",
+    "Failed - Route deviation",
+    "Failed - Agent got blocked",
+    "Failed - Route timeout",
+}
+
+
+@pytest.fixture(scope="module")
+def checkpoint(train_index, tmp_path_factory):
+    out = tmp_path_factory.mktemp("agent_run")
+    train(
+        TrainConfig(
+            index=train_index,
+            out=out,
+            steps=4,
+            batch_size=4,
+            workers=0,
+            warmup=1,
+            val_fraction=0.5,
+            progress=False,
+        )
+    )
+    return out / "checkpoint.pt"
+
+
+def test_desired_speed_and_path_densifying_by_hand():
+    waypoints = np.array([[1.0, 0.0], [2.0, 0.0], [3.5, 0.0]] + [[4.0, 0.0]] * 7)
+    assert desired_speed(waypoints) == pytest.approx(2.5 / 0.5)  # 2.5 m between 0.25 s and 0.75 s
+    dense = densify(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]))
+    assert len(dense) == 20 and np.allclose(np.hypot(*np.diff(dense, axis=0).T), 0.1)
+
+
+def test_a_checkpoint_drives_a_route_to_an_ending(checkpoint, routes, map_cache):
+    route = RouteFile.load(routes / "StopSign-train-0000.toml")
+    agent = LearnedAgent(checkpoint)
+    score = drive_route(route, agent, map_cache)
+    assert score.status in ENDINGS and agent.tick > 0 and agent.plan is not None
+    assert agent.plan.path.shape == (20, 2) and np.isfinite(agent.plan.path).all()
+
+
+def test_early_stop_brakes_for_good_once_far_enough(checkpoint, routes, map_cache):
+    route = RouteFile.load(routes / "StopSign-train-0000.toml")
+    agent = LearnedAgent(checkpoint, AgentConfig(early_stop_m=0.0, early_stop_steer=2.0))
+    score = drive_route(route, agent, map_cache)
+    assert agent.stopped and score.driven_m < 1.0
+
+
+def test_eval_with_a_checkpoint_scores_and_records_the_drives(checkpoint, routes, tmp_path, capsys):
+    out = tmp_path / "eval"
+    args = [
+        "eval",
+        str(routes / "HardBrake-train-0000.toml"),
+        "--agent",
+        str(checkpoint),
+        "--out",
+        str(out),
+        "--record",
+    ]
+    assert main(args) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["routes"] == 1 and (out / "summary.png").stat().st_size > 0
+    shard = out / "shards" / "HardBrake" / "HardBrake-train-0000.mcap"
+    with ShardReader(shard) as reader:
+        labels = reader.labels()
+    assert labels and all(len(lab["path"]) == 20 for lab in labels)  # the model's own path
+    assert main(["view", str(shard), "--out", str(tmp_path / "drive.png")]) == 0
+
+
+def test_a_missing_checkpoint_is_refused_before_driving(routes, tmp_path, capsys):
+    out = tmp_path / "eval"
+    assert (
+        main(["eval", str(routes), "--agent", str(tmp_path / "run" / "checkpoint.pt"), "--out", str(out)])
+        == 2
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no such checkpoint" in err[0] and not out.exists()
