@@ -7,7 +7,8 @@ keeps the predicted path in world coordinates. Every tick (20 Hz) the expert's R
 along that path, interpolated to 0.1 m, and drives towards the speed the waypoints imply: twice the
 distance between the first and the third waypoint (0.5 s apart), zero under 0.4 m/s (the public
 CarLLaVA / TransFuser++ rule). Judging a model through the expert's controllers means its score
-measures its plan, not a different controller.
+measures its plan, not a different controller. A model trained without the path loss (the paper's
+output ablation) steers along its waypoints instead.
 
 `early_stop_m` is the paper's trick for long leaderboard routes (stop for good once that far along
 and driving straight); it is off by default.
@@ -87,7 +88,7 @@ class LearnedAgent:
         self.every = max(1, round(1.0 / (self.fps * episode.world.dt)))
         self.tick = 0
         self.previous: torch.Tensor | None = None
-        self.path_world = np.zeros((2, 2))
+        self.path_world: np.ndarray | None = None
         self.speed = 0.0
         self.driven, self.last_xy, self.stopped = 0.0, None, False
 
@@ -130,7 +131,12 @@ class LearnedAgent:
         path = out["path"][0].cpu().numpy()
         waypoints = out["waypoints"][0].cpu().numpy()
         self.speed = desired_speed(waypoints)
-        self.path_world = densify(from_ego(np.vstack([[0.0, 0.0], path]), ego))
+        # A model trained without the path loss (the output ablation) steers along its waypoints.
+        steer_along = path if cfg.path_loss > 0 else waypoints
+        if np.hypot(*steer_along[-1]) >= 1.0:
+            self.path_world = densify(from_ego(np.vstack([[0.0, 0.0], steer_along]), ego))
+        elif self.path_world is None:  # the waypoints of a standing start: head for the target point
+            self.path_world = densify(from_ego(np.vstack([[0.0, 0.0], targets[:1]]), ego))
         self.plan = self._as_plan(path, waypoints)
 
     def _image(self, view: WorldView, camera: CameraSpec) -> torch.Tensor:
