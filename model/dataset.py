@@ -139,7 +139,7 @@ class ShardDataset(torch.utils.data.Dataset):
         self.config = config
         self.shards: list[str] = shards.dictionary.to_pylist()
         self.shard = shards.indices.to_numpy().astype(np.int32)
-        self.frame = table.column("frame").to_numpy().astype(np.int64)
+        self.frame = table.column("frame").to_numpy().astype(np.int32)
         self.night = np.isin(table.column("weather").to_numpy(zero_copy_only=False), list(NIGHT))
         # The camera draw of every row, fixed by (seed, row): the row-th number of the seed's stream.
         self.draw = np.random.default_rng(config.seed).random(len(self.frame)) < config.aug_prob
