@@ -82,9 +82,8 @@ class _Shard:
     reader: ShardReader
     position: dict[int, int]  # frame -> position in the arrays (frames in recorded order)
     log_time: np.ndarray  # (n,) int64, the image messages' log time
-    points: (
-        np.ndarray
-    )  # (2, n, 32, 2) float32: the labels' points, in the front camera's and the augmented one's frame
+    # (2, n, 32, 2) float32: the labels' points (POINTS), in the front camera's frame and the augmented one's
+    points: np.ndarray
     speed: np.ndarray  # (n,) float32
     augmented: bool  # whether the shard has /camera/front_aug
 
