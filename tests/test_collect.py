@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import secrets
 import shutil
 import signal
 import subprocess
@@ -133,10 +134,13 @@ def test_truncated_shard_is_not_complete(shard, tmp_path):
     assert np.frombuffer(data[:8], dtype=np.uint8)[0] == 0x89  # MCAP magic
 
 
-def test_collect_on_a_ray_cluster_started_here(routes, tmp_path):
+def test_collect_on_a_ray_cluster_started_here(routes, tmp_path, monkeypatch):
     ray = pytest.importorskip("ray")  # the dev extras install it; users get it with drivebuckets[ray]
     ray_cli = os.path.join(os.path.dirname(sys.executable), "ray")
     port = 20000 + os.getpid() % 20000
+    # Ray >= 2.61 requires token authentication on every cluster: the head and this client (the
+    # collector's ray.init) share a token through the environment, as a user's nodes would.
+    monkeypatch.setenv("RAY_AUTH_TOKEN", secrets.token_hex(16))
     env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
     temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's socket paths must fit in 107 bytes
     subprocess.run(
