@@ -122,14 +122,18 @@ def hf_patch_features(hf, x):
     return hf.post_layernorm(hidden[:, 1:]).unflatten(1, (4, 4))
 
 
-def test_hugging_face_clip_weights_give_the_same_features(hf_clip, tmp_path):
-    path = tmp_path / "clip.bin"
-    torch.save({f"vision_model.{k}": v for k, v in hf_clip.state_dict().items()}, path)
+def assert_loads_to_the_same_features(path, hf) -> None:
     vit = build_model(model_config("tiny", quick_gelu=True)).vit.eval()
     load_clip_vision(vit, path)
     x = torch.randn(2, 3, 64, 64)
     with torch.no_grad():
-        assert torch.allclose(vit(x), hf_patch_features(hf_clip, x), atol=1e-5)
+        assert torch.allclose(vit(x), hf_patch_features(hf, x), atol=1e-5)
+
+
+def test_hugging_face_clip_weights_give_the_same_features(hf_clip, tmp_path):
+    path = tmp_path / "clip.bin"
+    torch.save({f"vision_model.{k}": v for k, v in hf_clip.state_dict().items()}, path)
+    assert_loads_to_the_same_features(path, hf_clip)
 
 
 def test_open_clip_layout_loads_the_same_weights(hf_clip, tmp_path):
@@ -160,11 +164,7 @@ def test_open_clip_layout_loads_the_same_weights(hf_clip, tmp_path):
             )
     path = tmp_path / "open_clip.pt"
     torch.save({"state_dict": {f"module.{k}": v for k, v in oc.items()}}, path)
-    vit = build_model(model_config("tiny", quick_gelu=True)).vit.eval()
-    load_clip_vision(vit, path)
-    x = torch.randn(2, 3, 64, 64)
-    with torch.no_grad():
-        assert torch.allclose(vit(x), hf_patch_features(hf_clip, x), atol=1e-5)
+    assert_loads_to_the_same_features(path, hf_clip)
 
 
 def test_positions_are_resized_to_another_tile_size(hf_clip, tmp_path):
