@@ -11,12 +11,13 @@ from __future__ import annotations
 from pathlib import Path
 
 from datagen.maps import build_map
+from datagen.maps.roadmap import load_roadmap
 from datagen.routes.file import RouteFile
 from datagen.routes.plan import plan_route
 from datagen.scenarios import SCENARIOS, Scenario
 from datagen.worlds.base import EgoStart, World
 from datagen.worlds.sumo import SumoWorld
-from expert.world import Control, WorldView
+from expert.world import Control, RoadMap, WorldView
 
 
 def open_world(route_file: RouteFile, map_cache: str | Path) -> World:
@@ -26,6 +27,15 @@ def open_world(route_file: RouteFile, map_cache: str | Path) -> World:
 
         return HighwayWorld(route_file.highway)
     return SumoWorld(build_map(route_file.map, map_cache))
+
+
+def route_map(route_file: RouteFile, map_cache: str | Path) -> RoadMap:
+    """The static road map a route file drives on, without starting its simulator (for `view`)."""
+    if route_file.highway is not None:
+        from datagen.worlds.highway import scene_roadmap
+
+        return scene_roadmap(route_file.highway)
+    return load_roadmap(build_map(route_file.map, map_cache).net_file)
 
 
 class Episode:

@@ -129,3 +129,28 @@ def test_the_expert_drives_merge_and_intersection_without_collision_on_most_seed
             score = drive_route(route, ExpertAgent(), tmp_path)
             free += not any(i.type in COLLISIONS for i in score.infractions)
         assert free >= 5, f"{name}: {free} of 6 collision-free"
+
+
+def test_index_view_and_training_take_highway_data_unchanged(shard, tmp_path):
+    """The rest of the pipeline does not care which simulator made a shard."""
+    from pathlib import Path
+
+    from model.train import TrainConfig, train
+
+    data = Path(shard["shard"]).parent.parent
+    assert main(["buckets", "build", str(data), "--out", str(tmp_path / "index.parquet")]) == 0
+    assert main(["view", shard["shard"], "--out", str(tmp_path / "contact.png")]) == 0
+    assert (tmp_path / "contact.png").stat().st_size > 0
+    metrics = train(
+        TrainConfig(
+            index=tmp_path / "index.parquet",
+            out=tmp_path / "run",
+            data=data,
+            steps=2,
+            batch_size=4,
+            workers=0,
+            val_fraction=0.0,
+            progress=False,
+        )
+    )
+    assert metrics["step"] == 2 and metrics["loss"] > 0

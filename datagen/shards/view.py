@@ -22,9 +22,8 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from datagen.camera.contact import contact_sheet
 from datagen.camera.topdown import render_topdown
+from datagen.episode import route_map
 from datagen.errors import InputError
-from datagen.maps import build_map
-from datagen.maps.roadmap import load_roadmap
 from datagen.routes.file import RouteFile
 from datagen.routes.plan import plan_route
 from datagen.shards.reader import ShardReader
@@ -62,7 +61,7 @@ class _Scene:
             raise InputError(f"{source}: no route TOML")
         doc = parse_toml(meta["toml"], source)
         route_file = RouteFile.from_dict(doc, source)
-        self.map: RoadMap = load_roadmap(build_map(route_file.map, map_cache).net_file)
+        self.map: RoadMap = route_map(route_file, map_cache)
         route = plan_route(
             self.map,
             route_file.roads,
