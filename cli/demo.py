@@ -1,8 +1,8 @@
 """`drivebuckets demo`: the main job on the embedded default map, end to end.
 
 Build the default town and run its traffic (IDM cars, walkers on sidewalks and crossings, cycling
-lights) for a simulated minute; generate one scenario-centred route per scenario type for the train
-and the eval split; the expert collects the train routes into shards; index them into buckets;
+lights) for a simulated minute; generate scenario-centred routes per scenario type for the train and
+the eval split; the expert collects the train routes into shards; index them into buckets;
 train the tiny model from the buckets; then drive the eval routes with the expert, the naive
 baseline and the trained model, and print them side by side. Rerunning it with the same OUT reuses
 what is done (shards, index rows, the checkpoint, per-route results).
@@ -38,6 +38,7 @@ from model.train import TrainConfig, train
 
 DEFAULT_MAP = MapSpec(kind="grid", seed=0, size=5, block=150.0, lanes=(1, 2), speeds_kmh=(30.0, 60.0))
 DEFAULT_TRAFFIC = TrafficSpec(vehicles=120, walkers=80)
+TRAIN_ROUTES = 2  # per scenario type: ~7,000 frames, two minutes of collection on 2 cores
 
 
 def run_demo(
@@ -45,7 +46,7 @@ def run_demo(
     seconds: float = 60.0,
     scenarios: tuple[str, ...] = tuple(SCENARIOS),
     workers: int = 2,
-    train_steps: int = 1500,
+    train_steps: int = 2500,
 ) -> int:
     out.mkdir(parents=True, exist_ok=True)
     built = build_map(DEFAULT_MAP, out / "maps")
@@ -105,9 +106,11 @@ def run_demo(
             ]
         )
     )
-    print("\nRoutes (one per scenario type, train and eval splits)")
+    print(f"\nRoutes ({TRAIN_ROUTES} per scenario type to train on, one to evaluate)")
     for split in ("train", "eval"):
-        cfg = GenerateConfig(scenarios=scenarios, per_scenario=1, split=split)
+        cfg = GenerateConfig(
+            scenarios=scenarios, per_scenario=TRAIN_ROUTES if split == "train" else 1, split=split
+        )
         routes = generate_routes(cfg, out / "maps")
         folder = out / "routes" / split
         folder.mkdir(parents=True, exist_ok=True)

@@ -125,7 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seconds", type=float, default=60.0, help="simulated seconds of traffic")
     demo.add_argument("--scenarios", default="all", help="all, or a comma-separated list of scenario types")
     demo.add_argument("--workers", type=int, default=2, help="parallel worker processes for driving")
-    demo.add_argument("--train-steps", type=int, default=1500, help="training steps of the tiny model")
+    demo.add_argument("--train-steps", type=int, default=2500, help="training steps of the tiny model")
     demo.set_defaults(run=_demo)
     return parser
 

@@ -28,16 +28,34 @@ def test_demo_runs_traffic_and_writes_only_under_out(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "demo"
     assert (
-        main(["demo", "--out", str(out), "--seconds", "5", "--scenarios", "StopSign,PedestrianCrossing"]) == 0
+        main(
+            [
+                "demo",
+                "--out",
+                str(out),
+                "--seconds",
+                "5",
+                "--scenarios",
+                "StopSign,PedestrianCrossing",
+                "--train-steps",
+                "20",
+            ]
+        )
+        == 0
     )
     summary = json.loads((out / "demo_summary.json").read_text())
     assert summary["simulated_s"] == pytest.approx(5.0)
     assert summary["mean_vehicles"] > 50 and summary["walked_km"] > 0
-    assert summary["routes_train"] == summary["routes_eval"] == 2
+    assert summary["routes_train"] == 4 and summary["routes_eval"] == 2
     assert (
-        summary["shards"] == 2 and summary["frames"] > 100 and len(list((out / "data").rglob("*.mcap"))) == 2
+        summary["shards"] == 4 and summary["frames"] > 200 and len(list((out / "data").rglob("*.mcap"))) == 4
     )
     assert summary["index_frames"] == summary["frames"] and (out / "data" / "index.parquet").exists()
     # The expert beats the naive agent on the same routes.
     assert summary["eval_expert"]["driving_score_b2d"] > summary["eval_naive"]["driving_score_b2d"]
+    # The tiny model trained and drove the same routes; the pictures and videos are there.
+    assert (out / "run" / "checkpoint.pt").exists() and summary["train"]["loss"] > 0
+    assert 0 <= summary["eval_model"]["driving_score"] <= 100
+    for name in ("town.png", "buckets.png", "eval.png", "preview.mp4", "model_drive.mp4"):
+        assert (out / name).stat().st_size > 0, name
     assert sorted(p.name for p in tmp_path.iterdir()) == ["demo"]
