@@ -6,9 +6,11 @@ takes the next frame of its bucket's own permutation, which carries over between
 frame of a bucket is seen once before any is seen twice. (The public SimLingo sampler weights
 samples instead, so a big bucket gets more than its weight; here the weight is the share.)
 
-Every DDP rank and DataLoader worker takes a disjoint, equal-length, strided slice of the same epoch
-list, and `state_dict()` records the epoch and how many draws were consumed, so a run resumes
-mid-epoch exactly, also on another number of ranks.
+Every DDP rank takes a disjoint, equal-length, strided slice of the same epoch list. Under a
+DataLoader the sampler runs in the main process and the loader hands each index to one of its
+workers (tests/test_dataset.py checks every draw arrives once); iterated inside a worker itself (an
+IterableDataset around it), it strides by worker too. `state_dict()` records the epoch and how many
+draws were consumed, so a run resumes mid-epoch exactly, also on another number of ranks.
 """
 
 from __future__ import annotations
