@@ -14,7 +14,7 @@ would read and walk the whole 1 MiB chunk per frame (~0.4 ms). A topic with any 
 from __future__ import annotations
 
 import json
-import os
+import mmap
 import struct
 from pathlib import Path
 
@@ -140,7 +140,7 @@ class ShardReader:
             raise InputError(f"{self.path}: label schema {version}, this version reads {SCHEMA_VERSION}")
         self.topics = {c.topic for c in self.summary.channels.values()}
         self._slots: dict[str, dict[int, tuple[int, int]] | None] = {}
-        self._buffer = bytearray(1 << 16)
+        self._map: mmap.mmap | None = None  # the file mapped read-only, on the first direct image read
 
     def messages(self, topic: str):
         for _, _, message in self.reader.iter_messages(topics=[topic], log_time_order=True):
@@ -166,10 +166,10 @@ class ShardReader:
         return bytes(self.image_view(log_time_ns, topic))
 
     def image_view(self, log_time_ns: int, topic: str = "/camera/front") -> memoryview:
-        """The same JPEG as a view into this reader's read buffer, valid until its next image read:
-        what a training loader decodes at once. Reading into one reused buffer and slicing the
-        CompressedImage's data field out of it saves two fresh 30 KB allocations per frame
-        (~15 % of a read and decode at 512x256 on the 2-core machine)."""
+        """The same JPEG as a view into the file mapped in memory, valid while the reader is open:
+        what a training loader decodes at once. A view of the mapped page-cache pages is neither a
+        read system call nor a copy (a pread into a reused buffer cost ~0.1 ms of a ~0.8 ms read
+        and decode at 512x256 on the loaded 2-core machine; fresh buffers cost more)."""
         if topic not in self._slots:
             self._slots[topic] = message_slots(self.stream, self.summary, topic)
         slots = self._slots[topic]
@@ -179,12 +179,11 @@ class ShardReader:
             offset, bound = slots[log_time_ns]
         except KeyError:
             raise KeyError(f"{self.path}: no {topic} image at {log_time_ns}") from None
-        if bound > len(self._buffer):
-            self._buffer = bytearray(bound)  # a new buffer: views into the old one stay valid
-        view = memoryview(self._buffer)
-        got = os.preadv(self.stream.fileno(), [view[:bound]], offset)
-        opcode, length = _RECORD.unpack_from(view)
-        if opcode != Opcode.MESSAGE or _RECORD.size + length > got:
+        if self._map is None:
+            self._map = mmap.mmap(self.stream.fileno(), 0, access=mmap.ACCESS_READ)
+        view = memoryview(self._map)[offset : offset + bound]
+        opcode, length = _RECORD.unpack_from(view) if len(view) >= _RECORD.size else (None, 0)
+        if opcode != Opcode.MESSAGE or _RECORD.size + length > len(view):
             raise InputError(f"{self.path}: no message record at offset {offset} ({topic}, {log_time_ns})")
         try:
             return protobuf_field(view[_MESSAGE_HEADER : _RECORD.size + length], COMPRESSED_IMAGE_DATA)
@@ -199,6 +198,12 @@ class ShardReader:
         raise KeyError(f"{self.path}: no {topic} image at {log_time_ns}")
 
     def close(self) -> None:
+        if self._map is not None:
+            try:
+                self._map.close()
+            except BufferError:  # a caller still holds an image view: the mapping goes with it
+                pass
+            self._map = None
         self.stream.close()
 
     def __enter__(self) -> ShardReader:
