@@ -115,7 +115,7 @@ def plot_summaries(summaries: dict[str, dict], path: Path) -> None:
     types = sorted({t for s in summaries.values() for t in s.get("per_scenario", {})}) + ["all"]
     metrics = (("driving_score", "DS"), ("driving_score_b2d", "DS (Bench2Drive)"), ("route_completion", "RC"))
     fig, axes = plt.subplots(
-        len(metrics), 1, figsize=(max(8, 0.6 * len(types) * len(summaries)), 9), sharex=True
+        len(metrics), 1, figsize=(max(6, 0.22 * len(types) * len(summaries) + 2), 7.5), sharex=True
     )
     width = 0.8 / max(1, len(summaries))
     x = np.arange(len(types))
@@ -127,7 +127,7 @@ def plot_summaries(summaries: dict[str, dict], path: Path) -> None:
         ax.set_ylabel(title)
         ax.set_ylim(0, 105)
         ax.grid(axis="y", alpha=0.3)
-    axes[0].legend(loc="lower left", ncols=len(summaries))
+    axes[0].legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), ncols=len(summaries), frameon=False)
     axes[-1].set_xticks(x, types, rotation=40, ha="right")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
