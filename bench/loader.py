@@ -6,6 +6,7 @@ Collects its own dataset first: real routes driven by the expert and recorded by
 - ours: the Dataset (C1T1, camera "mixed") through a DataLoader, batch 32, random order, with 0, 1
   and 2 workers; steady state, after the first batch (worker start-up and shard opening are printed
   apart), the better of two epochs; target (issue 8) >= 1,000 samples/s per core, within 1.5x of bare decode;
+- ours with the batch decoded on 2 threads of the main process (DatasetConfig.threads), no workers;
 - bare decode: cv2.imdecode of the same front JPEGs held in memory, one core, best of three;
 - the CARLA way: the same frames as one .jpg and one gzipped JSON of labels per frame on disk, read,
   decoded, gunzipped, parsed and turned into the same tensors, through the same DataLoader.
@@ -35,6 +36,7 @@ from model.dataset import DatasetConfig, ShardDataset, decode_rgb, worker_init_f
 SCENARIOS = ("HardBrake", "StopSign", "PedestrianCrossing", "SignalizedJunctionStraight")
 BATCH = 32
 WORKERS = (0, 1, 2)
+THREADS = 2  # DatasetConfig.threads: the batch decoded on this many threads of the main process
 
 
 def collect_dataset(root: Path, per_scenario: int) -> Path:
@@ -142,6 +144,7 @@ def main() -> None:
         dataset = ShardDataset(index, data, DatasetConfig())
         carla = CarlaFrames(root / "carla", frames)
         ours = {w: loader_rate(dataset, w) for w in WORKERS}
+        threaded = loader_rate(ShardDataset(index, data, DatasetConfig(threads=THREADS)), 0)
         theirs = {w: loader_rate(carla, w)[0] for w in WORKERS}
         bare = bare_decode([jpeg for jpeg, _ in frames])
     n_shards = len(set(index.column("shard").to_pylist()))
@@ -160,6 +163,12 @@ def main() -> None:
             f"  {w} workers: {rate:6,.0f} {per_core:6,.0f} {bare / per_core:5.2f}x"
             f" {theirs[w]:6,.0f} {rate / theirs[w]:5.2f}   (first batch after {start:.2f} s)"
         )
+    rate, start = threaded
+    per_core = rate / THREADS
+    print(
+        f"  0 workers, {THREADS} decoding threads: {rate:6,.0f} {per_core:6,.0f} {bare / per_core:5.2f}x"
+        f"   (first batch after {start:.2f} s)"
+    )
     print("targets: >= 1,000 samples/s per core; decode time x <= 1.5 (bare decode / samples per core)")
 
 

@@ -28,6 +28,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lr", type=float, default=3e-4)
     parser.add_argument("--warmup", type=int, default=100, help="warm-up steps")
     parser.add_argument("--workers", type=int, default=2, help="DataLoader worker processes per rank")
+    parser.add_argument(
+        "--loader-threads",
+        type=int,
+        default=1,
+        help="threads decoding each batch (in each worker, or in the rank)",
+    )
     parser.add_argument("--checkpoint-every", type=int, default=500, metavar="N")
     parser.add_argument("--val-every", type=int, default=500, metavar="N")
     parser.add_argument("--val-fraction", type=float, default=0.1, help="share of routes held out")
@@ -61,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
         min_lr=args.lr / 10,
         warmup=args.warmup,
         workers=args.workers,
+        loader_threads=args.loader_threads,
         checkpoint_every=args.checkpoint_every,
         val_every=args.val_every,
         val_fraction=args.val_fraction,

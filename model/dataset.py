@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import json
 import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -45,8 +47,13 @@ class DatasetConfig:
     rear: bool = False  # C2T1: also /camera/rear
     equalize_night: bool = False  # histogram equalisation of the luma of night-weather images
     seed: int = 0
+    # Decode a batch's images on this many threads of the process that fetches it (OpenCV releases
+    # the GIL): parallelism without worker processes' trip of every batch through shared memory.
+    threads: int = 1
 
     def __post_init__(self) -> None:
+        if self.threads < 1:
+            raise InputError(f"threads {self.threads}: at least 1")
         if self.camera not in CAMERAS:
             raise InputError(f"camera {self.camera!r}: one of {', '.join(CAMERAS)}")
         if not 0.0 <= self.aug_prob <= 1.0:
@@ -145,7 +152,14 @@ class ShardDataset(torch.utils.data.Dataset):
         for rel in self.shards:
             if not (self.data / rel).is_file():
                 raise InputError(f"{self.data / rel}: no such shard (named by the index)")
+        self._local()
+
+    def _local(self) -> None:
+        """What belongs to one process: its open shards, the lock that guards opening them, and its
+        decoding threads (started on the first batch)."""
         self._open: dict[int, _Shard] = {}
+        self._lock = threading.Lock()
+        self._pool: ThreadPoolExecutor | None = None
         self._pid = os.getpid()
 
     def __len__(self) -> int:
@@ -177,6 +191,16 @@ class ShardDataset(torch.utils.data.Dataset):
         sample["row"] = torch.tensor(i, dtype=torch.int64)
         return sample
 
+    def __getitems__(self, rows: list[int]) -> list[dict[str, torch.Tensor]]:
+        """A batch's samples (the DataLoader's batched fetch), on `threads` threads."""
+        if self.config.threads <= 1 or len(rows) <= 1:
+            return [self[i] for i in rows]
+        if self._pid != os.getpid():
+            self._local()
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self.config.threads, thread_name_prefix="decode")
+        return list(self._pool.map(self.__getitem__, rows))
+
     def _image(self, shard: _Shard, code: int, k: int, topic: str, equalize: bool) -> torch.Tensor:
         log_time = int(shard.log_time[k])
         try:
@@ -190,10 +214,13 @@ class ShardDataset(torch.utils.data.Dataset):
         """The shard open in this process (a forked worker starts afresh: its parent's readers
         share file offsets with it)."""
         if self._pid != os.getpid():
-            self._open, self._pid = {}, os.getpid()
+            self._local()
         shard = self._open.get(code)
         if shard is None:
-            shard = self._open[code] = _Shard.open(self.data / self.shards[code], self.config)
+            with self._lock:  # two decoding threads must not open (and parse) the same shard twice
+                shard = self._open.get(code)
+                if shard is None:
+                    shard = self._open[code] = _Shard.open(self.data / self.shards[code], self.config)
         return shard
 
     def close(self) -> None:
@@ -201,9 +228,16 @@ class ShardDataset(torch.utils.data.Dataset):
         for shard in self._open.values():
             shard.reader.close()
         self._open = {}
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
 
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "_open": {}}
+        return {k: v for k, v in self.__dict__.items() if k not in ("_open", "_lock", "_pool")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._local()
 
 
 def _read_index(index: pa.Table | str | Path) -> pa.Table:

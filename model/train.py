@@ -70,6 +70,7 @@ class TrainConfig:
     weight_decay: float = 0.1
     grad_clip: float = 1.0
     workers: int = 2  # DataLoader worker processes per rank
+    loader_threads: int = 1  # threads decoding each batch in the process that fetches it
     checkpoint_every: int = 500
     val_every: int = 500
     val_fraction: float = 0.1  # share of the routes held out for validation
@@ -126,6 +127,7 @@ def train(cfg: TrainConfig) -> dict:
         previous_frame=mcfg.configuration == "C1T2",
         rear=mcfg.configuration == "C2T1",
         equalize_night=cfg.equalize_night,
+        threads=cfg.loader_threads,
         seed=cfg.seed,
     )
     model = build_model(mcfg, seed=cfg.seed)

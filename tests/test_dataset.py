@@ -209,6 +209,23 @@ def test_dataloader_workers_over_the_bucket_sampler_yield_the_epoch_list_once(in
     ds.close()
 
 
+def test_decoding_threads_give_the_same_batches_as_one(index, data):
+    """Threads share a process's readers: the batches must be the single-threaded ones, also when
+    every shard is first opened from several threads at once."""
+
+    def batches(threads: int) -> list[dict]:
+        ds = ShardDataset(index, data, DatasetConfig(previous_frame=True, threads=threads))
+        loader = torch.utils.data.DataLoader(ds, batch_size=16, shuffle=False)
+        out = list(loader)
+        ds.close()
+        return out
+
+    one, four = batches(1), batches(4)
+    assert len(one) == len(four)
+    for a, b in zip(one, four, strict=True):
+        assert all(torch.equal(a[k], b[k]) for k in a)
+
+
 def test_a_missing_shard_or_view_is_an_input_error_naming_the_shard(index, data, tmp_path):
     with pytest.raises(InputError, match="StopSign-train-0000.mcap"):
         ShardDataset(rows_of(index, "StopSign"), data, DatasetConfig(rear=True))[0]

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import mmap
 import struct
+import threading
 from pathlib import Path
 
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
@@ -141,6 +142,7 @@ class ShardReader:
         self.topics = {c.topic for c in self.summary.channels.values()}
         self._slots: dict[str, dict[int, tuple[int, int]] | None] = {}
         self._map: mmap.mmap | None = None  # the file mapped read-only, on the first direct image read
+        self._lock = threading.Lock()
 
     def messages(self, topic: str):
         for _, _, message in self.reader.iter_messages(topics=[topic], log_time_order=True):
@@ -170,17 +172,20 @@ class ShardReader:
         what a training loader decodes at once. A view of the mapped page-cache pages is neither a
         read system call nor a copy (a pread into a reused buffer cost ~0.1 ms of a ~0.8 ms read
         and decode at 512x256 on the loaded 2-core machine; fresh buffers cost more)."""
-        if topic not in self._slots:
-            self._slots[topic] = message_slots(self.stream, self.summary, topic)
+        if topic not in self._slots or self._map is None:
+            with self._lock:  # decoding threads share a reader: read its index and map it once
+                if topic not in self._slots:
+                    self._slots[topic] = message_slots(self.stream, self.summary, topic)
+                if self._map is None:
+                    self._map = mmap.mmap(self.stream.fileno(), 0, access=mmap.ACCESS_READ)
         slots = self._slots[topic]
         if slots is None:
-            return memoryview(self._image_from_chunk(log_time_ns, topic))
+            with self._lock:  # the chunk path seeks the shared stream
+                return memoryview(self._image_from_chunk(log_time_ns, topic))
         try:
             offset, bound = slots[log_time_ns]
         except KeyError:
             raise KeyError(f"{self.path}: no {topic} image at {log_time_ns}") from None
-        if self._map is None:
-            self._map = mmap.mmap(self.stream.fileno(), 0, access=mmap.ACCESS_READ)
         view = memoryview(self._map)[offset : offset + bound]
         opcode, length = _RECORD.unpack_from(view) if len(view) >= _RECORD.size else (None, 0)
         if opcode != Opcode.MESSAGE or _RECORD.size + length > len(view):
