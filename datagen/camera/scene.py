@@ -306,6 +306,14 @@ def _unit(v) -> np.ndarray:
     return v / max(float(np.linalg.norm(v)), 1e-9)
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross of two 3-vectors with the same arithmetic (the same bits), without its general-case
+    overhead: a scene build takes tens of thousands of face normals, and np.cross was a third of it."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _rng(roadmap: RoadMap, what: str) -> np.random.Generator:
     """A generator seeded from the map's content, not its object identity or path."""
     key = f"{what}|{len(roadmap.lanes)}|{roadmap.bounds}|" + "|".join(sorted(roadmap.lanes)[:50])
@@ -505,7 +513,7 @@ class _SceneBuilder:
     def _face(self, verts, colour, role: Role, order: int, obj: int, *, two_sided=False, detail=False,
               head=-1) -> None:  # fmt: skip
         v = np.asarray(verts, dtype=float)
-        n = np.zeros(3) if two_sided else _unit(np.cross(v[1] - v[0], v[2] - v[0]))
+        n = np.zeros(3) if two_sided else _unit(_cross(v[1] - v[0], v[2] - v[0]))
         self.rows.append((v, n, colour, int(role), order, obj, detail, head, -1))
 
     def _board(self, base, height, w0, w1, colour, obj, order=0, *, octagon=None, role=Role.FIXED,
@@ -543,7 +551,7 @@ class _SceneBuilder:
         n = _unit(normal)
         side = np.array([-n[1], n[0], 0.0])
         pts = centre + radius * (np.cos(_OCT_ANGLES)[:, None] * side + np.sin(_OCT_ANGLES)[:, None] * _Z)
-        if np.cross(pts[1] - pts[0], pts[2] - pts[0]) @ n < 0:
+        if _cross(pts[1] - pts[0], pts[2] - pts[0]) @ n < 0:
             pts = pts[::-1]
         for quad in OCT_QUADS:
             self._face(pts[quad], colour, role, order | OCTAGON, obj, head=head, detail=detail)
