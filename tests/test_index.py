@@ -13,6 +13,8 @@ from buckets.definitions import BucketConfig, tag
 from buckets.index import FEATURES, route_usable, smoothed_accel
 from cli.main import main
 from datagen.collect import CollectConfig, collect_route
+from datagen.shards.labels import decode_features
+from datagen.shards.reader import ShardReader, index_records
 
 
 @pytest.fixture(scope="module")
@@ -45,8 +47,6 @@ def test_index_has_a_row_per_frame_with_features_and_buckets(dataset, capsys):
     for name, column in tag(features, cfg).items():
         assert np.array_equal(table.column(name).to_numpy(zero_copy_only=False), column)
     # The route filter: a clean route keeps all but its first second; a route with a crash keeps nothing.
-    from datagen.shards.reader import ShardReader
-
     usable = table.column("usable").to_numpy(zero_copy_only=False)
     shard_col = np.array(table.column("shard").to_pylist())
     for shard in shards:
@@ -77,6 +77,26 @@ def test_rebuild_reads_only_new_shards_and_skips_a_truncated_one(dataset, capsys
     assert pq.read_table(data / "index.parquet").num_rows > rows
     assert main(["buckets", "build", str(data), "--strict"]) == 2
     broken.unlink()
+
+
+def test_fast_shard_records_match_the_shard_reader_and_leave_broken_files_to_it(dataset, tmp_path):
+    """The build's fast path (index_records) reads what ShardReader reads, and turns down any file
+    that is not a whole shard, so that ShardReader goes on reporting those as before."""
+    _, data, _ = dataset
+    shards = sorted(data.rglob("*.mcap"))
+    for path in shards:
+        metadata, attachment = index_records(path)
+        with ShardReader(path) as reader:
+            assert metadata == reader.metadata
+            assert decode_features(attachment).equals(reader.feature_table())
+    whole = shards[0].read_bytes()
+    flipped = bytearray(whole)
+    flipped[-100] ^= 0xFF  # inside the summary: its CRC no longer matches
+    broken = {"cut": whole[: len(whole) // 3], "short": whole[:-1], "flipped": flipped, "foreign": b"x" * 100}
+    for name, content in broken.items():
+        (tmp_path / f"{name}.mcap").write_bytes(content)
+        assert index_records(tmp_path / f"{name}.mcap") is None, name
+    assert index_records(tmp_path / "missing.mcap") is None
 
 
 def test_rebucketing_needs_the_index_alone(dataset, tmp_path, capsys):

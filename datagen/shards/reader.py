@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import json
 import mmap
+import os
 import struct
 import threading
+import zlib
 from pathlib import Path
 
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
@@ -42,6 +44,11 @@ _MESSAGE_HEADER = 1 + 8 + 2 + 4 + 8 + 8
 _RECORD = struct.Struct("<BQ")
 _INDEX_HEAD = struct.Struct("<HI")  # a MessageIndex record's channel id and records length
 COMPRESSED_IMAGE_DATA = CompressedImage.DESCRIPTOR.fields_by_name["data"].number
+_MAGIC = b"\x89MCAP0\r\n"
+_FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary start, summary offset start, summary crc
+_U32, _U64 = struct.Struct("<I"), struct.Struct("<Q")
+_INDEX_ENTRY = struct.Struct("<QQ")  # a metadata or attachment index's record offset and length
+_ENDS = 1 << 14  # bytes read at each end of a shard: its magic, metadata, summary and footer
 
 
 def protobuf_field(message: memoryview, number: int) -> memoryview:
@@ -114,6 +121,105 @@ def _message_index(stream, chunk, ids: set[int]) -> tuple[list[tuple[int, int]],
                 mine += entries
         pos += _RECORD.size + length
     return mine, sorted(every)
+
+
+def index_records(path: str | Path) -> tuple[dict[str, dict[str, str]], bytes] | None:
+    """A shard's metadata records (as ShardReader.metadata) and its feature attachment's bytes:
+    all the index build needs, read at the offsets the summary's indexes give, mostly from one read
+    of each end of the file (~0.04 ms a label-only shard, where ShardReader, which parses every
+    summary record with mcap's generic reader, takes ~0.25 ms).
+
+    None where the file is anything but a whole shard of this schema version with a feature
+    attachment first: unreadable, truncated, a summary whose CRC does not match (or none), missing
+    metadata, another version. ShardReader(path) then reads it the generic way or says what is
+    wrong, so every such file is treated as it always was.
+    """
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        return _index_records(fd)
+    except (struct.error, ValueError):  # a length or string past its record: not a whole shard
+        return None
+    finally:
+        os.close(fd)
+
+
+def _index_records(fd: int) -> tuple[dict[str, dict[str, str]], bytes] | None:
+    size = os.fstat(fd).st_size
+    head = os.pread(fd, min(size, _ENDS), 0)
+    tail_start = max(0, size - _ENDS)
+    tail = os.pread(fd, size - tail_start, tail_start)
+
+    def read(offset: int, length: int) -> bytes:
+        if offset >= tail_start:
+            data = tail[offset - tail_start : offset - tail_start + length]
+        elif offset + length <= len(head):
+            data = head[offset : offset + length]
+        else:
+            data = os.pread(fd, length, offset)
+        if len(data) != length:
+            raise ValueError("a record past the end of the file")
+        return data
+
+    if size < 2 * len(_MAGIC) + _FOOTER.size or head[:8] != _MAGIC or tail[-8:] != _MAGIC:
+        return None
+    opcode, length, start, _, crc = _FOOTER.unpack_from(tail, len(tail) - len(_MAGIC) - _FOOTER.size)
+    if opcode != Opcode.FOOTER or length != _FOOTER.size - _RECORD.size or not 0 < start < size or crc == 0:
+        return None
+    summary = read(start, size - len(_MAGIC) - _U32.size - start)  # the CRC covers up to its own field
+    if zlib.crc32(summary) != crc:
+        return None
+    metadata_at, attachment_at, pos = [], None, 0
+    footer = len(summary) - (_FOOTER.size - _U32.size)
+    while pos < footer:
+        opcode, length = _RECORD.unpack_from(summary, pos)
+        if opcode == Opcode.METADATA_INDEX:
+            metadata_at.append(_INDEX_ENTRY.unpack_from(summary, pos + _RECORD.size))
+        elif opcode == Opcode.ATTACHMENT_INDEX and attachment_at is None:
+            attachment_at = _INDEX_ENTRY.unpack_from(summary, pos + _RECORD.size)
+        pos += _RECORD.size + length
+    if pos != footer or attachment_at is None:
+        return None
+    metadata = {}
+    for offset, length in metadata_at:
+        record = read(offset, length)
+        if _RECORD.unpack_from(record) != (Opcode.METADATA, length - _RECORD.size):
+            return None
+        name, pos = _string(record, _RECORD.size)
+        end = pos + _U32.size + _U32.unpack_from(record, pos)[0]
+        pos += _U32.size
+        pairs = {}
+        while pos < end:
+            key, pos = _string(record, pos)
+            pairs[key], pos = _string(record, pos)
+        if pos != end:
+            return None
+        metadata[name] = pairs
+    if not {"route", "result", "dataset"} <= set(metadata):
+        return None
+    if metadata["dataset"].get("schema_version") != str(SCHEMA_VERSION):
+        return None
+    record = read(*attachment_at)
+    if _RECORD.unpack_from(record) != (Opcode.ATTACHMENT, attachment_at[1] - _RECORD.size):
+        return None
+    name, pos = _string(record, _RECORD.size + 16)  # after the log and create times
+    if name != FEATURE_ATTACHMENT:
+        return None
+    pos = _string(record, pos)[1]  # the media type
+    data_size = _U64.unpack_from(record, pos)[0]
+    data = record[pos + _U64.size : pos + _U64.size + data_size]
+    return (metadata, data) if len(data) == data_size else None
+
+
+def _string(record: bytes, pos: int) -> tuple[str, int]:
+    """The length-prefixed UTF-8 string at `pos`, and the position after it."""
+    size = _U32.unpack_from(record, pos)[0]
+    raw = record[pos + _U32.size : pos + _U32.size + size]
+    if len(raw) != size:
+        raise ValueError("a string past the end of its record")
+    return raw.decode(), pos + _U32.size + size
 
 
 class ShardReader:
