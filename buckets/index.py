@@ -20,13 +20,15 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from buckets.definitions import BucketConfig, tag
 from datagen.errors import InputError
 from datagen.routes.file import RouteFile
 from datagen.scoring import MINOR
-from datagen.shards.reader import ShardReader
+from datagen.shards.labels import decode_features
+from datagen.shards.reader import ShardReader, index_records
 from datagen.toml_io import parse_toml
 
 SKIP_FIRST_S = 1.0  # the first frames of a route: the ego starting up, not the data we want
@@ -35,6 +37,9 @@ GLITCH_DISTANCE = 10.0
 TAG_INPUTS = ("speed", "target_speed", "accel", "lateral", "leading_type", "leading_distance", "leading_yaw",
               "changed_route", "usable")  # fmt: skip
 FEATURES = (*TAG_INPUTS, "command")
+# The index's columns that come from a shard's feature attachment as they are.
+_ATTACHED = ("frame", "speed", "target_speed", "lateral", "leading_type", "leading_distance", "leading_yaw",
+             "changed_route", "command")  # fmt: skip
 
 
 @dataclass
@@ -111,32 +116,66 @@ def route_usable(result: dict[str, str]) -> bool:
     return float(result["route_completion"]) > 94.0 and all(i["type"] in MINOR for i in infractions)
 
 
-def shard_rows(path: Path, root: Path) -> pa.Table:
-    """The index rows of one shard, with `time` and without the smoothed acceleration (raises
-    InputError for a truncated or foreign file)."""
-    with ShardReader(path) as reader:
-        feats = reader.feature_table()
-        route_meta, result = reader.metadata["route"], reader.metadata["result"]
+@dataclass
+class ShardPart:
+    """What the index needs of one newly read shard: its features, one row per frame, and the
+    facts that hold for all its frames."""
+
+    shard: str  # relative path
+    feats: pa.Table
+    route_id: str
+    scenario: str
+    weather: str
+    route_usable: bool
+
+
+def read_shard(path: Path, rel: str) -> ShardPart:
+    """One shard's features and route facts (raises InputError for a truncated or foreign file).
+
+    The metadata and feature attachment come straight from the offsets in the summary
+    (index_records, ~0.04 ms); ShardReader, which parses the whole summary (~0.25 ms), reads only
+    what that fast path turns down: a shard without the attachment, or a broken one, which it then
+    reports as it always has."""
+    fast = index_records(path)
+    if fast is not None:
+        metadata, data = fast
+        feats = decode_features(data)
+    else:
+        with ShardReader(path) as reader:
+            feats = reader.feature_table()
+            metadata = reader.metadata
     if feats.num_rows == 0:
         raise InputError(f"{path}: no frames")
-    route_id, scenario, weather = _route_facts(route_meta, path)
-    times = feats.column("time").to_numpy()
-    speeds = feats.column("speed").to_numpy()
-    usable = np.full(len(times), route_usable(result))
-    usable &= times - times[0] >= SKIP_FIRST_S
-    usable &= ~_glitches(feats, speeds)
-    n = len(times)
-    extra = {
-        "shard": pa.array([str(path.relative_to(root))] * n),
-        "log_time_ns": pa.array(np.round(times * 1e9).astype(np.int64)),
-        "route_id": pa.array([route_id] * n),
-        "scenario": pa.array([scenario] * n),
-        "weather": pa.array([weather] * n),
+    route_id, scenario, weather = _route_facts(metadata["route"], path)
+    return ShardPart(rel, feats, route_id, scenario, weather, route_usable(metadata["result"]))
+
+
+def index_rows(parts: list[ShardPart]) -> pa.Table:
+    """The index rows of newly read shards, in their order, without the bucket columns.
+
+    Built column by column over all shards at once: per-shard Arrow columns and per-shard
+    string-to-numpy conversions cost more than reading a shard does."""
+    counts = np.array([p.feats.num_rows for p in parts])
+    ends = np.cumsum(counts)
+    feats = pa.concat_tables([p.feats.select(_ATTACHED) for p in parts])
+    times = [p.feats.column("time").to_numpy() for p in parts]
+    speeds = [p.feats.column("speed").to_numpy() for p in parts]
+    time = np.concatenate(times)
+    usable = np.repeat([p.route_usable for p in parts], counts)
+    usable &= time - np.repeat([t[0] for t in times], counts) >= SKIP_FIRST_S
+    usable &= ~_glitches(feats, parts, ends)
+    shard_of_row = pa.array(np.repeat(np.arange(len(parts)), counts))
+    columns = {
+        "shard": pa.array([p.shard for p in parts]).take(shard_of_row),
+        "log_time_ns": pa.array(np.round(time * 1e9).astype(np.int64)),
+        "route_id": pa.array([p.route_id for p in parts]).take(shard_of_row),
+        "scenario": pa.array([p.scenario for p in parts]).take(shard_of_row),
+        "weather": pa.array([p.weather for p in parts]).take(shard_of_row),
+        "accel": pa.array(np.concatenate(smoothed_accel(list(zip(times, speeds, strict=True))))),
         "usable": pa.array(usable),
+        **{name: feats.column(name) for name in _ATTACHED},
     }
-    for name, column in extra.items():
-        feats = feats.append_column(name, column)
-    return feats
+    return pa.table(columns).select(_columns())
 
 
 def _route_facts(meta: dict[str, str], path: Path) -> tuple[str, str, str]:
@@ -148,18 +187,25 @@ def _route_facts(meta: dict[str, str], path: Path) -> tuple[str, str, str]:
     return route.id, route.scenario_types[0] if len(route.scenarios) == 1 else "multi", route.weather
 
 
-def _glitches(feats: pa.Table, speeds: np.ndarray) -> np.ndarray:
+def _glitches(feats: pa.Table, parts: list[ShardPart], ends: np.ndarray) -> np.ndarray:
     """Frames next to a leading vehicle within 10 m that is gone in the next frame while the ego
-    stands: the car vanished (a simulator glitch), not drove away."""
-    kind = feats.column("leading_type").to_numpy(zero_copy_only=False)
-    ids = feats.column("leading_id").to_numpy(zero_copy_only=False)
+    stands: the car vanished (a simulator glitch), not drove away. `feats` holds the shards' rows
+    one after the other, shard k's ending before row ends[k]; a vanishing and its marked frames stay
+    within one shard."""
+    kind = feats.column("leading_type")
+    vehicle = pc.fill_null(pc.equal(kind, "vehicle"), False).to_numpy()
+    gone = pc.fill_null(pc.equal(kind, "none"), False).to_numpy()
     dist = feats.column("leading_distance").to_numpy()
-    bad = np.zeros(len(kind), dtype=bool)
-    vanished = (
-        (kind[:-1] == "vehicle") & (dist[:-1] < GLITCH_DISTANCE) & (speeds[:-1] < 0.5) & (kind[1:] == "none")
-    )
-    for i in np.flatnonzero(vanished & (ids[1:] != ids[:-1])):
-        bad[max(0, i - 2) : i + 3] = True
+    speeds = feats.column("speed").to_numpy()
+    vanished = vehicle[:-1] & (dist[:-1] < GLITCH_DISTANCE) & (speeds[:-1] < 0.5) & gone[1:]
+    vanished[ends[:-1] - 1] = False  # a shard's last frame and the next shard's first
+    bad = np.zeros(feats.num_rows, dtype=bool)
+    for i in np.flatnonzero(vanished):  # rare: compare the ids of these few frames only
+        k = int(np.searchsorted(ends, i, side="right"))
+        start = ends[k] - parts[k].feats.num_rows
+        ids = parts[k].feats.column("leading_id")
+        if ids[i - start].as_py() != ids[i - start + 1].as_py():
+            bad[max(start, i - 2) : min(ends[k], i + 3)] = True
     return bad
 
 
@@ -182,7 +228,7 @@ def build_index(
             report.reused += 1
             continue
         try:
-            parts.append(shard_rows(path, data))
+            parts.append(read_shard(path, rel))
         except InputError as exc:
             if strict:
                 raise
@@ -196,10 +242,8 @@ def build_index(
             old.column("shard").to_numpy(zero_copy_only=False), [s for s in stamps if s not in report.indexed]
         )
         tables.append(old.filter(pa.array(keep)).select(_columns()))
-    accels = smoothed_accel([(p.column("time").to_numpy(), p.column("speed").to_numpy()) for p in parts])
-    tables += [
-        p.append_column("accel", pa.array(a)).select(_columns()) for p, a in zip(parts, accels, strict=True)
-    ]
+    if parts:
+        tables.append(index_rows(parts))
     if not tables:
         raise InputError(f"{data}: no shards (*.mcap) to index")
     features = pa.concat_tables(tables)
