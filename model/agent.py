@@ -26,6 +26,7 @@ import torch
 from datagen.camera.camera import CameraSpec
 from datagen.camera.render import Renderer
 from datagen.camera.weather import Weather
+from datagen.collect import CollectConfig
 from datagen.shards.labels import WAYPOINT_DT, from_ego, to_ego
 from expert.controllers import RouteFollower
 from expert.plan import Hazards, LeadingObject, Plan
@@ -34,7 +35,7 @@ from model.dataset import decode_rgb
 from model.train import load_model
 
 STOP_BELOW = 0.4  # m/s: a desired speed under this is a stop
-JPEG_QUALITY = 90  # what the collector writes (datagen.collect.CollectConfig)
+JPEG_QUALITY = CollectConfig().jpeg_quality  # what the collector writes
 
 
 @dataclass(frozen=True)
