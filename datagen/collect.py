@@ -136,18 +136,22 @@ def scene_update(view: WorldView) -> bytes:
     entity = update.entities.add()
     entity.frame_id, entity.id = "world", "actors"
     entity.timestamp.FromNanoseconds(int(round(view.time * 1e9)))
-    for actors, colour in ((view.vehicles, (0.2, 0.5, 0.9)), (view.walkers, (0.9, 0.3, 0.3))):
-        for i in range(len(actors)):
+    # Columns as Python floats once, and each nested message looked up once per cube: a busy town
+    # has a few hundred actors, and the per-element numpy indexing was most of the cost.
+    for actors, (r, g, b) in ((view.vehicles, (0.2, 0.5, 0.9)), (view.walkers, (0.9, 0.3, 0.3))):
+        if not len(actors):
+            continue
+        columns = (actors.xy[:, 0], actors.xy[:, 1], actors.height, actors.yaw, actors.length, actors.width)
+        for x, y, height, yaw, length, width in zip(*(c.tolist() for c in columns), strict=True):
             cube = entity.cubes.add()
-            cube.pose.position.x, cube.pose.position.y = float(actors.xy[i, 0]), float(actors.xy[i, 1])
-            cube.pose.position.z = float(actors.height[i]) / 2
-            _quat(float(actors.yaw[i]), cube.pose.orientation)
-            cube.size.x, cube.size.y, cube.size.z = (
-                float(actors.length[i]),
-                float(actors.width[i]),
-                float(actors.height[i]),
-            )
-            cube.color.r, cube.color.g, cube.color.b, cube.color.a = (*colour, 0.8)
+            pose = cube.pose
+            position = pose.position
+            position.x, position.y, position.z = x, y, height / 2
+            _quat(yaw, pose.orientation)
+            size = cube.size
+            size.x, size.y, size.z = length, width, height
+            color = cube.color
+            color.r, color.g, color.b, color.a = r, g, b, 0.8
     for o in view.obstacles:
         cube = entity.cubes.add()
         cube.pose.position.x, cube.pose.position.y, cube.pose.position.z = o.x, o.y, o.height / 2
