@@ -1,6 +1,6 @@
 """Reading shards: metadata, all labels of a route (small chunks only), one frame's image.
 
-Keep a reader open per worker: opening reads the summary section once (~1 ms); after that a
+Keep a reader open per worker: opening reads the summary section once (~0.25 ms for a label-only shard); after that a
 label pass touches only the zstd chunks and one image is one read of its own ~30 KB message.
 
 Images sit in uncompressed chunks, so a message's bytes lie in the file as they are: on the first
