@@ -1,8 +1,10 @@
 """Recorded frames per second of one collect worker, end to end: SUMO, the expert, the renders
 (front and augmented front at 512x256), JPEG encoding and the shard writer; and bytes per frame.
 
-Peer, in the same run: the same routes driven by the expert without recording (simulation and
-expert only), so the ratio shows what recording costs. Target (issue 6): >= 100 frames/s per core.
+Steady state: every map's static scene is built before the clock starts (a worker builds it once per
+map and keeps it; the time is printed apart). Peer, in the same run: the same routes driven by the
+expert without recording (simulation and expert only), so the ratio shows what recording costs.
+Target (issue 6): >= 100 frames/s per core.
 """
 
 from __future__ import annotations
@@ -14,8 +16,11 @@ from pathlib import Path
 
 import cv2
 
+from datagen.camera.scene import static_scene
 from datagen.collect import CollectConfig, collect_route
 from datagen.drive import drive_route
+from datagen.maps import build_map
+from datagen.maps.roadmap import load_roadmap
 from datagen.routes.file import RouteFile
 from datagen.routes.generate import GenerateConfig, generate_routes
 from expert.agents import ExpertAgent
@@ -35,7 +40,13 @@ def main() -> None:
         for route in routes:
             route.save(tmp / f"{route.id}.toml")
             paths.append(tmp / f"{route.id}.toml")
-        collect_route(paths[0], tmp / "warm", tmp / "maps", CollectConfig())  # builds maps and scenes once
+        collect_route(paths[0], tmp / "warm", tmp / "maps", CollectConfig())  # imports, caches, one map
+        # Every map's static scene, once: a worker builds it once per map and keeps it (a collection
+        # of thousands of routes over the map pool pays it a handful of times), so it is printed apart.
+        t = time.perf_counter()
+        for route in routes:
+            static_scene(load_roadmap(build_map(route.map, tmp / "maps").net_file))
+        scenes = time.perf_counter() - t
         frames = size = 0
         t = time.perf_counter()
         for path in paths:
@@ -52,6 +63,7 @@ def main() -> None:
     print(f"{what}: {frames / record:7.1f} frames/s   target >= 100")
     print(f"drive only (sim + expert, peer):                          {frames / drive:7.1f} frames/s")
     print(f"ratio collect / drive only:                               {drive / record:7.2f}")
+    print(f"static scenes of the other maps, once per worker: {scenes:.2f} s (outside the figures above)")
     print(f"bytes per frame: {size / frames:,.0f} (front + augmented JPEG q90, state, labels, scene, tf)")
 
 
