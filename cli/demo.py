@@ -24,7 +24,7 @@ from buckets.stats import bucket_stats, plot_stats
 from cli.summary import agents_table, map_summary, mean, table
 from datagen.camera.topdown import render_topdown
 from datagen.collect import CollectConfig, collect
-from datagen.evaluate import evaluate, plot_summaries
+from datagen.evaluate import RECORDING, evaluate, plot_summaries
 from datagen.maps import MapSpec, build_map
 from datagen.routes.generate import GenerateConfig, generate_routes
 from datagen.scenarios import SCENARIOS
@@ -178,7 +178,7 @@ def run_demo(
     }
     results = {}
     for name, make_agent in agents.items():
-        record = CollectConfig(augmented=False) if name == "model" else None
+        record = RECORDING if name == "model" else None
         scores, _ = evaluate(eval_routes, make_agent, out / "eval" / name, workers=workers, record=record)
         results[name] = summarise(scores)
         summary[f"eval_{name}"] = {k: results[name][k] for k in SHOWN}

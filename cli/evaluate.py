@@ -12,10 +12,9 @@ from pathlib import Path
 from tqdm import tqdm
 
 from cli.routes import load_routes, route_paths
-from datagen.collect import CollectConfig
 from datagen.drive import Agent
 from datagen.errors import InputError
-from datagen.evaluate import evaluate, plot_summaries
+from datagen.evaluate import RECORDING, evaluate, plot_summaries
 from datagen.scoring import summarise
 from expert.agents import AGENTS, noisy_expert
 
@@ -39,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     paths = route_paths(args.routes)
     load_routes(paths, args.world)
     out: Path = args.out
-    record = CollectConfig(augmented=False) if args.record else None
+    record = RECORDING if args.record else None
     with tqdm(total=len(paths), desc=f"eval {name}", unit="route", leave=False) as bar:
         scores, errors = evaluate(
             paths, make_agent, out, workers=args.workers, progress=lambda _: bar.update(), record=record
@@ -67,6 +66,8 @@ def resolve_agent(args: argparse.Namespace) -> tuple[Callable[[], Agent], str]:
         raise InputError("--observation-noise must not be negative")
     if args.observation_noise > 0 and args.agent != "expert":
         raise InputError("--observation-noise applies to the expert only")
+    if args.early_stop is not None and args.early_stop < 0:
+        raise InputError("--early-stop must not be negative")
     if args.early_stop is not None and args.agent in AGENTS:
         raise InputError("--early-stop applies to a learned agent only")
     if args.agent in AGENTS:

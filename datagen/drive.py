@@ -132,14 +132,15 @@ class RouteMonitor:
             if (ego_xy - ev_xy) @ (math.cos(ev_yaw), math.sin(ev_yaw)) > 0:  # still ahead of it: not yielded
                 infractions.append(Infraction("yield_emergency_vehicle_infraction", view.time, *ego_xy))
         reached = int(self.best_s / max(route.length, 1e-6) * CHECKPOINTS + 0.05)  # checkpoints passed
-        ratios = []
+        ratios = []  # the ego's mean speed over the traffic's, percent, per checkpoint with moving traffic
         for k, samples in enumerate(self.checkpoint_speeds[: max(reached, 1)]):
             if not samples:
                 continue
             ego_mean, traffic_mean = np.mean(samples, axis=0)
-            if traffic_mean > 1.0:
-                ratios.append(100.0 * ego_mean / traffic_mean)
-            if traffic_mean > 1.0 and ego_mean < traffic_mean:
+            if traffic_mean <= 1.0:
+                continue
+            ratios.append(100.0 * ego_mean / traffic_mean)
+            if ratios[-1] < 100.0:
                 infractions.append(
                     Infraction(
                         "min_speed_infraction",
@@ -147,7 +148,7 @@ class RouteMonitor:
                         view.ego.x,
                         view.ego.y,
                         f"checkpoint {k}",
-                        100.0 * ego_mean / traffic_mean,
+                        ratios[-1],
                     )
                 )
         if self.driven > 0 and self.outside > 0:

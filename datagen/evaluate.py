@@ -22,6 +22,9 @@ from datagen.drive import Agent, drive_route
 from datagen.routes.file import RouteFile
 from datagen.scoring import Infraction, RouteScore
 
+# What a recorded evaluation drive writes: the front view only (no augmented view to train on).
+RECORDING = CollectConfig(augmented=False)
+
 
 @dataclass(frozen=True)
 class EvalJob:

@@ -135,9 +135,9 @@ class LearnedAgent:
         # A model trained without the path loss (the output ablation) steers along its waypoints.
         steer_along = path if cfg.path_loss > 0 else waypoints
         if np.hypot(*steer_along[-1]) >= 1.0:
-            self.path_world = densify(from_ego(np.vstack([[0.0, 0.0], steer_along]), ego))
+            self.path_world = densify(from_ego(np.vstack([[0.0, 0.0], steer_along]), ego.x, ego.y, ego.yaw))
         elif self.path_world is None:  # the waypoints of a standing start: head for the target point
-            self.path_world = densify(from_ego(np.vstack([[0.0, 0.0], targets[:1]]), ego))
+            self.path_world = densify(from_ego(np.vstack([[0.0, 0.0], targets[:1]]), ego.x, ego.y, ego.yaw))
         self.plan = self._as_plan(path, waypoints)
 
     def _image(self, view: WorldView, camera: CameraSpec) -> torch.Tensor:

@@ -87,6 +87,25 @@ class TrainConfig:
     device: str = "auto"  # auto | cpu | cuda
     progress: bool = True
 
+    def __post_init__(self) -> None:
+        positive = {
+            "steps": self.steps,
+            "epochs": self.epochs,
+            "batch_size": self.batch_size,
+            "checkpoint_every": self.checkpoint_every,
+            "val_every": self.val_every,
+            "loader_threads": self.loader_threads,
+        }
+        for name, value in positive.items():
+            if value is not None and value <= 0:
+                raise InputError(f"--{name.replace('_', '-')} must be positive, got {value}")
+        if self.workers < 0:
+            raise InputError(f"--workers must not be negative, got {self.workers}")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise InputError(f"--val-fraction must lie in [0, 1), got {self.val_fraction}")
+        if self.lr <= 0:
+            raise InputError(f"--lr must be positive, got {self.lr}")
+
     def to_dict(self) -> dict:
         return {k: str(v) if isinstance(v, Path) else v for k, v in asdict(self).items()}
 
@@ -243,7 +262,8 @@ def train(cfg: TrainConfig) -> dict:
         rows_log.close()
     if log is not None:
         log.close()
-        (cfg.out / "train.json").write_text(json.dumps(metrics, indent=1))
+        if metrics:  # a resume of a finished run trains nothing and keeps the run's own record
+            (cfg.out / "train.json").write_text(json.dumps(metrics, indent=1))
     if ranks.world > 1:
         dist.destroy_process_group()
     return metrics
@@ -270,15 +290,16 @@ def held_out_routes(route_ids: list[str], fraction: float) -> set[str]:
 def make_sampler(table: pa.Table, cfg: TrainConfig, train_rows: np.ndarray, ranks: Ranks) -> BucketSampler:
     """The bucket sampler over the training routes: the index's buckets and weights (or `cfg.buckets`,
     re-bucketed from the index alone), or every usable frame alike when sampling is uniform."""
+    buckets = _bucket_config(table, cfg.buckets)
+    fraction = buckets.epoch_fraction  # the same epoch length either way: equal compute per epoch
     if cfg.sampling == "uniform":
-        usable = table.column("usable").to_numpy(zero_copy_only=False) & train_rows
-        membership, weights, fraction = {"all": usable}, {"all": 1.0}, BucketConfig().epoch_fraction
+        membership = {"all": table.column("usable").to_numpy(zero_copy_only=False) & train_rows}
+        weights = {"all": 1.0}
     elif cfg.sampling == "buckets":
-        buckets = _bucket_config(table, cfg.buckets)
         if cfg.buckets is not None:
             table = rebucket(table, buckets)
         membership = {n: table.column(n).to_numpy(zero_copy_only=False) & train_rows for n in buckets.names}
-        weights, fraction = buckets.weights, buckets.epoch_fraction
+        weights = buckets.weights
     else:
         raise InputError(f"sampling must be buckets or uniform, got {cfg.sampling!r}")
     usable = np.logical_or.reduce([np.asarray(m, dtype=bool) for m in membership.values()])

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+import model.agent as agent_module
 from cli.main import main
 from datagen.drive import drive_route
 from datagen.routes.file import RouteFile
@@ -56,11 +57,18 @@ def test_a_checkpoint_drives_a_route_to_an_ending(checkpoint, routes, map_cache)
     assert agent.plan.path.shape == (20, 2) and np.isfinite(agent.plan.path).all()
 
 
-def test_early_stop_brakes_for_good_once_far_enough(checkpoint, routes, map_cache):
+def test_early_stop_brakes_for_good_once_far_enough(checkpoint, routes, map_cache, monkeypatch):
+    """Whatever the model says: here its waypoints are taken to ask for 8 m/s, so without the early
+    stop the car drives off, and with it (after 0 m, at any steering) it never moves."""
+    monkeypatch.setattr(agent_module, "desired_speed", lambda waypoints: 8.0)
     route = RouteFile.load(routes / "StopSign-train-0000.toml")
+    free = drive_route(route, LearnedAgent(checkpoint), map_cache)
+    assert free.driven_m > 1.0
     agent = LearnedAgent(checkpoint, AgentConfig(early_stop_m=0.0, early_stop_steer=2.0))
-    score = drive_route(route, agent, map_cache)
+    controls = []
+    score = drive_route(route, agent, map_cache, observer=lambda tick: controls.append(tick.control))
     assert agent.stopped and score.driven_m < 1.0
+    assert controls and all(c.brake == 1.0 and c.throttle == 0.0 for c in controls)
 
 
 def test_eval_with_a_checkpoint_scores_and_records_the_drives(checkpoint, routes, tmp_path, capsys):

@@ -141,6 +141,9 @@ def test_bad_input_exits_2_with_one_line(index, tmp_path, capsys):
     assert main(["train", "--index", str(index), "--out", str(tmp_path / "r"), "--resume"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no checkpoint to resume from" in err[0]
+    assert main(["train", "--index", str(index), "--out", str(tmp_path / "r"), "--steps", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--steps must be positive" in err[0] and not (tmp_path / "r").exists()
     not_parquet = tmp_path / "index.parquet"
     not_parquet.write_text("hello")
     assert main(["train", "--index", str(not_parquet), "--out", str(tmp_path / "r")]) == 2

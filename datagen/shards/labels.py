@@ -125,11 +125,12 @@ def to_ego(points: np.ndarray, ego: EgoState) -> np.ndarray:
     return np.stack([rel[:, 0] * c + rel[:, 1] * s, -rel[:, 0] * s + rel[:, 1] * c], axis=1)
 
 
-def from_ego(points: np.ndarray, ego: EgoState) -> np.ndarray:
-    """Points (N, 2) in the ego frame of `ego` back in the world frame (the inverse of `to_ego`)."""
-    c, s = math.cos(ego.yaw), math.sin(ego.yaw)
-    p = np.asarray(points, dtype=float)
-    return np.stack([ego.x + p[:, 0] * c - p[:, 1] * s, ego.y + p[:, 0] * s + p[:, 1] * c], axis=1)
+def from_ego(points, x: float, y: float, yaw: float) -> np.ndarray:
+    """Points (N, 2) in the ego frame of an ego at (x, y, yaw) back in the world frame (the inverse
+    of `to_ego`); the pose as numbers, so a recorded `/ego/state` works as well as an EgoState."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    return np.stack([x + p[:, 0] * c - p[:, 1] * s, y + p[:, 0] * s + p[:, 1] * c], axis=1)
 
 
 def _r(points: np.ndarray) -> list[list[float]]:

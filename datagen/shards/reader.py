@@ -1,7 +1,8 @@
 """Reading shards: metadata, all labels of a route (small chunks only), one frame's image.
 
-Keep a reader open per worker: opening reads the summary section once (~0.25 ms for a label-only shard); after that a
-label pass touches only the zstd chunks and one image is one read of its own ~30 KB message.
+Keep a reader open per worker: opening reads the summary section once (~0.25 ms for a label-only
+shard); after that a label pass touches only the zstd chunks and one image is one view of its own
+~30 KB message in the mapped file.
 
 Images sit in uncompressed chunks, so a message's bytes lie in the file as they are: on the first
 image of a topic the reader reads that topic's message index records once (their offsets are

@@ -26,6 +26,7 @@ from datagen.episode import route_map
 from datagen.errors import InputError
 from datagen.routes.file import RouteFile
 from datagen.routes.plan import plan_route
+from datagen.shards.labels import from_ego
 from datagen.shards.reader import ShardReader
 from datagen.toml_io import parse_toml
 from datagen.worlds.ego import VehicleParams
@@ -136,13 +137,6 @@ def scene_actors(scene: bytes) -> tuple[Actors, Actors, tuple[StaticObstacle, ..
     return _actors(vehicles, ActorKind.CAR), _actors(walkers, ActorKind.WALKER), tuple(obstacles)
 
 
-def ego_to_world(points, state: dict) -> np.ndarray:
-    """Ego-frame points (N, 2) (x forward, y left) of a frame in the world frame, by its ego pose."""
-    p = np.asarray(points, dtype=float).reshape(-1, 2)
-    c, s = math.cos(state["yaw"]), math.sin(state["yaw"])
-    return np.stack([state["x"] + p[:, 0] * c - p[:, 1] * s, state["y"] + p[:, 0] * s + p[:, 1] * c], axis=1)
-
-
 def _topdown(scene: _Scene, frame: _Frame, dt: float, width: int, height: int) -> np.ndarray:
     st, lab = frame.state, frame.labels
     params = VehicleParams()
@@ -176,8 +170,8 @@ def _topdown(scene: _Scene, frame: _Frame, dt: float, width: int, height: int) -
         pixels_per_metre=ppm,
         window=max(width, height) / ppm,
         route=scene.route,
-        path=ego_to_world(lab["path"], st) if lab.get("path") else None,
-        waypoints=ego_to_world(lab["waypoints"], st) if lab.get("waypoints") else None,
+        path=from_ego(lab["path"], st["x"], st["y"], st["yaw"]) if lab.get("path") else None,
+        waypoints=from_ego(lab["waypoints"], st["x"], st["y"], st["yaw"]) if lab.get("waypoints") else None,
     )
     # A square centred on the ego: keep the middle `height` x `width` of it.
     h, w = img.shape[:2]
