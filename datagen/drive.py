@@ -27,6 +27,11 @@ DEVIATION_M = 15.0  # farther than this from the route for a second ends it (rou
 BLOCKED_S = 180.0  # not moving for this long ends it (agent blocked; the leaderboard's ActorBlockedTest)
 SCENARIO_TIMEOUT_S = 120.0  # longer than this to get through a scenario's stretch: scenario timeout
 CHECKPOINTS = 4  # min-speed checkpoints per route
+# The traffic min speed compares against: CARLA's BackgroundActivity keeps its road traffic within
+# (3 + 1) x 11 m of the ego, the radius growing 1.8 m per m/s of the ego's speed, and spawns nothing
+# farther, so the leaderboard's "all background vehicles" are the ones around the ego.
+SURROUNDING_M = 44.0
+SURROUNDING_M_PER_MPS = 1.8
 ALLOWED_OUT = 0.5  # metres a wheel may be over the route lanes' edge (the kerb) without counting
 COMFORT = {
     "lon_accel": (-4.05, 2.40),
@@ -105,12 +110,12 @@ class RouteMonitor:
             self.status = "Failed - Agent got blocked"
         elif view.time > self.time_limit:
             self.status = "Failed - Route timeout"
-        # Min speed (as the leaderboard): the ego's speed against the mean speed of all background
-        # traffic, averaged per quarter of the route.
+        # Min speed (as the leaderboard): the ego's speed against the mean speed of the background
+        # traffic around it, averaged per quarter of the route.
         k = min(int(s / max(self.ep.route.length, 1e-6) * CHECKPOINTS), CHECKPOINTS - 1)
-        background = [i for i, vid in enumerate(view.vehicles.ids) if vid.startswith(BACKGROUND_PREFIX)]
-        if background:
-            self.checkpoint_speeds[k].append((ego.speed, float(view.vehicles.speed[background].mean())))
+        traffic = surrounding_traffic_speed(view)
+        if traffic is not None:
+            self.checkpoint_speeds[k].append((ego.speed, traffic))
         # The emergency vehicle: remembered, to check at the end that the ego let it pass.
         if ActorKind.EMERGENCY in view.vehicles.kinds:  # rare: scan only when there is one
             i = view.vehicles.kinds.index(ActorKind.EMERGENCY)
@@ -199,6 +204,16 @@ class RouteMonitor:
         window = int(round(2.0 / dt))
         windows = [ok[i : i + window].all() for i in range(0, len(ok) - window + 1, window)]
         return float(np.mean(windows)) if windows else 1.0
+
+
+def surrounding_traffic_speed(view: WorldView) -> float | None:
+    """Mean speed of the background vehicles within the leaderboard's traffic radius of the ego
+    (None when there is none): what the min-speed test compares the ego with."""
+    ego, vehicles = view.ego, view.vehicles
+    radius = SURROUNDING_M + SURROUNDING_M_PER_MPS * ego.speed
+    near = np.hypot(vehicles.xy[:, 0] - ego.x, vehicles.xy[:, 1] - ego.y) <= radius
+    background = [i for i, vid in enumerate(vehicles.ids) if near[i] and vid.startswith(BACKGROUND_PREFIX)]
+    return float(vehicles.speed[background].mean()) if background else None
 
 
 def drive_route(

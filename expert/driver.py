@@ -16,7 +16,7 @@ import numpy as np
 
 from expert import commentary
 from expert.controllers import RouteFollower
-from expert.forecast import Tracker, forecast_vehicles, forecast_walkers
+from expert.forecast import MIN_WALKER_SPEED, Tracker, forecast_vehicles, forecast_walkers
 from expert.geometry import boxes_corners, pairwise_overlap
 from expert.idm import comfortable_decel, idm_target_speed
 from expert.plan import Hazards, LeadingObject, Plan
@@ -24,6 +24,7 @@ from expert.route import Command, JunctionPassage, Route, junction_passages, rou
 from expert.world import ActorKind, Control, RoadMap, Signal, WorldView
 
 DENSE = 0.1  # metres between points of the internal path
+WAITED_FOR_S = 4.0  # a walker who has stood still this long while we stood is waiting for us
 
 
 @dataclass(frozen=True)
@@ -114,6 +115,7 @@ class Expert:
         self.stop_queue: dict[str, dict[str, float]] = {}  # junction -> vehicle -> time it stopped at a line
         self.cleared_stop_at = -1e9
         self.waiting_since: float | None = None  # standing still since (for the gap margin)
+        self.waiting_walkers: set[str] = set()  # walkers standing still for us (see _walker_hazards)
         self.stuck = 0
         self.push_on_until = -1.0
 
@@ -377,7 +379,17 @@ class Expert:
         if len(idx) == 0:
             return []
         out = []
-        xy, yaw = forecast_walkers(tracks, idx, self.times)
+        # A walker who stands while we stand is waiting for us (SUMO's walkers do not step in front
+        # of a car that is on their crossing): forecast standing until they move, or we both wait.
+        speed = tracks.speed[idx]
+        ids = [view.walkers.ids[i] for i in idx]
+        if self._waited(view) >= WAITED_FOR_S:
+            self.waiting_walkers |= {w for w, v in zip(ids, speed, strict=True) if v < 0.1}
+        self.waiting_walkers = {
+            w for w, v in zip(ids, speed, strict=True) if w in self.waiting_walkers and v < 0.3
+        }
+        floor = np.array([0.0 if w in self.waiting_walkers else MIN_WALKER_SPEED for w in ids])
+        xy, yaw = forecast_walkers(tracks, idx, self.times, floor)
         first, travelled = self._conflicts(
             view, xy, yaw, view.walkers.length[idx], view.walkers.width[idx], 0.6, growth=0.2
         )
@@ -419,8 +431,7 @@ class Expert:
             using = (dist < lane.width / 2 + 0.8) & (along > 0.3)
             # Someone standing at the kerb of it may step on as we arrive: wait for them too, unless
             # they have stood there while we waited (they are waiting for us).
-            waited = view.time - self.waiting_since if self.waiting_since is not None else 0.0
-            if waited < 4.0:
+            if self._waited(view) < WAITED_FOR_S:
                 at_kerb = (
                     np.minimum(np.hypot(*(tracks.xy[idx] - a).T), np.hypot(*(tracks.xy[idx] - b).T)) < 1.5
                 )
@@ -430,6 +441,10 @@ class Expert:
                 for j in np.flatnonzero(using)
             ]
         return out
+
+    def _waited(self, view: WorldView) -> float:
+        """Seconds the ego has been standing still (0 while it moves)."""
+        return view.time - self.waiting_since if self.waiting_since is not None else 0.0
 
     def _next_passages(self, lookahead: float = 100.0) -> list[tuple[int, JunctionPassage]]:
         s = self.ego_s
@@ -526,8 +541,7 @@ class Expert:
         # has been waiting (a driver takes a smaller gap after a long wait, as PDM-Lite pushes on).
         distance = 0.7 * (p.s_out - self.ego_s) + 3.0
         v = max(ego.speed, 0.1)
-        waited = view.time - self.waiting_since if self.waiting_since is not None else 0.0
-        margin = 1.5 if waited < 10.0 else 0.5
+        margin = 1.5 if self._waited(view) < 10.0 else 0.5
         t_clear = max(distance / max(v, 4.0), math.sqrt(2 * distance / 2.5)) + margin
         out = []
         signals = self.map.lane_signals

@@ -113,13 +113,17 @@ def forecast_vehicles(tracks: Tracks, idx: np.ndarray, times: np.ndarray) -> tup
     return xy, yaw
 
 
-def forecast_walkers(tracks: Tracks, idx: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Centres (n, T, 2) and headings (n, T) of walkers at constant velocity, at least MIN_WALKER_SPEED."""
+def forecast_walkers(
+    tracks: Tracks, idx: np.ndarray, times: np.ndarray, min_speed: float | np.ndarray = MIN_WALKER_SPEED
+) -> tuple[np.ndarray, np.ndarray]:
+    """Centres (n, T, 2) and headings (n, T) of walkers at constant velocity, at least `min_speed`
+    along their heading (a standing walker may step off at any moment; per walker where an array)."""
     vel = tracks.velocity[idx]
     speed = np.hypot(vel[:, 0], vel[:, 1])
     yaw = tracks.yaw[idx]
     heading = np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
-    slow = speed < MIN_WALKER_SPEED
-    vel = np.where(slow[:, None], heading * MIN_WALKER_SPEED, vel)
+    floor = np.broadcast_to(np.asarray(min_speed, dtype=float), speed.shape)
+    slow = speed < floor
+    vel = np.where(slow[:, None], heading * floor[:, None], vel)
     xy = tracks.xy[idx][:, None, :] + vel[:, None, :] * times[None, :, None]
     return xy, np.repeat(np.arctan2(vel[:, 1], vel[:, 0])[:, None], len(times), axis=1)

@@ -13,6 +13,7 @@ from datagen.episode import Episode
 from datagen.routes.generate import route_seed, single_route
 from datagen.scenarios import SCENARIOS
 from datagen.scenarios.base import incoming_roads
+from datagen.worlds.events import EventKind
 from expert.controllers import RouteFollower
 from expert.route import junction_passages
 from expert.world import Signal
@@ -89,19 +90,21 @@ def test_left_turn_on_green_meets_oncoming_traffic(routes):
     pytest.fail("the ego never reached the junction")
 
 
+def hit_by_scenario_car(ep: Episode) -> bool:
+    return any(e.kind is EventKind.COLLISION_VEHICLE and e.other.startswith("scn.") for e in ep.world.events)
+
+
 def test_priority_traffic_arrives_at_the_unsignalised_junction(routes):
     cache, made = routes
     ep = Episode(made["NonSignalizedJunction"], cache)
     passage = scenario_passage(ep)
     assert ep.map.lanes[passage.via_lane].must_yield
-    centre = np.array(ep.map.junctions[passage.junction].centre)
-    closest = np.inf
     for view in drive(ep, 8.0):
-        for i in (k for k, vid in enumerate(view.vehicles.ids) if vid.startswith("scn.")):
-            closest = min(closest, np.hypot(*(view.vehicles.xy[i] - centre)))
-        if ego_front_s(ep, view) >= passage.s_in:
+        if hit_by_scenario_car(ep) or ego_front_s(ep, view) > passage.s_out + 10.0:
             break
-    assert closest < 25.0  # a crossing car was at the junction when the ego got there
+    # The car with right of way is timed to where its path crosses the ego's: an ego that does not
+    # yield meets it there.
+    assert hit_by_scenario_car(ep)
 
 
 def test_opposite_vehicle_runs_its_red_light(routes):
@@ -117,8 +120,9 @@ def test_opposite_vehicle_runs_its_red_light(routes):
                 entry = ep.map.lanes[lane.predecessors[0]]
                 assert view.lane_signal(entry.id) is Signal.RED  # it entered against its red
                 assert ep.ego_s < passage.s_out  # while the ego was still coming or crossing
-                return
-    pytest.fail("no vehicle ran the light")
+        if hit_by_scenario_car(ep):
+            return  # timed to where the paths cross: it meets an ego that drives on blindly
+    pytest.fail("no vehicle ran the light into the ego's path")
 
 
 def test_stop_sign_junction_gets_other_traffic(routes):

@@ -19,7 +19,7 @@ import numpy as np
 from datagen.routes.plan import connections, next_roads
 from datagen.scenarios.actors import IGNORE_RULES, add_vehicle
 from expert.geometry import point_along
-from expert.route import Command, Route
+from expert.route import Command, JunctionPassage, Route
 from expert.world import LaneKind, RoadMap, WorldView
 
 if TYPE_CHECKING:
@@ -35,6 +35,21 @@ class ScenarioSpec:
     type: str
     trigger_s: float
     params: dict[str, float] = field(default_factory=dict)
+
+
+MERGE_M = 1.0  # a junction path ending this close to the ego's route merges into it
+SYNC_UNTIL_M = 20.0  # a synchronised vehicle stops adapting its speed this far from the meeting point
+
+
+@dataclass
+class Arrival:
+    """A vehicle timed to meet the ego where their paths cross (`Scenario.spawn_to_meet`)."""
+
+    vid: str
+    meet: np.ndarray  # the crossing point, world frame
+    ego_at: float  # its arc length along the ego's route
+    lead_time: float  # seconds the vehicle is to be there before the ego
+    speed: float  # its nominal speed (adapted within 0.5-1.3 times this)
 
 
 class Scenario:
@@ -57,6 +72,7 @@ class Scenario:
         self.p = {**self.defaults, **spec.params}
         self.rng = random.Random(f"{seed}-{spec.type}-{spec.trigger_s:.1f}")
         self.prefix = f"scn.{spec.type}.{int(spec.trigger_s)}"
+        self.arrivals: list[Arrival] = []  # vehicles being timed to meet the ego
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
@@ -104,12 +120,59 @@ class Scenario:
         if roads is None:
             return []
         lane = self.map.lanes[min(connections(self.map, *roads))]  # a lane that leads where it goes
+        return self._spawn_on(lane, roads, seconds, speed, count, headway, rules)
+
+    def spawn_to_meet(
+        self,
+        view: WorldView,
+        ego_s: float,
+        movement: Movement,
+        lead_time: float,
+        speed: float,
+        count: int,
+        headway: float,
+        rules: bool = True,
+    ) -> list[str]:
+        """Vehicles along `movement`, timed at the point where it crosses the ego's route: the first
+        is to reach it `lead_time` seconds before the ego at its current speed, the others follow
+        `headway` seconds apart; `sync_arrivals` then keeps the first on time (CARLA's junction
+        scenarios likewise synchronise their adversary's arrival with the ego's)."""
+        seconds = (
+            self.time_to(view, ego_s, movement.ego_at) - lead_time - movement.theirs_in / max(speed, 0.1)
+        )
+        lane = self.map.lanes[movement.lane]
+        ids = self._spawn_on(lane, list(movement.roads), max(seconds, 0.5), speed, count, headway, rules)
+        if ids:
+            meet = self.route.point_at(movement.ego_at)
+            self.arrivals.append(Arrival(ids[0], meet, movement.ego_at, lead_time, speed))
+        return ids
+
+    def sync_arrivals(self, view: WorldView, ego_s: float) -> None:
+        """Keep the vehicles of `spawn_to_meet` on time for their meeting points (CARLA's
+        SyncArrival): each one's speed is set from its distance and the ego's time to the point,
+        until it is SYNC_UNTIL_M away; from there it holds its speed, so braking early avoids it."""
+        for sync in list(self.arrivals):
+            if sync.vid not in view.vehicles.ids:
+                continue  # not inserted yet
+            i = view.vehicles.index(sync.vid)
+            distance = float(np.hypot(*(view.vehicles.xy[i] - sync.meet)))
+            if distance < SYNC_UNTIL_M:
+                self.sim.vehicle.setSpeed(sync.vid, float(view.vehicles.speed[i]))
+                self.arrivals.remove(sync)
+                continue
+            seconds = self.time_to(view, ego_s, sync.ego_at, floor_speed=1.0) - sync.lead_time
+            speed = np.clip(distance / max(seconds, 0.1), 0.5 * sync.speed, 1.3 * sync.speed)
+            self.sim.vehicle.setSpeed(sync.vid, float(speed))
+
+    def _spawn_on(
+        self, lane, roads: list[str], seconds: float, speed: float, count: int, headway: float, rules: bool
+    ) -> list[str]:
         ids = []
         for k in range(count):
             front = lane.length - 2.0 - speed * (seconds + k * headway)
             if front < 1.0:
                 break
-            vid = f"{self.prefix}.{road}.{k}"
+            vid = f"{self.prefix}.{roads[0]}.{k}"
             add_vehicle(self.world, vid, roads, lane.index, front, speed)
             if not rules:
                 self.sim.vehicle.setSpeedMode(vid, IGNORE_RULES)
@@ -179,6 +242,72 @@ def reverse_road(roadmap: RoadMap, road: str) -> str | None:
         if d < best_d:
             best, best_d = other.road, d
     return best
+
+
+@dataclass(frozen=True)
+class Movement:
+    """A way through a junction that crosses the ego's route there."""
+
+    roads: tuple[str, str]  # the road in and the road out
+    turn: Command
+    lane: str  # the incoming lane it starts from
+    ego_at: float  # where it crosses the ego's route: arc length along the route...
+    theirs_in: float  # ...and metres past its own stop line
+    priority: bool  # whether it has right of way over the ego's movement (no lane of it must yield)
+
+
+def crossing_movements(roadmap: RoadMap, route: Route, passage: JunctionPassage) -> list[Movement]:
+    """Every movement through the passage's junction, from another road, whose path crosses the
+    ego's: by road id, straight on first (deterministic)."""
+    near = np.flatnonzero((route.s >= passage.s_in - 5.0) & (route.s <= passage.s_out + 5.0))
+    if len(near) < 2:
+        return []
+    ego_road = roadmap.lanes[passage.entry_lane].road
+    out = []
+    for road in sorted(incoming_roads(roadmap, passage.junction)):
+        if road == ego_road:
+            continue
+        turns = next_roads(roadmap, road)
+        for nxt in sorted(turns, key=lambda r: (turns[r] is not Command.STRAIGHT, r)):
+            for lane, (chain, _) in sorted(connections(roadmap, road, nxt).items()):
+                if not chain:
+                    continue
+                path = np.concatenate([roadmap.lanes[c].centre for c in chain])
+                crossing = polyline_crossing(route.points[near], path) or _merging(route, near, path)
+                if crossing is not None:
+                    priority = not any(roadmap.lanes[c].must_yield for c in chain)
+                    ego_at = float(route.s[near[0]] + crossing[0])
+                    out.append(Movement((road, nxt), turns[nxt], lane, ego_at, crossing[1], priority))
+                    break  # one lane per movement
+    return out
+
+
+def _merging(route: Route, near: np.ndarray, path: np.ndarray) -> tuple[float, float] | None:
+    """Where a junction path that ends on the ego's route (a turn into its exit lane) joins it:
+    (arc length along the route, the path's length), or None."""
+    d = np.hypot(*(route.points[near] - path[-1]).T)
+    k = int(np.argmin(d))
+    if d[k] > MERGE_M:
+        return None
+    return float(route.s[near[k]] - route.s[near[0]]), float(np.hypot(*np.diff(path, axis=0).T).sum())
+
+
+def polyline_crossing(a: np.ndarray, b: np.ndarray) -> tuple[float, float] | None:
+    """Where polyline `a` first crosses polyline `b`: (arc length along a, arc length along b),
+    or None where they do not cross."""
+    p, r = a[:-1], np.diff(a, axis=0)  # segments of a: p + t r
+    q, u = b[:-1], np.diff(b, axis=0)  # segments of b: q + w u
+    denom = r[:, None, 0] * u[None, :, 1] - r[:, None, 1] * u[None, :, 0]
+    d = q[None, :, :] - p[:, None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (d[..., 0] * u[None, :, 1] - d[..., 1] * u[None, :, 0]) / denom
+        w = (d[..., 0] * r[:, None, 1] - d[..., 1] * r[:, None, 0]) / denom
+    hit = (np.abs(denom) > 1e-12) & (t >= 0) & (t <= 1) & (w >= 0) & (w <= 1)
+    if not hit.any():
+        return None
+    i, j = np.argwhere(hit)[0]  # the first segment of a (rows in order), then the first of b
+    len_a, len_b = np.hypot(*r.T), np.hypot(*u.T)
+    return float(len_a[:i].sum() + t[i, j] * len_a[i]), float(len_b[:j].sum() + w[i, j] * len_b[j])
 
 
 def road_lanes(roadmap: RoadMap, road: str) -> list[str]:

@@ -4,7 +4,13 @@ from __future__ import annotations
 
 from datagen.routes.plan import turn_of
 from datagen.scenarios.actors import IGNORE_RULES
-from datagen.scenarios.base import Scenario, incoming_roads, road_lanes, straight_on
+from datagen.scenarios.base import (
+    Movement,
+    Scenario,
+    crossing_movements,
+    incoming_roads,
+    straight_on,
+)
 from expert.route import Command, JunctionPassage, Route, junction_passages
 from expert.world import RoadMap, TrafficLight, WorldView
 
@@ -151,38 +157,51 @@ class OppositeVehicleTakingPriority(_LightScenario):
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
-        out = []
-        for p in junction_passages(route, roadmap):
-            if p.command is Command.STRAIGHT and p.entry_lane in roadmap.lane_signals:
-                _, crossing = _approaches(roadmap, p)
-                if any(straight_on(roadmap, r) for r in crossing):
-                    out.append((p.s_in, p.s_in))
-        return out
+        return [
+            (p.s_in, p.s_in)
+            for p in junction_passages(route, roadmap)
+            if p.command is Command.STRAIGHT
+            and p.entry_lane in roadmap.lane_signals
+            and _runner_movement(roadmap, route, p) is not None
+        ]
 
     def setup(self) -> None:
         super().setup()
         _set_signals(self.sim, self.light, self.green_for([self.ego_road]))
         self.runner: str | None = None
-        self.runner_road = next(r for r in self.crossing if straight_on(self.map, r))
-        self.world.close_road(self.runner_road)  # no queue at its red to hold the runner back
+        self.movement = _runner_movement(self.map, self.route, self.passage)
+        self.world.close_road(self.movement.roads[0])  # no queue at its red to hold the runner back
 
     def tick(self, view: WorldView, ego_s: float) -> None:
         if self.runner is None and self.passage.s_in - ego_s <= self.p["spawn_distance"]:
-            seconds = self.time_to(view, ego_s, self.passage.s_in) - self.p["lead_time"]
-            ids = self.spawn_towards(
-                self.runner_road, max(seconds, 0.5), self.p["speed"], 1, 0.0, rules=False
+            ids = self.spawn_to_meet(
+                view, ego_s, self.movement, self.p["lead_time"], self.p["speed"], 1, 0.0, rules=False
             )
             self.runner = ids[0] if ids else ""
         elif self.runner and self.runner in view.vehicles.ids:
             # SUMO resets a vehicle's speed mode when it is inserted: keep it running the red.
             self.sim.vehicle.setSpeedMode(self.runner, IGNORE_RULES)
+        self.sync_arrivals(view, ego_s)
         self.release_after_passage(ego_s)
+
+
+def _runner_movement(roadmap: RoadMap, route: Route, passage: JunctionPassage) -> Movement | None:
+    """The red-light runner's way: straight across the ego's path from a crossing road."""
+    _, crossing = _approaches(roadmap, passage)
+    return next(
+        (
+            m
+            for m in crossing_movements(roadmap, route, passage)
+            if m.roads[0] in crossing and m.turn is Command.STRAIGHT
+        ),
+        None,
+    )
 
 
 class NonSignalizedJunction(Scenario):
     name = "NonSignalizedJunction"
     summary = "crossing traffic with priority arrives at an unsignalised junction the ego must yield at"
-    defaults = {"count": 2, "speed": 10.0, "headway": 2.5, "lead_time": 1.0, "spawn_distance": 60.0}
+    defaults = {"count": 2, "speed": 10.0, "headway": 2.5, "lead_time": 0.3, "spawn_distance": 60.0}
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
@@ -190,35 +209,39 @@ class NonSignalizedJunction(Scenario):
         for p in junction_passages(route, roadmap):
             junction = roadmap.junctions.get(p.junction)
             if junction and junction.control == "priority" and roadmap.lanes[p.via_lane].must_yield:
-                if _priority_roads(roadmap, p):
+                if _priority_movements(roadmap, route, p):
                     out.append((p.s_in, p.s_in))
         return out
 
     def setup(self) -> None:
         self.passage = _passage(self.route, self.map, self.trigger_s)
+        self.movements = _priority_movements(self.map, self.route, self.passage)
         self.spawned = False
 
     def tick(self, view: WorldView, ego_s: float) -> None:
         if not self.spawned and self.passage.s_in - ego_s <= self.p["spawn_distance"]:
-            seconds = self.time_to(view, ego_s, self.passage.s_in) - self.p["lead_time"]
-            for road in _priority_roads(self.map, self.passage):
-                self.spawn_towards(
-                    road, max(seconds, 0.5), self.p["speed"], int(self.p["count"]), self.p["headway"]
+            for movement in self.movements:
+                self.spawn_to_meet(
+                    view,
+                    ego_s,
+                    movement,
+                    self.p["lead_time"],
+                    self.p["speed"],
+                    int(self.p["count"]),
+                    self.p["headway"],
+                    rules=False,  # they have right of way and take it: no braking for an ego that cuts in
                 )
             self.spawned = True
+        self.sync_arrivals(view, ego_s)
 
 
-def _priority_roads(roadmap: RoadMap, passage: JunctionPassage) -> list[str]:
-    """Approaches of the passage's junction whose movements have right of way and go straight on."""
-    ego_road = roadmap.lanes[passage.entry_lane].road
-    out = []
-    for road in incoming_roads(roadmap, passage.junction):
-        if road == ego_road or not straight_on(roadmap, road):
-            continue
-        lanes = road_lanes(roadmap, road)
-        vias = [s for lane in lanes for s in roadmap.lanes[lane].successors]
-        if vias and not all(roadmap.lanes[v].must_yield for v in vias):
-            out.append(road)
+def _priority_movements(roadmap: RoadMap, route: Route, passage: JunctionPassage) -> list[Movement]:
+    """One movement per approach that crosses the ego's path with right of way over it."""
+    out, roads = [], set()
+    for m in crossing_movements(roadmap, route, passage):
+        if m.priority and m.roads[0] not in roads:
+            out.append(m)
+            roads.add(m.roads[0])
     return out
 
 

@@ -15,10 +15,12 @@ import numpy as np
 from datagen.routes.plan import next_roads
 from datagen.scenarios.actors import add_vehicle, block_lane
 from datagen.scenarios.base import Scenario, lane_position, reverse_road, road_lanes, stretch_intervals
+from datagen.worlds.traffic import BACKGROUND_PREFIX
 from expert.route import Command, Route
 from expert.world import RoadMap, StaticObstacle, WorldView
 
 CAR = (4.6, 1.9, 1.5)
+PASS_S = 8.0  # seconds a background car sent around an obstacle keeps to the next lane
 CONE = (0.4, 0.4, 0.7)
 SIGN = (0.3, 0.9, 1.2)
 
@@ -56,6 +58,7 @@ class _LaneBlocked(Scenario):
             )
         here = lane_position(self.map, self.lane.id, centre)
         block_lane(self.world, self.lane.id, here + self.block[0], here + self.block[1], self.prefix)
+        self.block_from = here + self.block[0]
         self.two_way = self.lane.left is None
         self.reverse = reverse_road(self.map, self.lane.road) if self.two_way else None
         if self.two_way:
@@ -65,6 +68,17 @@ class _LaneBlocked(Scenario):
     def tick(self, view: WorldView, ego_s: float) -> None:
         if self.reverse and not self.spawned and self.trigger_s - ego_s <= self.p["spawn_distance"]:
             self.spawned = self._send_oncoming(self.time_to(view, ego_s, self.trigger_s))
+        if not self.two_way and round(view.time / view.dt) % round(1.0 / view.dt) == 0:
+            self._steer_traffic_around()
+
+    def _steer_traffic_around(self) -> None:
+        """Send background cars in the blocked lane into the next lane to pass the obstacle. SUMO's
+        own lane changing keeps a car whose route turns from this lane queued behind the block for
+        good (and the ego behind it): CARLA's background activity clears such jams too."""
+        left = self.map.lanes[self.lane.left].index
+        for vid in self.sim.lane.getLastStepVehicleIDs(self.lane.id):
+            if vid.startswith(BACKGROUND_PREFIX) and self.sim.vehicle.getLanePosition(vid) < self.block_from:
+                self.sim.vehicle.changeLane(vid, left, PASS_S)
 
     def _send_oncoming(self, ego_arrives: float) -> bool:
         """A stream timed so its first car passes the site just as the ego gets there: the ego has
