@@ -10,6 +10,7 @@ import argparse
 import statistics
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from datagen.drive import RouteMonitor
@@ -28,8 +29,6 @@ def main() -> None:
         name = "PedestrianCrossing"
         rid = f"{name}-eval-0000"
         route = single_route(SCENARIOS[name], rid, route_seed("eval", 0, rid), "eval", Path(cache))
-        from dataclasses import replace
-
         route = replace(route, traffic=TrafficSpec(vehicles=150, walkers=100))
         episode = Episode(route, cache)
         view = episode.reset()

@@ -66,7 +66,7 @@ class LateralController:
         target = _point_ahead(path, np.array([ego.x, ego.y]), self.lookahead(ego.speed))
         bearing = math.atan2(target[1] - ego.y, target[0] - ego.x)
         error = (bearing - ego.yaw + math.pi) % (2 * math.pi) - math.pi
-        return float(np.clip(self.pid.step(error), -1.0, 1.0))
+        return min(max(float(self.pid.step(error)), -1.0), 1.0)
 
 
 @dataclass(frozen=True)
@@ -95,9 +95,9 @@ class LongitudinalController:
         error = target_speed - speed
         if error < -p.brake_deadband or target_speed < 0.05:
             self.pid.reset()
-            return 0.0, float(np.clip(p.brake_gain * (-error), 0.15, 1.0))
+            return 0.0, min(max(p.brake_gain * (-error), 0.15), 1.0)
         u = self.pid.step(error)
-        return float(np.clip(u, 0.0, p.max_throttle)), 0.0
+        return min(max(float(u), 0.0), p.max_throttle), 0.0
 
 
 class RouteFollower:

@@ -146,7 +146,8 @@ class Expert:
         self.limit = np.interp(self.ds, r.s, np.array(limits))
 
     def _index(self, s) -> np.ndarray:
-        return np.clip(np.round(np.asarray(s) / DENSE).astype(int), 0, len(self.ds) - 1)
+        # Bare ufuncs: np.clip and np.round cost more in Python-level checks than the work here.
+        return np.minimum(np.maximum(np.rint(np.asarray(s) / DENSE).astype(int), 0), len(self.ds) - 1)
 
     def path_at(self, s: np.ndarray, swerved: bool = True) -> np.ndarray:
         """World points of the (swerved) path at route arc lengths s."""
@@ -381,14 +382,17 @@ class Expert:
         out = []
         # A walker who stands while we stand is waiting for us (SUMO's walkers do not step in front
         # of a car that is on their crossing): forecast standing until they move, or we both wait.
-        speed = tracks.speed[idx]
-        ids = [view.walkers.ids[i] for i in idx]
-        if self._waited(view) >= WAITED_FOR_S:
-            self.waiting_walkers |= {w for w, v in zip(ids, speed, strict=True) if v < 0.1}
-        self.waiting_walkers = {
-            w for w, v in zip(ids, speed, strict=True) if w in self.waiting_walkers and v < 0.3
-        }
-        floor = np.array([0.0 if w in self.waiting_walkers else MIN_WALKER_SPEED for w in ids])
+        floor = MIN_WALKER_SPEED
+        waited = self._waited(view) >= WAITED_FOR_S
+        if waited or self.waiting_walkers:  # rare: skip the bookkeeping on the usual tick
+            speed = tracks.speed[idx]
+            ids = [view.walkers.ids[i] for i in idx]
+            if waited:
+                self.waiting_walkers |= {w for w, v in zip(ids, speed, strict=True) if v < 0.1}
+            self.waiting_walkers = {
+                w for w, v in zip(ids, speed, strict=True) if w in self.waiting_walkers and v < 0.3
+            }
+            floor = np.array([0.0 if w in self.waiting_walkers else MIN_WALKER_SPEED for w in ids])
         xy, yaw = forecast_walkers(tracks, idx, self.times, floor)
         first, travelled = self._conflicts(
             view, xy, yaw, view.walkers.length[idx], view.walkers.width[idx], 0.6, growth=0.2

@@ -101,7 +101,7 @@ def point_along(points: np.ndarray, s: float) -> tuple[np.ndarray, float]:
     seg = np.diff(points, axis=0)
     lengths = np.linalg.norm(seg, axis=1)
     cum = np.concatenate([[0.0], np.cumsum(lengths)])
-    s = float(np.clip(s, 0.0, cum[-1]))
-    i = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1))
+    s = min(max(float(s), 0.0), float(cum[-1]))
+    i = min(max(int(np.searchsorted(cum, s, side="right")) - 1, 0), len(seg) - 1)
     t = (s - cum[i]) / lengths[i] if lengths[i] > 0 else 0.0
     return points[i] + t * seg[i], float(np.arctan2(seg[i, 1], seg[i, 0]))

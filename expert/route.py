@@ -45,7 +45,7 @@ class Route:
         return float(self.s[-1])
 
     def index_at(self, s: float) -> int:
-        return int(np.clip(np.searchsorted(self.s, s), 0, len(self.s) - 1))
+        return min(max(int(np.searchsorted(self.s, s)), 0), len(self.s) - 1)
 
     def point_at(self, s: float) -> np.ndarray:
         """The point at arc length s (linear between route points, clamped to the ends)."""
@@ -79,7 +79,7 @@ class Route:
         seg = self.points[j + 1] - self.points[j]
         seg_len = float(np.hypot(*seg)) or 1.0
         rel = np.asarray(xy) - self.points[j]
-        t = float(np.clip((rel @ seg) / seg_len**2, 0.0, 1.0))
+        t = min(max(float(rel @ seg) / seg_len**2, 0.0), 1.0)
         lateral = float((seg[0] * rel[1] - seg[1] * rel[0]) / seg_len)
         return float(self.s[j] + t * seg_len), lateral
 

@@ -31,9 +31,9 @@ class Control:
 
     def clipped(self) -> Control:
         return Control(
-            steer=float(np.clip(self.steer, -1.0, 1.0)),
-            throttle=float(np.clip(self.throttle, 0.0, 1.0)),
-            brake=float(np.clip(self.brake, 0.0, 1.0)),
+            steer=min(max(float(self.steer), -1.0), 1.0),
+            throttle=min(max(float(self.throttle), 0.0), 1.0),
+            brake=min(max(float(self.brake), 0.0), 1.0),
         )
 
 
