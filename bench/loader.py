@@ -7,7 +7,7 @@ Collects its own dataset first: real routes driven by the expert and recorded by
   and 2 workers; steady state, after the first batch (worker start-up and shard opening are printed
   apart), the better of two epochs; target (issue 8) >= 1,000 samples/s per core, within 1.5x of bare decode;
 - ours with the batch decoded on 2 threads of the main process (DatasetConfig.threads), no workers;
-- bare decode: cv2.imdecode of the same front JPEGs held in memory, one core, best of three;
+- bare decode: cv2.imdecode (to RGB) of the same front JPEGs held in memory, one core, best of three;
 - the CARLA way: the same frames as one .jpg and one gzipped JSON of labels per frame on disk, read,
   decoded, gunzipped, parsed and turned into the same tensors, through the same DataLoader.
 """
@@ -31,7 +31,7 @@ from buckets.index import build_index
 from datagen.collect import CollectConfig, collect
 from datagen.routes.generate import GenerateConfig, generate_routes
 from datagen.shards.reader import ShardReader
-from model.dataset import DatasetConfig, ShardDataset, decode_rgb, worker_init_fn
+from model.dataset import DatasetConfig, ShardDataset, collate, decode_rgb, image_tensor, worker_init_fn
 
 SCENARIOS = ("HardBrake", "StopSign", "PedestrianCrossing", "SignalizedJunctionStraight")
 BATCH = 32
@@ -81,6 +81,7 @@ def _epoch(dataset: Dataset, workers: int) -> tuple[float, float]:
         batch_size=BATCH,
         sampler=RandomSampler(dataset, generator=torch.Generator().manual_seed(0)),
         num_workers=workers,
+        collate_fn=collate,
         worker_init_fn=worker_init_fn if workers else None,
     )
     t0 = time.perf_counter()
@@ -92,12 +93,12 @@ def _epoch(dataset: Dataset, workers: int) -> tuple[float, float]:
 
 
 def bare_decode(jpegs: list[bytes]) -> float:
-    """Samples/s of cv2.imdecode alone, the best of three passes."""
+    """Samples/s of cv2.imdecode alone (to RGB, as the Dataset decodes), the best of three passes."""
     best = 0.0
     for _ in range(3):
         t = time.perf_counter()
         for jpeg in jpegs:
-            cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+            cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR_RGB)
         best = max(best, len(jpegs) / (time.perf_counter() - t))
     return best
 
@@ -122,7 +123,7 @@ class CarlaFrames(Dataset):
         image = decode_rgb((self.root / "rgb" / f"{k:04d}.jpg").read_bytes())
         with gzip.open(self.root / "measurements" / f"{k:04d}.json.gz", "rt") as f:
             labels = json.load(f)
-        sample = {"image": torch.from_numpy(image)}
+        sample = {"image": image_tensor(image)}
         for name in ("target_points", "path", "waypoints"):
             sample[name] = torch.tensor(labels[name], dtype=torch.float32)
         sample["speed"] = torch.tensor(labels["speed"], dtype=torch.float32)

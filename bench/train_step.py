@@ -20,7 +20,10 @@ from model.model import build_model, count_parameters, model_config
 def batch(n: int) -> dict[str, torch.Tensor]:
     g = torch.Generator().manual_seed(0)
     return {
-        "image": torch.randint(0, 256, (n, 3, 256, 512), dtype=torch.uint8, generator=g),
+        # Channels-last, the layout model.dataset.collate hands out.
+        "image": torch.randint(0, 256, (n, 3, 256, 512), dtype=torch.uint8, generator=g).contiguous(
+            memory_format=torch.channels_last
+        ),
         "target_points": torch.randn(n, 2, 2, generator=g) * 20,
         "speed": torch.rand(n, generator=g) * 10,
         "path": torch.randn(n, 20, 2, generator=g),

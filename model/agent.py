@@ -31,7 +31,7 @@ from datagen.shards.labels import WAYPOINT_DT, from_ego, to_ego
 from expert.controllers import RouteFollower
 from expert.plan import Hazards, LeadingObject, Plan
 from expert.world import Control, WorldView
-from model.dataset import decode_rgb
+from model.dataset import decode_rgb, image_tensor
 from model.train import load_model
 
 STOP_BELOW = 0.4  # m/s: a desired speed under this is a stop
@@ -143,7 +143,7 @@ class LearnedAgent:
     def _image(self, view: WorldView, camera: CameraSpec) -> torch.Tensor:
         bgr = self.renderer.render(view, self.weather, camera=camera)
         ok, jpeg = cv2.imencode(".jpg", bgr, [int(cv2.IMWRITE_JPEG_QUALITY), JPEG_QUALITY])
-        return torch.from_numpy(decode_rgb(jpeg.tobytes(), equalize=self.equalize and self.weather.night))
+        return image_tensor(decode_rgb(jpeg.tobytes(), equalize=self.equalize and self.weather.night))
 
     def _as_plan(self, path: np.ndarray, waypoints: np.ndarray) -> Plan:
         """The prediction in the expert's Plan record, so a recorded drive shows the model's path."""

@@ -33,6 +33,7 @@ from datagen.errors import InputError
 from datagen.shards.reader import ShardReader
 
 FRONT, AUGMENTED, REAR = "/camera/front", "/camera/front_aug", "/camera/rear"
+IMAGES = ("image", "image_prev", "image_rear")  # the sample keys that hold images
 CAMERAS = ("front", "augmented", "mixed")
 NIGHT = frozenset(w for w in WEATHERS if Weather.preset(w).night)
 # The label points of a frame, stacked so that one CameraShift.to_frame call moves them all.
@@ -67,19 +68,34 @@ def worker_init_fn(worker_id: int) -> None:
 
 
 def decode_rgb(jpeg: bytes | memoryview, equalize: bool = False) -> np.ndarray:
-    """A JPEG as uint8 (3, H, W) RGB; with `equalize`, its luma histogram-equalised.
-
-    The planes are written straight into the channel-first array by cv2.split (~30 us at 512x256),
-    where a transposing copy in numpy or torch costs ~250 us, half a decode."""
-    bgr = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
-    if bgr is None:
+    """A JPEG as uint8 (H, W, 3) RGB, decoded straight into RGB order (no channel shuffle after);
+    with `equalize`, its luma histogram-equalised."""
+    rgb = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR_RGB)
+    if rgb is None:
         raise ValueError("not a decodable JPEG")
     if equalize:
-        y, cr, cb = cv2.split(cv2.cvtColor(bgr, cv2.COLOR_BGR2YCrCb))
-        bgr = cv2.cvtColor(cv2.merge([cv2.equalizeHist(y), cr, cb]), cv2.COLOR_YCrCb2BGR)
-    out = np.empty((3, *bgr.shape[:2]), np.uint8)
-    cv2.split(bgr, mv=[out[2], out[1], out[0]])
-    return out
+        y, cr, cb = cv2.split(cv2.cvtColor(rgb, cv2.COLOR_RGB2YCrCb))
+        rgb = cv2.cvtColor(cv2.merge([cv2.equalizeHist(y), cr, cb]), cv2.COLOR_YCrCb2RGB)
+    return rgb
+
+
+def image_tensor(rgb: np.ndarray) -> torch.Tensor:
+    """(H, W, 3) uint8 to the (3, H, W) image a sample carries: a view with channels-last strides,
+    not a copy (a transposing copy costs a quarter of a decode). `collate` stacks such views into
+    a (B, 3, H, W) channels-last batch, which the model's uint8 resize also takes 2x faster."""
+    return torch.from_numpy(rgb).permute(2, 0, 1)
+
+
+def collate(samples: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """default_collate for ShardDataset samples, with the images stacked in their stored (H, W, 3)
+    layout (one plain copy, into shared memory in a worker) and handed out as (B, 3, H, W)
+    channels-last views. default_collate works too, with a slower transposing copy."""
+    stored = [{k: v.permute(1, 2, 0) if k in IMAGES else v for k, v in s.items()} for s in samples]
+    batch = torch.utils.data.default_collate(stored)
+    for key in IMAGES:
+        if key in batch:
+            batch[key] = batch[key].permute(0, 3, 1, 2)
+    return batch
 
 
 @dataclass
@@ -204,7 +220,7 @@ class ShardDataset(torch.utils.data.Dataset):
     def _image(self, shard: _Shard, code: int, k: int, topic: str, equalize: bool) -> torch.Tensor:
         log_time = int(shard.log_time[k])
         try:
-            return torch.from_numpy(decode_rgb(shard.reader.image_view(log_time, topic), equalize))
+            return image_tensor(decode_rgb(shard.reader.image_view(log_time, topic), equalize))
         except ValueError:
             raise InputError(
                 f"{self.data / self.shards[code]}: the {topic} image at {log_time} ns does not decode"

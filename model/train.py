@@ -34,7 +34,7 @@ from datagen.collect import CollectConfig
 from datagen.errors import InputError
 from datagen.shards.labels import WAYPOINT_DT
 from datagen.shards.reader import ShardReader
-from model.dataset import DatasetConfig, ShardDataset, worker_init_fn
+from model.dataset import DatasetConfig, ShardDataset, collate, worker_init_fn
 from model.model import CarLLaVA, ModelConfig, build_model, count_parameters, describe, model_config
 
 CHECKPOINT = "checkpoint.pt"
@@ -175,6 +175,7 @@ def train(cfg: TrainConfig) -> dict:
         sampler=sampler,
         drop_last=True,
         num_workers=cfg.workers,
+        collate_fn=collate,
         worker_init_fn=worker_init_fn,
         pin_memory=device.type == "cuda",
         persistent_workers=cfg.workers > 0,  # readers stay open across epochs
@@ -187,6 +188,7 @@ def train(cfg: TrainConfig) -> dict:
             batch_size=cfg.batch_size,
             sampler=val,
             num_workers=0,
+            collate_fn=collate,
         )
         if len(val)
         else None

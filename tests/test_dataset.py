@@ -23,7 +23,16 @@ from datagen.camera.augment import CameraShift
 from datagen.collect import CollectConfig, collect_route
 from datagen.errors import InputError
 from datagen.shards.reader import ShardReader
-from model.dataset import AUGMENTED, FRONT, NIGHT, REAR, DatasetConfig, ShardDataset, worker_init_fn
+from model.dataset import (
+    AUGMENTED,
+    FRONT,
+    NIGHT,
+    REAR,
+    DatasetConfig,
+    ShardDataset,
+    collate,
+    worker_init_fn,
+)
 
 IMAGES = (FRONT, AUGMENTED, REAR)
 
@@ -201,11 +210,21 @@ def test_dataloader_workers_over_the_bucket_sampler_yield_the_epoch_list_once(in
     ds[0]  # a reader open in the parent: a forked worker opens its own, a spawned one gets none
     loader = torch.utils.data.DataLoader(
         ds, batch_size=8, sampler=sampler, num_workers=2, worker_init_fn=worker_init_fn,
-        multiprocessing_context=start,
+        multiprocessing_context=start, collate_fn=collate,
     )  # fmt: skip
-    rows = torch.cat([batch["row"] for batch in loader]).tolist()
+    batches = list(loader)
+    rows = torch.cat([batch["row"] for batch in batches]).tolist()
     assert rows == sampler.epoch_list(0).tolist()  # each draw once, in the sampler's order
     assert len(set(rows)) > 48
+    # The images crossed from the workers as channels-last batches and are the samples' own pixels.
+    batch = batches[1]
+    assert batch["image"].shape == (8, 3, 256, 512)
+    assert batch["image"].is_contiguous(memory_format=torch.channels_last)
+    for k in (0, 7):
+        sample = ds[int(batch["row"][k])]
+        assert torch.equal(batch["image"][k], sample["image"])
+        assert torch.equal(batch["image_prev"][k], sample["image_prev"])
+        assert torch.equal(batch["waypoints"][k], sample["waypoints"])
     ds.close()
 
 
