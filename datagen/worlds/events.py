@@ -115,6 +115,7 @@ class EventMonitor:
         self._offroad = False
         self._stopped_at: set[int] = set()  # stop-sign lines where the ego has made its full stop
         self._prev_front: np.ndarray | None = None
+        self._obstacles: tuple[tuple, np.ndarray] = ((), np.zeros((0, 4, 2)))
 
     def check(self, view: WorldView, route_roads: tuple[str, ...] = ()) -> list[Event]:
         ego = view.ego
@@ -147,7 +148,9 @@ class EventMonitor:
                     if actors.ids[i] not in self._contacts:
                         emit(kind, actors.ids[i], actors.kinds[i].value)
         if view.obstacles:
-            corners = np.stack([o.corners() for o in view.obstacles])
+            if self._obstacles[0] != view.obstacles:  # they do not move: their corners once
+                self._obstacles = (view.obstacles, np.stack([o.corners() for o in view.obstacles]))
+            corners = self._obstacles[1]
             for i in np.flatnonzero(boxes_overlap(box, corners)):
                 obstacle = view.obstacles[i]
                 contacts.add(obstacle.id)
