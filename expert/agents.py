@@ -17,14 +17,23 @@ class ExpertAgent:
         self.config = config
         self.expert_class = expert_class
         self.expert: Expert | None = None
-        self.plan: Plan | None = None
+        self._plan: Plan | None = None
 
     def reset(self, episode) -> None:
         self.expert = self.expert_class(episode.route, episode.map, self.config, dt=episode.world.dt)
+        self._plan = None
 
     def act(self, view: WorldView) -> Control:
-        control, self.plan = self.expert.step(view)
+        control = self.expert.drive(view)
+        self._plan = None
         return control
+
+    @property
+    def plan(self) -> Plan | None:
+        """The plan behind the last `act`, built when first asked for (None before the first)."""
+        if self._plan is None and self.expert is not None:
+            self._plan = self.expert.plan()
+        return self._plan
 
 
 class _NaiveExpert(Expert):

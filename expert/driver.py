@@ -117,6 +117,7 @@ class Expert:
         self.waiting_since: float | None = None  # standing still since (for the gap margin)
         self.waiting_walkers: set[str] = set()  # walkers standing still for us (see _walker_hazards)
         self.stuck = 0
+        self._tick: tuple | None = None  # what the last drive() decided, for plan()
         self.push_on_until = -1.0
 
     # -- route geometry, once ------------------------------------------------------------------
@@ -160,6 +161,17 @@ class Expert:
     # -- the tick ------------------------------------------------------------------------------
 
     def step(self, view: WorldView) -> tuple[Control, Plan]:
+        """This tick's controls and plan (`drive` alone where the plan is not needed)."""
+        control = self.drive(view)
+        return control, self.plan()
+
+    def plan(self) -> Plan | None:
+        """The plan of the last `drive` (path, leading object, hazards, commentary; None before the
+        first): built on demand, since a collector records one tick in four and an evaluation none."""
+        return None if self._tick is None else self._plan(*self._tick)
+
+    def drive(self, view: WorldView) -> Control:
+        """This tick's controls; `plan()` then gives the plan behind them."""
         ego = view.ego
         cfg = self.cfg
         self.ego_s, _ = self.route.project((ego.x, ego.y), hint=self.ego_s)
@@ -221,8 +233,8 @@ class Expert:
             self.waiting_since = None
         ahead = self.path_at(np.arange(s, min(s + 15.0, self.route.length) + 1e-9, 0.5))
         control = self.follower.control(ego, ahead, target)
-        plan = self._plan(view, target, desired, leading, cands, asked, limit_reason)
-        return control, plan
+        self._tick = (view, target, desired, leading, cands, asked, limit_reason)
+        return control
 
     # -- perception ----------------------------------------------------------------------------
 
