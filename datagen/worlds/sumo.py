@@ -72,6 +72,7 @@ class SumoWorld:
         self.obstacles: list[StaticObstacle] = []
         self.closed_roads: set[str] = set()
         self._static: dict[str, tuple[ActorKind, float, float, float]] = {}
+        self._columns: dict[str, tuple[tuple[str, ...], tuple]] = {}  # see _static_columns
         self._step = 0
         self._traffic: Traffic | None = None
         self._refill_every = 1
@@ -124,6 +125,7 @@ class SumoWorld:
             _started = True
         self._step = 0
         self._static.clear()
+        self._columns.clear()
         self.events = []
         self.obstacles = []
         self.closed_roads = set()
@@ -238,26 +240,40 @@ class SumoWorld:
     def _actors(self, ids, pos, angle, speed, accel, signals, static_of) -> Actors:
         if not ids:
             return Actors.empty()
-        static = [self._static.get(i) or static_of(i) for i in ids]
-        kinds, length, width, height = zip(*static, strict=True)
-        length = np.array(length)
+        ids = tuple(ids)
+        kinds, length, width, height = self._static_columns(ids, static_of)
         front = np.array(pos, dtype=float)
         yaw = yaw_from_sumo(np.array(angle))
         cx, cy = centre_from_front(front[:, 0], front[:, 1], yaw, length)
         sig = np.array(signals, dtype=int)
         return Actors(
-            ids=tuple(ids),
+            ids=ids,
             kinds=kinds,
             xy=np.stack([cx, cy], axis=1),
             yaw=yaw,
             speed=np.array(speed, dtype=float),
             accel=np.array(accel, dtype=float),
             length=length,
-            width=np.array(width),
-            height=np.array(height),
+            width=width,
+            height=height,
             braking=(sig & VEH_SIGNAL_BRAKELIGHT) > 0,
             signals=sig,
         )
+
+    def _static_columns(self, ids: tuple[str, ...], static_of) -> tuple:
+        """Kinds, lengths, widths, heights of `ids`: the last tick's arrays while the same actors are
+        in the world (most ticks), read-only since the next ticks share them."""
+        cached = self._columns.get(static_of.__name__)
+        if cached is not None and cached[0] == ids:
+            return cached[1]
+        static = [self._static.get(i) or static_of(i) for i in ids]
+        kinds, length, width, height = zip(*static, strict=True)
+        arrays = [np.array(a, dtype=float) for a in (length, width, height)]
+        for a in arrays:
+            a.flags.writeable = False
+        columns = (kinds, *arrays)
+        self._columns[static_of.__name__] = (ids, columns)
+        return columns
 
     def _vehicle_static(self, vid: str) -> tuple[ActorKind, float, float, float]:
         v = libsumo.vehicle
