@@ -115,7 +115,7 @@ class EventMonitor:
         self._offroad = False
         self._stopped_at: set[int] = set()  # stop-sign lines where the ego has made its full stop
         self._prev_front: np.ndarray | None = None
-        self._obstacles: tuple[tuple, np.ndarray] = ((), np.zeros((0, 4, 2)))
+        self._obstacles: tuple = ((),)  # the obstacles, their corners, centres and radii (see check)
 
     def check(self, view: WorldView, route_roads: tuple[str, ...] = ()) -> list[Event]:
         ego = view.ego
@@ -149,9 +149,13 @@ class EventMonitor:
                         emit(kind, actors.ids[i], actors.kinds[i].value)
         if view.obstacles:
             if self._obstacles[0] != view.obstacles:  # they do not move: their corners once
-                self._obstacles = (view.obstacles, np.stack([o.corners() for o in view.obstacles]))
-            corners = self._obstacles[1]
-            for i in np.flatnonzero(boxes_overlap(box, corners)):
+                corners = np.stack([o.corners() for o in view.obstacles])
+                centre = corners.mean(axis=1)
+                radius = np.hypot(*(corners[:, 0] - centre).T)
+                self._obstacles = (view.obstacles, corners, centre, radius)
+            _, corners, centre, radius = self._obstacles
+            near = np.flatnonzero(np.hypot(*(centre - (ego.x, ego.y)).T) <= reach + radius)
+            for i in near[boxes_overlap(box, corners[near])] if len(near) else ():
                 obstacle = view.obstacles[i]
                 contacts.add(obstacle.id)
                 if obstacle.id not in self._contacts:
