@@ -118,6 +118,7 @@ class Expert:
         self.waiting_walkers: set[str] = set()  # walkers standing still for us (see _walker_hazards)
         self.stuck = 0
         self._tick: tuple | None = None  # what the last drive() decided, for plan()
+        self._track_of: tuple = (None, None)  # (view, _ego_track of it)
         self.push_on_until = -1.0
 
     # -- route geometry, once ------------------------------------------------------------------
@@ -320,10 +321,13 @@ class Expert:
 
     def _ego_track(self, view: WorldView) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Where the ego will be along its path at each forecast time (at least 2 m/s, so a standing
-        ego still sees what it would drive into), the distance travelled by then, and its heading."""
-        travelled = max(view.ego.speed, 2.0) * self.times
-        s = np.minimum(self.ego_s + travelled, self.route.length)
-        return self.path_at(s), travelled, self.dyaw[self._index(s)]
+        ego still sees what it would drive into), the distance travelled by then, and its heading.
+        Once per tick: the vehicle and the walker tests share it."""
+        if self._track_of[0] is not view:
+            travelled = max(view.ego.speed, 2.0) * self.times
+            s = np.minimum(self.ego_s + travelled, self.route.length)
+            self._track_of = (view, (self.path_at(s), travelled, self.dyaw[self._index(s)]))
+        return self._track_of[1]
 
     def _conflicts(
         self, view, xy, yaw, length, width, pad_width, growth=0.5

@@ -69,17 +69,18 @@ class Tracker:
     def update(self, actors: Actors, xy: np.ndarray, yaw: np.ndarray) -> Tracks:
         """Fold in one observation (positions and headings, possibly noisy) of `actors`."""
         n = len(actors)
-        if actors.ids == self.ids:  # the usual tick: the same actors in the same order
-            prev = self.rows.copy()
+        fresh = None  # rows of actors seen for the first time
+        if actors.ids == self.ids:  # the usual tick: the same actors in the same order (read only)
+            prev = self.rows
         else:
             where = {vid: k for k, vid in enumerate(self.ids)}
             prev = np.array([self.rows[where[i]] if i in where else _NEW for i in actors.ids]).reshape(n, 6)
-        fresh = np.isnan(prev[:, 0])
-        # New tracks start at the observation, moving as observed.
-        v0 = actors.speed[fresh]
-        prev[fresh] = np.column_stack(
-            [xy[fresh], v0 * np.cos(yaw[fresh]), v0 * np.sin(yaw[fresh]), yaw[fresh], np.zeros(fresh.sum())]
-        )
+            fresh = np.isnan(prev[:, 0])
+            # New tracks start at the observation, moving as observed.
+            v0, yaw0 = actors.speed[fresh], yaw[fresh]
+            prev[fresh] = np.column_stack(
+                [xy[fresh], v0 * np.cos(yaw0), v0 * np.sin(yaw0), yaw0, np.zeros(fresh.sum())]
+            )
         dt = self.dt
         pos = prev[:, 0:2] + prev[:, 2:4] * dt  # predict
         vel = prev[:, 2:4].copy()
@@ -90,7 +91,8 @@ class Tracker:
         yaw_innov = (yaw - yaw_pred + np.pi) % (2 * np.pi) - np.pi
         new_yaw = yaw_pred + yaw_innov * self.k_yaw[0, 0]
         new_rate = prev[:, 5] + yaw_innov * self.k_yaw[1, 0]
-        pos[fresh], new_yaw[fresh] = xy[fresh], yaw[fresh]
+        if fresh is not None:
+            pos[fresh], new_yaw[fresh] = xy[fresh], yaw[fresh]
         self.ids, self.rows = actors.ids, np.column_stack([pos, vel, new_yaw, new_rate])
         return Tracks(actors.ids, pos, vel, new_yaw, new_rate)
 
