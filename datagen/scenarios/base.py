@@ -246,7 +246,7 @@ def reverse_road(roadmap: RoadMap, road: str) -> str | None:
 
 @dataclass(frozen=True)
 class Movement:
-    """A way through a junction that crosses the ego's route there."""
+    """A way through a junction that crosses the ego's route there, or merges into it."""
 
     roads: tuple[str, str]  # the road in and the road out
     turn: Command
@@ -258,7 +258,7 @@ class Movement:
 
 def crossing_movements(roadmap: RoadMap, route: Route, passage: JunctionPassage) -> list[Movement]:
     """Every movement through the passage's junction, from another road, whose path crosses the
-    ego's: by road id, straight on first (deterministic)."""
+    ego's or merges into it: by road id, straight on first (deterministic)."""
     near = np.flatnonzero((route.s >= passage.s_in - 5.0) & (route.s <= passage.s_out + 5.0))
     if len(near) < 2:
         return []
