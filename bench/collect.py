@@ -4,6 +4,7 @@
 Steady state: every map's static scene is built before the clock starts (a worker builds it once per
 map and keeps it; the time is printed apart). Peer, in the same run: the same routes driven by the
 expert without recording (simulation and expert only), so the ratio shows what recording costs.
+The best of alternating passes of each is printed.
 Target (issue 6): >= 100 frames/s per core.
 """
 
@@ -31,6 +32,7 @@ SCENARIOS = ("PedestrianCrossing", "StopSign", "SignalizedJunctionStraight", "Pa
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--per-scenario", type=int, default=1)
+    ap.add_argument("--passes", type=int, default=3, help="alternating collect / drive-only passes")
     args = ap.parse_args()
     cv2.setNumThreads(1)
     with tempfile.TemporaryDirectory() as tmp:
@@ -47,17 +49,21 @@ def main() -> None:
         for route in routes:
             static_scene(load_roadmap(build_map(route.map, tmp / "maps").net_file))
         scenes = time.perf_counter() - t
-        frames = size = 0
-        t = time.perf_counter()
-        for path in paths:
-            row = collect_route(path, tmp / "data", tmp / "maps", CollectConfig())
-            frames += row["frames"]
-            size += Path(row["shard"]).stat().st_size
-        record = time.perf_counter() - t
-        t = time.perf_counter()
-        for path in paths:
-            drive_route(RouteFile.load(path), ExpertAgent(), tmp / "maps")
-        drive = time.perf_counter() - t
+        # Collect and drive-only passes alternate, the best of each kept: this machine's speed
+        # swings +-15 % from one minute to the next, and a pair run back to back shares the phase.
+        record = drive = float("inf")
+        for k in range(args.passes):
+            frames = size = 0
+            t = time.perf_counter()
+            for path in paths:
+                row = collect_route(path, tmp / f"data{k}", tmp / "maps", CollectConfig())
+                frames += row["frames"]
+                size += Path(row["shard"]).stat().st_size
+            record = min(record, time.perf_counter() - t)
+            t = time.perf_counter()
+            for path in paths:
+                drive_route(RouteFile.load(path), ExpertAgent(), tmp / "maps")
+            drive = min(drive, time.perf_counter() - t)
     print(f"routes: {len(paths)} town routes ({', '.join(SCENARIOS)}), {frames} recorded frames at 5 Hz")
     what = "collect (sim + expert + 2 renders 512x256 + JPEG + write)"
     print(f"{what}: {frames / record:7.1f} frames/s   target >= 100")
