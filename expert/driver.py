@@ -409,12 +409,27 @@ class Expert:
                 w for w, v in zip(ids, speed, strict=True) if w in self.waiting_walkers and v < 0.3
             }
             floor = np.array([0.0 if w in self.waiting_walkers else MIN_WALKER_SPEED for w in ids])
-        xy, yaw = forecast_walkers(tracks, idx, self.times, floor)
-        first, travelled = self._conflicts(
-            view, xy, yaw, view.walkers.length[idx], view.walkers.width[idx], 0.6, growth=0.2
+        # Only walkers who could reach the ego's track within the horizon go through the box test:
+        # farther from every track point than they can walk, plus both boxes' reach, they cannot.
+        ego_xy, _, _ = self._ego_track(view)
+        horizon = float(self.times[-1])
+        gap = np.hypot(
+            tracks.xy[idx, None, 0] - ego_xy[None, :, 0], tracks.xy[idx, None, 1] - ego_xy[None, :, 1]
+        ).min(axis=1)
+        length, width = view.walkers.length[idx], view.walkers.width[idx]
+        reach = 0.5 * math.hypot(ego.length + 1.0, ego.width + 0.6) + 0.5 * np.hypot(
+            length + 0.5 + 0.2 * horizon, width + 0.3 + 0.2 * horizon
         )
-        for j in np.flatnonzero(first >= 0):
-            out.append(_Candidate("walker", "walker", view.walkers.ids[idx[j]], travelled[first[j]] - 1.0))
+        walk = np.maximum(tracks.speed[idx], MIN_WALKER_SPEED) * horizon
+        may = np.flatnonzero(gap < reach + walk + 1.0)
+        if len(may):
+            sub = idx[may]
+            floor = floor[may] if isinstance(floor, np.ndarray) else floor
+            xy, yaw = forecast_walkers(tracks, sub, self.times, floor)
+            first, travelled = self._conflicts(view, xy, yaw, length[may], width[may], 0.6, growth=0.2)
+            for j in np.flatnonzero(first >= 0):
+                walker = view.walkers.ids[sub[j]]
+                out.append(_Candidate("walker", "walker", walker, travelled[first[j]] - 1.0))
         out += self._crosswalks(view, tracks, idx)
         # Walkers standing or walking in the corridor ahead, beyond the forecast's reach.
         arc = np.arange(0.0, min(30.0, self.route.length - s) + 1e-9, 1.0)

@@ -72,8 +72,8 @@ class Route:
         if hint is not None:
             lo = max(0, int(np.searchsorted(self.s, hint - window)))
             hi = min(len(self.s), int(np.searchsorted(self.s, hint + window)) + 1)
-        pts = self.points[lo:hi]
-        d2 = ((pts - np.asarray(xy)) ** 2).sum(axis=1)
+        d = self.points[lo:hi] - np.asarray(xy)
+        d2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]  # ufuncs: a reduction's Python overhead is most of it
         i = lo + int(np.argmin(d2))
         j = min(i, len(self.s) - 2)
         seg = self.points[j + 1] - self.points[j]
