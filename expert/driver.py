@@ -24,6 +24,7 @@ from expert.route import Command, JunctionPassage, Route, junction_passages, rou
 from expert.world import ActorKind, Control, RoadMap, Signal, WorldView
 
 DENSE = 0.1  # metres between points of the internal path
+WALKER_GROWTH = 0.2  # metres per second of horizon a walker's forecast box grows (vehicles: 0.5)
 WAITED_FOR_S = 4.0  # a walker who has stood still this long while we stood is waiting for us
 
 
@@ -337,10 +338,9 @@ class Expert:
         n, t = xy.shape[:2]
         ego = view.ego
         ego_xy, travelled, ego_yaw = self._ego_track(view)
-        grow = self.times[None, :] * growth  # uncertainty grows with the horizon
-        lengths = length[:, None] + 0.5 + grow
-        widths = width[:, None] + 0.3 + grow
-        reach = 0.5 * np.hypot(ego.length + 1.0, ego.width + pad_width) + 0.5 * np.hypot(lengths, widths)
+        lengths, widths, reach = _conflict_boxes(
+            ego, length[:, None], width[:, None], pad_width, growth, self.times[None, :]
+        )
         near = np.hypot(xy[..., 0] - ego_xy[None, :, 0], xy[..., 1] - ego_xy[None, :, 1]) < reach
         hit = np.zeros((n, t), dtype=bool)
         if near.any():
@@ -417,16 +417,16 @@ class Expert:
             tracks.xy[idx, None, 0] - ego_xy[None, :, 0], tracks.xy[idx, None, 1] - ego_xy[None, :, 1]
         ).min(axis=1)
         length, width = view.walkers.length[idx], view.walkers.width[idx]
-        reach = 0.5 * math.hypot(ego.length + 1.0, ego.width + 0.6) + 0.5 * np.hypot(
-            length + 0.5 + 0.2 * horizon, width + 0.3 + 0.2 * horizon
-        )
+        _, _, reach = _conflict_boxes(ego, length, width, 0.6, WALKER_GROWTH, horizon)
         walk = np.maximum(tracks.speed[idx], MIN_WALKER_SPEED) * horizon
         may = np.flatnonzero(gap < reach + walk + 1.0)
         if len(may):
             sub = idx[may]
             floor = floor[may] if isinstance(floor, np.ndarray) else floor
             xy, yaw = forecast_walkers(tracks, sub, self.times, floor)
-            first, travelled = self._conflicts(view, xy, yaw, length[may], width[may], 0.6, growth=0.2)
+            first, travelled = self._conflicts(
+                view, xy, yaw, length[may], width[may], 0.6, growth=WALKER_GROWTH
+            )
             for j in np.flatnonzero(first >= 0):
                 walker = view.walkers.ids[sub[j]]
                 out.append(_Candidate("walker", "walker", walker, travelled[first[j]] - 1.0))
@@ -876,6 +876,16 @@ class Expert:
         c, sn = math.cos(ego.yaw), math.sin(ego.yaw)
         rel = pts - (ego.x, ego.y)
         return np.stack([rel[:, 0] * c + rel[:, 1] * sn, -rel[:, 0] * sn + rel[:, 1] * c], axis=1)
+
+
+def _conflict_boxes(ego, length, width, pad_width: float, growth: float, t):
+    """An actor's box at forecast time(s) t, inflated as the horizon grows (length, width), and the
+    centre distance below which it may touch the ego's padded box (both half-diagonals): shared by
+    the box test and the walkers' cheap pre-test, so the pre-test stays conservative."""
+    lengths = length + 0.5 + t * growth
+    widths = width + 0.3 + t * growth
+    reach = 0.5 * np.hypot(ego.length + 1.0, ego.width + pad_width) + 0.5 * np.hypot(lengths, widths)
+    return lengths, widths, reach
 
 
 def _smoothstep(x):

@@ -68,7 +68,7 @@ class _LaneBlocked(Scenario):
     def tick(self, view: WorldView, ego_s: float) -> None:
         if self.reverse and not self.spawned and self.trigger_s - ego_s <= self.p["spawn_distance"]:
             self.spawned = self._send_oncoming(self.time_to(view, ego_s, self.trigger_s))
-        if not self.two_way and round(view.time / view.dt) % round(1.0 / view.dt) == 0:
+        if not self.two_way and view.step % round(1.0 / view.dt) == 0:  # once a second
             self._steer_traffic_around()
 
     def _steer_traffic_around(self) -> None:
