@@ -11,12 +11,14 @@ import pytest
 
 from datagen.episode import Episode
 from datagen.routes.generate import route_seed, single_route
+from datagen.routes.plan import connections, next_roads
 from datagen.scenarios import SCENARIOS
-from datagen.scenarios.base import incoming_roads
+from datagen.scenarios.actors import add_vehicle
+from datagen.scenarios.base import incoming_roads, lane_position
 from datagen.worlds.events import EventKind
 from expert.controllers import RouteFollower
 from expert.route import junction_passages
-from expert.world import Signal
+from expert.world import Control, Signal
 
 
 @pytest.fixture(scope="module")
@@ -180,6 +182,40 @@ def test_obstacles_block_the_egos_lane(routes, name):
         for view in drive(ep, 8.0, seconds=20.0):
             oncoming |= {v for v in view.vehicles.ids if "oncoming" in v}
         assert oncoming
+
+
+def test_background_car_queued_behind_a_blocked_lane_is_sent_round(tmp_path):
+    """A background car whose route turns off from the lane a parked car blocks would stay queued
+    behind it for good (SUMO keeps it in its strategic lane), and the ego behind it: the scenario
+    sends it into the next lane to pass."""
+    rid = "ParkedObstacle-eval-0001"  # a three-lane road, the right lane blocked
+    rf = single_route(SCENARIOS["ParkedObstacle"], rid, route_seed("eval", 0, rid), "eval", tmp_path)
+    ep = Episode(rf, tmp_path)
+    ep.reset()
+    trigger = rf.scenarios[0].trigger_s
+    lane = ep.map.lanes[ep.route.lane_at(trigger)]
+    assert lane.left is not None
+    at = lane_position(ep.map, lane.id, ep.route.point_at(trigger))
+    # A road reached only from the blocked lane: the car must leave from it, past the parked car.
+    only_ours = [
+        r for r in next_roads(ep.map, lane.road) if set(connections(ep.map, lane.road, r)) == {lane.id}
+    ]
+    assert only_ours
+    add_vehicle(ep.world, "bg.turning", [lane.road, only_ours[0]], lane.index, at - 35.0, 8.0)
+    sim, seen, passed = ep.world.sim, False, False
+    for _ in range(int(40.0 / ep.world.dt)):  # the ego stands at its start, far away
+        ep.step(Control(brake=1.0))
+        on_road = "bg.turning" in sim.vehicle.getIDList() and sim.vehicle.getRoadID("bg.turning") == lane.road
+        if on_road:
+            seen = True
+            assert (
+                sim.vehicle.getLanePosition("bg.turning") < at + 30.0
+                or sim.vehicle.getSpeed("bg.turning") > 0
+            )
+        elif seen:
+            passed = True  # left the road at its far end: it got past the parked car
+            break
+    assert seen and passed
 
 
 def test_door_opens_into_the_lane_as_the_ego_comes_near(routes):
