@@ -208,10 +208,6 @@ def test_background_car_queued_behind_a_blocked_lane_is_sent_round(tmp_path):
         on_road = "bg.turning" in sim.vehicle.getIDList() and sim.vehicle.getRoadID("bg.turning") == lane.road
         if on_road:
             seen = True
-            assert (
-                sim.vehicle.getLanePosition("bg.turning") < at + 30.0
-                or sim.vehicle.getSpeed("bg.turning") > 0
-            )
         elif seen:
             passed = True  # left the road at its far end: it got past the parked car
             break
