@@ -159,3 +159,49 @@ def test_naive_agent_runs_the_red_light_the_expert_stops_at(cache):
     rf = route(cache, "SignalizedJunctionStraight")
     score, _ = drive(cache, rf, naive_agent())
     assert "red_light" in kinds(score)
+
+
+def test_a_walker_who_stands_while_the_expert_waits_is_let_be(cache):
+    """A walker standing at the ego's front corner, facing across its lane, may step out at any
+    moment, so the expert waits; a walker who stays standing while it waits is waiting for the car
+    (SUMO's walkers do not step in front of one), so after a while it goes. Without that, both
+    wait until the route fails."""
+    from dataclasses import replace
+
+    from expert.driver import Expert
+    from expert.world import ActorKind, Actors, EgoState
+
+    rf = route(cache, "ParkedObstacle")  # its obstacles are left out of the views below
+    ep = Episode(rf, cache)
+    view0 = ep.reset()
+
+    def standing_at(s0: float) -> EgoState:
+        (x, y), yaw = ep.route.point_at(s0), ep.route.heading_at(s0)
+        return EgoState(float(x), float(y), yaw, 0.0, 0.0, 0.0, 0.0, 4.6, 1.9, 1.5)
+
+    def alone(s0: float) -> str:  # what holds a standing ego at s0 with nobody else about
+        quiet = replace(view0, ego=standing_at(s0), vehicles=Actors.empty(), walkers=Actors.empty())
+        expert = Expert(ep.route, ep.map, dt=ep.world.dt)
+        expert.drive(replace(quiet, obstacles=()))
+        return expert.plan().leading.type
+
+    s0 = next(s for s in np.arange(15.0, ep.route.length - 30.0, 5.0) if alone(s) == "none")
+    ego = standing_at(s0)
+    x, y, yaw = ego.x, ego.y, ego.yaw
+    half = ep.map.lanes[ep.route.lane_at(s0)].width / 2
+    corner = np.array([x, y]) + 2.6 * np.array([np.cos(yaw), np.sin(yaw)])
+    corner += (half + 0.25) * np.array([np.sin(yaw), -np.cos(yaw)])  # just off the lane, on the right
+    walker = Actors(
+        ids=("ped.waiting",), kinds=(ActorKind.WALKER,), xy=corner[None], yaw=np.array([yaw + np.pi / 2]),
+        speed=np.zeros(1), accel=np.zeros(1), length=np.full(1, 0.5), width=np.full(1, 0.5),
+        height=np.full(1, 1.8), braking=np.zeros(1, bool), signals=np.zeros(1, int),
+    )  # fmt: skip
+    quiet = replace(view0, ego=ego, vehicles=Actors.empty(), walkers=Actors.empty(), obstacles=())
+    expert = Expert(ep.route, ep.map, dt=ep.world.dt)
+    leading = []
+    for k in range(int(8.0 / view0.dt)):
+        view = replace(quiet, time=k * view0.dt, step=k, walkers=walker)
+        expert.drive(view)
+        leading.append(expert.plan().leading.type)
+    assert leading[0] == "walker"  # at first it waits for them
+    assert leading[-1] != "walker"  # standing all along: it goes
