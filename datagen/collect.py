@@ -55,6 +55,16 @@ class CollectConfig:
     def rear_camera(self) -> CameraSpec:
         return CameraSpec(width=256, height=128, fov=110.0, x=-2.0, y=0.0, z=2.0, yaw=math.pi)
 
+    def cameras(self, shift: CameraShift) -> dict[str, CameraSpec]:
+        """Every recorded camera by its topic; a frame renders them together (they share its face
+        table), the augmented one shifted and turned by the route's `shift`."""
+        cameras = {"/camera/front": self.camera}
+        if self.augmented:
+            cameras["/camera/front_aug"] = shift.camera(self.camera)
+        if self.rear:
+            cameras["/camera/rear"] = self.rear_camera
+        return cameras
+
 
 def shard_path(data: Path, route: RouteFile) -> Path:
     folder = route.scenario_types[0] if len(route.scenarios) == 1 else "multi"
@@ -74,6 +84,7 @@ class Recorder:
         self.pending: deque[PendingFrame] = deque()
         self.frames = 0
         self.encode = [int(cv2.IMWRITE_JPEG_QUALITY), cfg.jpeg_quality]
+        self.cameras = cfg.cameras(shift)
 
     def __call__(self, tick: Tick) -> None:
         view, ep = tick.view, tick.episode
@@ -95,15 +106,8 @@ class Recorder:
                 del self.trajectory[step]
 
     def _record(self, view: WorldView, tick: Tick, ep) -> PendingFrame:
-        images = {"/camera/front": self._jpeg(self.renderer.render(view, self.weather))}
-        if self.cfg.augmented:
-            images["/camera/front_aug"] = self._jpeg(
-                self.renderer.render(view, self.weather, camera=self.shift.camera(self.cfg.camera))
-            )
-        if self.cfg.rear:
-            images["/camera/rear"] = self._jpeg(
-                self.renderer.render(view, self.weather, camera=self.cfg.rear_camera)
-            )
+        rendered = self.renderer.render_views(view, self.weather, tuple(self.cameras.values()))
+        images = {topic: self._jpeg(image) for topic, image in zip(self.cameras, rendered, strict=True)}
         frame = PendingFrame(
             frame=self.frames,
             step=view.step,
@@ -229,9 +233,7 @@ def record_route(
             "augmented_shift": json.dumps(shift.to_dict()),
             "rear": str(cfg.rear),
         },
-        image_topics=("/camera/front",)
-        + (("/camera/front_aug",) if cfg.augmented else ())
-        + (("/camera/rear",) if cfg.rear else ()),
+        image_topics=tuple(cfg.cameras(shift)),
     )
     recorder = Recorder(agent, writer, cfg, route.weather, shift)
     try:

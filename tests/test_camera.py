@@ -8,6 +8,7 @@ needed to place a car), so each test controls exactly what is in front of the ca
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -260,6 +261,30 @@ def test_the_rear_view_sees_behind_and_the_front_view_does_not(roadmap, renderer
     assert renderer.stats.objects.get("vehicle") == 1
     renderer.render(view, "clear", FRONT_CAMERA)
     assert "vehicle" not in renderer.stats.objects
+
+
+def test_the_cameras_of_a_frame_rendered_together_look_as_rendered_alone(roadmap, renderer, lane):
+    """`render_views` shares the frame's face table between its cameras; each image must still be
+    that camera's own: its own culling, billboards turned to it, and a truck crossing between the
+    two front cameras' lines of sight (its cab drawn last from one side, its box from the other)."""
+    pose = pose_on(lane, 60.0)
+    cars = [("ahead", *ahead(pose, 12.0), pose[2]), ("truck", *ahead(pose, 16.0, 0.5), pose[2] + math.pi / 2),
+            ("behind", *ahead(pose, -10.0), pose[2])]  # fmt: skip
+    view = make_view(roadmap, pose, cars)
+    trucks = replace(view.vehicles, kinds=(ActorKind.CAR, ActorKind.TRUCK, ActorKind.CAR),
+                     length=np.array([4.6, 9.0, 4.6]), height=np.array([1.5, 3.2, 1.5]))  # fmt: skip
+    view = replace(view, vehicles=trucks)
+    cameras = (FRONT_CAMERA, CameraShift(1.5, math.radians(20)).camera(FRONT_CAMERA), REAR_CAMERA)
+    for weather in ("clear", "night"):
+        together = renderer.render_views(view, weather, cameras)
+        first = renderer.stats.objects
+        alone = [renderer.render(view, weather, camera) for camera in cameras]
+        for a, b in zip(together, alone, strict=True):
+            assert np.array_equal(a, b)
+        assert not np.array_equal(together[0], together[1])
+    renderer.render(view, "night", FRONT_CAMERA)
+    assert first == renderer.stats.objects  # stats describe the first camera's image
+    assert first.get("vehicle") == 2
 
 
 def test_frames_are_deterministic_and_colours_stable_per_actor(roadmap, renderer, lane):

@@ -3,12 +3,13 @@
 Per frame, in this order:
 
 1. the sky and the bare ground, a gradient image precomputed per camera and weather, copied in;
-2. one face table for the whole frame: the static scene's faces whose item survives a bounding-
-   circle cull (roads, markings, buildings, trees, poles, lights...), billboards turned to the
-   camera, and the visible actors' faces (one template gather for all of them), their shadows and
-   cones; back faces and far-away small parts dropped;
-3. one projection of the whole table: a matrix product, near-plane clipping of the faces that
-   cross it (clipped, never dropped or flipped), fixed-point pixels;
+2. one face table for the whole frame, shared by every camera of the frame (front, augmented,
+   rear): the static scene's faces whose item survives a bounding-circle cull against some camera
+   (roads, markings, buildings, trees, poles, lights...) and the visible actors' faces (one
+   template gather for all of them), their shadows and cones;
+3. per camera, one projection of the faces it sees (its cull and occlusion test passed, back
+   faces and far-away small parts dropped, billboards turned to it): a matrix product, near-plane
+   clipping of the faces that cross it (clipped, never dropped or flipped), fixed-point pixels;
 4. the ground faces, one cv2 fill per layer (roads, sidewalks, markings, shadows...);
 5. for fog and night, one multiply-add over the ground rows with two precomputed images: on flat
    ground the distance of a pixel is fixed by the camera, so fog (contrast falling with distance)
@@ -130,6 +131,41 @@ class RenderStats:
 
 
 @dataclass
+class _FrameTable:
+    """The faces of one frame that some camera of it may see, and what each camera sees.
+
+    Built once per frame: an augmented or rear view of the same frame then costs its projection,
+    shading and fills, not another cull, gather and actor build. Per-camera details stay exact:
+    `seen` keeps each camera's own cull and occlusion result, billboards are turned to each camera
+    and a two-part actor's near part is found per camera (`flip_*`). An actor's level of detail is
+    chosen by its distance from the first camera.
+    """
+
+    faces: Faces
+    emit: np.ndarray  # (F,) how brightly each face glows
+    centres: np.ndarray  # (I, 3) per item (static items, then every actor of the view)
+    category: np.ndarray  # (I,)
+    seen: list[np.ndarray]  # per camera, per item: in its view and not hidden behind a building
+    boards: np.ndarray  # (F,) each face's billboard, -1 for none
+    flip_rows: np.ndarray  # faces of two-part actors whose drawing order depends on the camera's side
+    flip_sign: np.ndarray
+    flip_xy: np.ndarray  # (R, 2) those faces' actor centres
+    flip_dir: np.ndarray  # (R, 2) and headings
+
+    def order(self, pose: CameraPose) -> np.ndarray:
+        """The faces' drawing order within their item, seen from `pose`: the part of a truck (cab
+        or box) on the camera's side is drawn last."""
+        order = self.faces.order
+        if not len(self.flip_rows):
+            return order
+        to_cam = pose.position[:2] - self.flip_xy
+        side = np.sign(to_cam[:, 0] * self.flip_dir[:, 0] + to_cam[:, 1] * self.flip_dir[:, 1])
+        order = order.copy()
+        order[self.flip_rows] += 20 * (self.flip_sign * side > 0)
+        return order
+
+
+@dataclass
 class _Actors:
     """The actors and obstacles of one frame that may be in view, as columns."""
 
@@ -151,7 +187,9 @@ class Renderer:
     """Renders camera images of one map. Build once per map (the static scene is cached per map).
 
     `render(view, weather, camera)` draws `view` from the camera mounted on `view.ego`; `camera`
-    overrides the renderer's default camera for one call (the augmented and rear views).
+    overrides the renderer's default camera for one call. `render_views(view, weather, cameras)`
+    draws several cameras of one frame (the front, augmented and rear views) and shares the frame's
+    face table between them.
     """
 
     def __init__(
@@ -179,8 +217,16 @@ class Renderer:
         self, view: WorldView, weather: Weather | str = "clear", camera: CameraSpec | None = None
     ) -> np.ndarray:
         """The camera image (H, W, 3) BGR uint8 of `view` from the ego's camera."""
+        return self.render_views(view, weather, (camera or self.camera,))[0]
+
+    def render_views(
+        self, view: WorldView, weather: Weather | str, cameras: tuple[CameraSpec, ...]
+    ) -> list[np.ndarray]:
+        """The images of several cameras of the same frame, each as `render` would draw it (but for
+        an actor's level of detail, chosen by its distance from the first camera). `stats` then
+        describes the first camera's image."""
         w = weather if isinstance(weather, Weather) else Weather.preset(weather)
-        return self._render(view, w, camera or self.camera, ids=False)
+        return self._render(view, w, cameras, ids=False)
 
     def visible_objects(
         self, view: WorldView, camera: CameraSpec | None = None, min_pixels: int = 4
@@ -190,7 +236,7 @@ class Renderer:
         Renders the frame once more with each item's index as its colour (no shading, no ground);
         for statistics (the benchmark's object count), not for every frame.
         """
-        ids = self._render(view, Weather.preset("clear"), camera or self.camera, ids=True)
+        ids = self._render(view, Weather.preset("clear"), (camera or self.camera,), ids=True)[0]
         code = (
             ids[..., 0].astype(np.int64)
             | ids[..., 1].astype(np.int64) << 8
@@ -201,13 +247,31 @@ class Renderer:
         counts = np.bincount(self._category[found], minlength=len(CATEGORIES)) if len(found) else []
         return {c: int(k) for c, k in zip(CATEGORIES, counts, strict=False) if k}
 
-    def _render(self, view: WorldView, w: Weather, spec: CameraSpec, ids: bool) -> np.ndarray:
+    def _render(
+        self, view: WorldView, w: Weather, specs: tuple[CameraSpec, ...], ids: bool
+    ) -> list[np.ndarray]:
         if view.ego is None:
             raise ValueError("cannot render a camera view of a world without an ego")
         if view.map is not self.map:
             raise ValueError(f"this renderer draws map {self.map.name!r}, the view is of {view.map.name!r}")
         ego = view.ego
-        pose = spec.pose(ego.x, ego.y, ego.yaw)
+        poses = [spec.pose(ego.x, ego.y, ego.yaw) for spec in specs]
+        table = self._frame_faces(view, specs, poses, w)
+        self._category = table.category
+        images = []
+        for k, (spec, pose) in enumerate(zip(specs, poses, strict=True)):
+            seen = table.seen[k] if len(specs) > 1 else None  # one camera: the table is what it sees
+            img, stats = self._draw(view, w, spec, pose, table, seen, ids)
+            if k == 0:
+                self.stats = stats
+            images.append(img)
+        return images
+
+    def _draw(
+        self, view: WorldView, w: Weather, spec: CameraSpec, pose: CameraPose, table: _FrameTable,
+        seen: np.ndarray | None, ids: bool,
+    ) -> tuple[np.ndarray, RenderStats]:  # fmt: skip
+        """One camera's image of the frame's table: its faces picked, projected, shaded and filled."""
         if ids:
             img = np.zeros((spec.height, spec.width, 3), np.uint8)
             calls = 0
@@ -215,7 +279,7 @@ class Renderer:
             img = self._background(spec, w, pose).copy()
             calls = self._sun(img, spec, pose, w)
 
-        faces, emit, centres, self._category = self._frame_faces(view, spec, pose, w)
+        faces, emit, centres = table.faces, table.emit, table.centres
         cam = pose.position
         rel = centres - cam
         dist = np.sqrt(rel[:, 0] ** 2 + rel[:, 1] ** 2 + rel[:, 2] ** 2)
@@ -232,8 +296,18 @@ class Renderer:
         keep = (facing | ((flags & TWO_SIDED) > 0)) & (((flags & DETAIL) == 0) | detail_ok[item] | lit)
         near_ok = dist < NEAR_DISTANCE
         keep &= (((flags & HALO) == 0) | lit) & (((flags & NEAR) == 0) | near_ok[item])
+        if seen is not None:
+            keep &= seen[item]
         idx = np.flatnonzero(keep)
-        polys, on, depth, unclipped = camera_polygons(f[idx, :12].reshape(-1, K, 3), pose, spec)
+        verts = f[idx, :12]
+        board = table.boards[idx]
+        turned = np.flatnonzero(board >= 0)
+        if len(turned):
+            b, scene = board[turned], self.scene
+            verts[turned] = _billboards(scene.board_base[b], scene.board_a[b], scene.board_b[b], cam).reshape(
+                -1, 12
+            )
+        polys, on, depth, unclipped = camera_polygons(verts.reshape(-1, K, 3), pose, spec)
         sel = idx[on]
         ground = faces.layer[sel] >= 0
         if not ids:
@@ -246,30 +320,33 @@ class Renderer:
                 cv2.add(rows, add, dst=rows)
         upright = np.flatnonzero(~ground)
         up_sel = sel[upright]
+        up_item = item[up_sel]
         if ids:
-            code = item[up_sel] + 1
+            code = up_item + 1
             colours = np.stack([code & 255, (code >> 8) & 255, (code >> 16) & 255], axis=1).astype(np.uint8)
         else:
-            near = near_ok[item[up_sel]]
-            colours = _face_colours(faces, up_sel, emit[up_sel], item[up_sel], near, dist, centres, view, w)
+            near = near_ok[up_item]
+            colours = _face_colours(faces, up_sel, emit[up_sel], up_item, near, dist, centres, view, w)
         line = cv2.LINE_8 if ids else self.line
-        calls += self._draw_upright(img, polys, upright, unclipped, faces, up_sel, colours, dist, line)
+        order = table.order(pose)[up_sel]
+        calls += self._draw_upright(img, polys, upright, unclipped, up_item, order, colours, dist, line)
         if w.rain > 0 and not ids:
             calls += self._rain(img, spec, w, view.step)
-        self.stats = RenderStats(len(sel), calls, item[up_sel], self._category)
-        return img
+        return img, RenderStats(len(sel), calls, up_item, table.category)
 
     # --- the frame's face table --------------------------------------------------------------------
 
-    def _frame_faces(self, view: WorldView, spec: CameraSpec, pose: CameraPose, w: Weather):
-        """All faces that may be in view, their emission, and per item a centre and a category.
+    def _frame_faces(
+        self, view: WorldView, specs: tuple[CameraSpec, ...], poses: list[CameraPose], w: Weather
+    ) -> _FrameTable:
+        """All faces that some camera may see, their emission, and per item a centre and a category.
 
-        Static items and actors are culled together: one bounding-circle test against the view, then
-        one occlusion test of everything upright against the buildings in view.
+        Static items and actors are culled together, per camera: one bounding-circle test against
+        its view, then one occlusion test of everything upright against the buildings in view.
         """
         scene = self.scene
         n_static = len(scene.kind)
-        if self._columns[0] is not view:  # the front, augmented and rear views of a frame share them
+        if self._columns[0] is not view:  # every render of a frame shares them
             self._columns = (view, _actor_columns(view))
         cols = self._columns[1]
         n_act = len(cols[0])
@@ -277,35 +354,43 @@ class Renderer:
         radius = np.concatenate([scene.radius, cols[3]]) if n_act else scene.radius
         top = np.concatenate([scene.top, cols[1][:, 2] * 2]) if n_act else scene.top
         reach = np.concatenate([scene.reach, np.full(n_act, np.inf)]) if n_act else scene.reach
-        keep = cull_circles(centre[:, :2], radius, pose, spec, reach=reach)
         occ = scene.occluders
-        blockers = keep[occ.item]
-        upright = np.flatnonzero(keep & self._upright_mask(n_act))
-        foot, height = occ.foot[blockers], occ.top[blockers]
-        hidden = occluded(centre[upright, :2], radius[upright], top[upright], foot, height, pose)
-        keep[upright[hidden]] = False
+        stands = self._upright_mask(n_act)
+        seen = []
+        for spec, pose in zip(specs, poses, strict=True):
+            keep = cull_circles(centre[:, :2], radius, pose, spec, reach=reach)
+            blockers = keep[occ.item]
+            upright = np.flatnonzero(keep & stands)
+            foot, height = occ.foot[blockers], occ.top[blockers]
+            hidden = occluded(centre[upright, :2], radius[upright], top[upright], foot, height, pose)
+            keep[upright[hidden]] = False
+            seen.append(keep)
+        keep = seen[0] if len(seen) == 1 else np.logical_or.reduce(seen)
 
         sel = np.flatnonzero(keep[:n_static][scene.faces.item])
         static = scene.faces.take(sel)
-        boards = scene.board_index[sel]
-        rows = np.flatnonzero(boards >= 0)
-        if len(rows):
-            b = boards[rows]
-            verts = _billboards(scene.board_base[b], scene.board_a[b], scene.board_b[b], pose.position)
-            static.f[rows, :12] = verts.reshape(-1, 12)
         parts, emits = [static], [self._static_emission(static, view, w)]
+        boards = [scene.board_index[sel]]
         category = self._static_category
+        flip = (_NONE, _NONE, np.zeros((0, 2)), np.zeros((0, 2)))
         if n_act:
             kept = np.flatnonzero(keep[n_static:])
-            rel = cols[1][kept, :2] - pose.position[:2]
+            rel = cols[1][kept, :2] - poses[0].position[:2]
             far = rel[:, 0] ** 2 + rel[:, 1] ** 2 > ACTOR_LOD_DISTANCE**2
             actors = self._actors(view, cols, kept, far)
             if len(actors):
-                faces, actor_emit = self._actor_faces(actors, pose, view, w, n_static)
+                faces, actor_emit, actor, sign = self._actor_faces(actors, view, w, n_static)
                 parts.append(faces)
                 emits.append(actor_emit)
+                boards.append(np.full(len(faces), -1))
+                rows = np.flatnonzero(sign)
+                if len(rows):
+                    yaw = actors.yaw[actor[rows]]
+                    flip = (len(static) + rows, sign[rows], actors.xy[actor[rows]],
+                            np.column_stack([np.cos(yaw), np.sin(yaw)]))  # fmt: skip
             category = np.concatenate([category, cols[4]])
-        return Faces.concat(parts), np.concatenate(emits), centre, category
+        boards = boards[0] if len(boards) == 1 else np.concatenate(boards)
+        return _FrameTable(Faces.concat(parts), np.concatenate(emits), centre, category, seen, boards, *flip)
 
     def _upright_mask(self, n_actors: int) -> np.ndarray:
         """Items that stand up (may be hidden by a building): static non-ground items, then actors."""
@@ -394,9 +479,10 @@ class Renderer:
             index=keep,
         )
 
-    def _actor_faces(self, actors: _Actors, pose: CameraPose, view: WorldView, w: Weather, item0: int):
-        """World faces of the actors (one template gather for all of them, shadows included) and
-        their emission."""
+    def _actor_faces(self, actors: _Actors, view: WorldView, w: Weather, item0: int):
+        """World faces of the actors (one template gather for all of them, shadows included), their
+        emission, each face's actor and its part's flip sign (non-zero for the two parts of a truck,
+        whose drawing order depends on the camera's side: `_FrameTable.order`)."""
         n = len(actors)
         model = actors.model
         counts = TABLE.count[model]
@@ -422,17 +508,11 @@ class Renderer:
         colour = np.where(
             (slot >= 0)[:, None], actors.palette[actor, np.maximum(slot, 0)], TABLE.colour[tmpl]
         )
-        # A part on the camera's side of a two-part actor (a truck's cab or box) is drawn last.
-        order = TABLE.order[tmpl]
-        flip = TABLE.flip[tmpl]
-        if flip.any():
-            to_cam = pose.position[:2] - actors.xy
-            side = np.sign(to_cam[:, 0] * np.cos(actors.yaw) + to_cam[:, 1] * np.sin(actors.yaw))
-            order = order + 20 * (flip * side[actor] > 0)
         layer = np.where(TABLE.layer[tmpl] == SHADOW, LAYER["shadow"], -1)
-        faces = Faces.build(verts, normal, colour, TABLE.role[tmpl], order, actors.index[actor] + item0,
-                            TABLE.detail[tmpl] * DETAIL, -1, layer)  # fmt: skip
-        return faces, self._actor_emission(actors, view, w)[actor, TABLE.emit[tmpl]]
+        faces = Faces.build(verts, normal, colour, TABLE.role[tmpl], TABLE.order[tmpl],
+                            actors.index[actor] + item0, TABLE.detail[tmpl] * DETAIL, -1, layer)  # fmt: skip
+        emit = self._actor_emission(actors, view, w)[actor, TABLE.emit[tmpl]]
+        return faces, emit, actor, TABLE.flip[tmpl]
 
     @staticmethod
     def _actor_emission(actors: _Actors, view: WorldView, w: Weather) -> np.ndarray:
@@ -496,14 +576,13 @@ class Renderer:
                 calls += 1
         return calls
 
-    def _draw_upright(self, img, polys, pos, unclipped: int, faces: Faces, sel, colours, dist, line) -> int:
-        """Upright faces far to near by item, then by order within an item; an octagon's three quads
-        filled as one polygon (`polys` up to `unclipped` are unclipped quads)."""
+    def _draw_upright(self, img, polys, pos, unclipped: int, item, face_order, colours, dist, line) -> int:
+        """Upright faces (their items and orders) far to near by item, then by order within an item;
+        an octagon's three quads filled as one polygon (`polys` up to `unclipped` are unclipped quads)."""
         if not len(pos):
             return 0
-        item = faces.item[sel]
-        order = np.lexsort((faces.order[sel], item, -dist[item]))
-        it, od, col = item[order], faces.order[sel][order], colours[order]
+        order = np.lexsort((face_order, item, -dist[item]))
+        it, od, col = item[order], face_order[order], colours[order]
         at = pos[order]
         # Octagon triples: three sorted faces of one item and order, flagged, of one colour, unclipped
         # (then the octagon is convex: the first quad's corners then the last's).
