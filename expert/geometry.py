@@ -6,6 +6,8 @@ expert's forecasts (will it), so that what the expert avoids is exactly what the
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 # Corner order of a box in its own frame: front-left, rear-left, rear-right, front-right (CCW).
@@ -13,10 +15,17 @@ _UNIT_CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
 
 
 def box_corners(x: float, y: float, yaw: float, length: float, width: float) -> np.ndarray:
-    """Corners (4, 2) of a box centred at (x, y), its length along `yaw`."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    local = _UNIT_CORNERS * (length, width)
-    return np.stack([x + local[:, 0] * c - local[:, 1] * s, y + local[:, 0] * s + local[:, 1] * c], axis=1)
+    """Corners (4, 2) of a box centred at (x, y), its length along `yaw`, in `_UNIT_CORNERS`' order.
+
+    In plain floats: for one box, numpy's per-call overhead would be most of the cost, and the
+    simulator and the expert ask for several boxes every tick.
+    """
+    c, s = math.cos(yaw), math.sin(yaw)
+    hl, hw = 0.5 * length, 0.5 * width
+    ax, ay = hl * c, hl * s  # half the length along the heading
+    bx, by = hw * s, hw * c  # half the width to the left is (-bx, by)
+    return np.array([[x + ax - bx, y + ay + by], [x - ax - bx, y - ay + by],
+                     [x - ax + bx, y - ay - by], [x + ax + bx, y + ay - by]])  # fmt: skip
 
 
 def boxes_corners(xy: np.ndarray, yaw: np.ndarray, length: np.ndarray, width: np.ndarray) -> np.ndarray:

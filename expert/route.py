@@ -7,7 +7,7 @@ points Leaderboard 2.0 gives an agent (at junction decisions, at most 200 m apar
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import Enum
 
 import numpy as np
@@ -39,6 +39,9 @@ class Route:
     commands: tuple[Command, ...]
     target_points: np.ndarray  # (K, 2)
     target_s: np.ndarray  # (K,) arc length of each target point
+    # The last `project` query and its answer: the episode and the expert project the same ego
+    # position every tick.
+    _last: list = field(default_factory=lambda: [None, None], init=False, repr=False, compare=False)
 
     @property
     def length(self) -> float:
@@ -68,6 +71,9 @@ class Route:
         With `hint` (the last known s) only a window around it is searched, which keeps a tick cheap
         and stops a route that passes the same place twice from jumping between its passes.
         """
+        key = (float(xy[0]), float(xy[1]), hint, window)
+        if self._last[0] == key:
+            return self._last[1]
         lo, hi = 0, len(self.s)
         if hint is not None:
             lo = max(0, int(np.searchsorted(self.s, hint - window)))
@@ -81,7 +87,8 @@ class Route:
         rel = np.asarray(xy) - self.points[j]
         t = min(max(float(rel @ seg) / seg_len**2, 0.0), 1.0)
         lateral = float((seg[0] * rel[1] - seg[1] * rel[0]) / seg_len)
-        return float(self.s[j] + t * seg_len), lateral
+        self._last[:] = key, (float(self.s[j] + t * seg_len), lateral)
+        return self._last[1]
 
     def next_target_points(self, s: float, count: int = 2) -> np.ndarray:
         """The next `count` target points ahead of s (the last one repeated at the route's end)."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from datagen.worlds.sumo_frames import centre_from_front, front_from_centre, sumo_angle, yaw_from_sumo
+from datagen.worlds.sumo_frames import centres_from_fronts, front_from_centre, sumo_angle, yaw_from_sumo
 from expert.geometry import box_corners, boxes_corners, boxes_overlap, crosses_left_to_right
 
 
@@ -50,4 +50,7 @@ def test_sumo_conventions_round_trip():
         assert yaw_from_sumo(sumo_angle(yaw)) == pytest.approx(yaw)
     fx, fy = front_from_centre(1.0, 2.0, np.pi / 2, 4.0)
     assert (fx, fy) == pytest.approx((1.0, 4.0))
-    assert centre_from_front(fx, fy, np.pi / 2, 4.0) == pytest.approx((1.0, 2.0))
+    centres = centres_from_fronts(
+        np.array([[fx, fy], [3.0, 0.0]]), np.array([np.pi / 2, 0.0]), np.array([4.0, 2.0])
+    )
+    assert centres == pytest.approx(np.array([[1.0, 2.0], [2.0, 0.0]]))

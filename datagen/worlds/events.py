@@ -135,10 +135,9 @@ class EventMonitor:
         ):
             if len(actors) == 0:
                 continue
-            near = np.linalg.norm(actors.xy - (ego.x, ego.y), axis=1) <= reach + 0.5 * np.hypot(
-                actors.length, actors.width
-            )
-            idx = np.flatnonzero(near)
+            d = actors.xy - (ego.x, ego.y)
+            r = reach + 0.5 * np.hypot(actors.length, actors.width)
+            idx = np.flatnonzero(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= r * r)
             if len(idx):
                 corners = boxes_corners(
                     actors.xy[idx], actors.yaw[idx], actors.length[idx], actors.width[idx]

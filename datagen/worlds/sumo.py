@@ -22,7 +22,7 @@ from datagen.worlds.ego import EgoVehicle, VehicleParams
 from datagen.worlds.events import Event, EventMonitor
 from datagen.worlds.sumo_frames import (
     SIGNAL_LETTERS,
-    centre_from_front,
+    centres_from_fronts,
     front_from_centre,
     sumo_angle,
     yaw_from_sumo,
@@ -242,14 +242,12 @@ class SumoWorld:
             return Actors.empty()
         ids = tuple(ids)
         kinds, length, width, height = self._static_columns(ids, static_of)
-        front = np.array(pos, dtype=float)
         yaw = yaw_from_sumo(np.array(angle))
-        cx, cy = centre_from_front(front[:, 0], front[:, 1], yaw, length)
         sig = np.array(signals, dtype=int)
         return Actors(
             ids=ids,
             kinds=kinds,
-            xy=np.stack([cx, cy], axis=1),
+            xy=centres_from_fronts(np.array(pos, dtype=float), yaw, length),
             yaw=yaw,
             speed=np.array(speed, dtype=float),
             accel=np.array(accel, dtype=float),

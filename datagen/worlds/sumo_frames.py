@@ -24,10 +24,13 @@ def sumo_angle(yaw) -> float:
     return float((90.0 - np.degrees(yaw)) % 360.0)
 
 
-def centre_from_front(x, y, yaw, length):
-    """Footprint centre of an object whose front-bumper centre is (x, y). Floats or arrays."""
-    half = 0.5 * np.asarray(length, dtype=float)
-    return x - half * np.cos(yaw), y - half * np.sin(yaw)
+def centres_from_fronts(front: np.ndarray, yaw: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """Footprint centres (N, 2) of N objects whose front-bumper centres are `front` (N, 2), computed
+    in place in `front` (a fresh array of the caller's)."""
+    half = 0.5 * length
+    front[:, 0] -= half * np.cos(yaw)
+    front[:, 1] -= half * np.sin(yaw)
+    return front
 
 
 def front_from_centre(x: float, y: float, yaw: float, length: float) -> tuple[float, float]:
