@@ -208,6 +208,20 @@ def test_actor_positions_are_footprint_centres_on_their_lanes(light_world):
     assert checked > 10
 
 
+def test_vehicle_accelerations_are_sumos_own(light_world):
+    """Worked out from speeds while the same vehicles stay (SUMO's is exactly (v - v_prev) / dt);
+    read from SUMO when vehicles come and go. Both must give SUMO's figure, braking ones included."""
+    light_world.reset(seed=5, traffic=TrafficSpec(vehicles=40, walkers=0))
+    compared = braking = 0
+    for _ in range(300):
+        view = light_world.step()
+        truth = np.array([light_world.sim.vehicle.getAcceleration(i) for i in view.vehicles.ids])
+        assert np.array_equal(view.vehicles.accel, truth)
+        compared += len(truth)
+        braking += int((truth < -0.5).sum())
+    assert compared > 10_000 and braking > 100
+
+
 def test_same_seed_same_traffic(light_world):
     runs = []
     for _ in range(2):

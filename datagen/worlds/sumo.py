@@ -73,6 +73,7 @@ class SumoWorld:
         self.closed_roads: set[str] = set()
         self._static: dict[str, tuple[ActorKind, float, float, float]] = {}
         self._columns: dict[str, tuple[tuple[str, ...], tuple]] = {}  # see _static_columns
+        self._last_speeds: tuple[int, tuple[str, ...], np.ndarray] = (-2, (), np.zeros(0))
         self._step = 0
         self._traffic: Traffic | None = None
         self._refill_every = 1
@@ -126,6 +127,7 @@ class SumoWorld:
         self._step = 0
         self._static.clear()
         self._columns.clear()
+        self._last_speeds = (-2, (), np.zeros(0))
         self.events = []
         self.obstacles = []
         self.closed_roads = set()
@@ -200,13 +202,14 @@ class SumoWorld:
 
     def _view(self) -> WorldView:
         v, p = libsumo.vehicle, libsumo.person
-        vids = [vid for vid in v.getIDList() if vid != EGO_ID and not vid.startswith(HIDDEN_PREFIX)]
+        vids = tuple(vid for vid in v.getIDList() if vid != EGO_ID and not vid.startswith(HIDDEN_PREFIX))
+        speed = np.array([v.getSpeed(i) for i in vids], dtype=float)
         vehicles = self._actors(
             vids,
             [v.getPosition(i) for i in vids],
             [v.getAngle(i) for i in vids],
-            [v.getSpeed(i) for i in vids],
-            [v.getAcceleration(i) for i in vids],
+            speed,
+            self._accelerations(vids, speed),
             [v.getSignals(i) for i in vids],
             self._vehicle_static,
         )
@@ -236,6 +239,18 @@ class SumoWorld:
             signals=signals,
             map=self.map,
         )
+
+    def _accelerations(self, vids: tuple[str, ...], speed: np.ndarray) -> np.ndarray:
+        """The vehicles' accelerations over the last step. SUMO's own is exactly (v - v_prev) / dt
+        (Euler update), so while the same vehicles were there a step ago it is worked out from
+        their speeds instead of read one by one."""
+        last_step, last_ids, last_speed = self._last_speeds
+        if last_step == self._step - 1 and last_ids == vids:
+            accel = (speed - last_speed) / self.dt
+        else:
+            accel = np.array([libsumo.vehicle.getAcceleration(i) for i in vids], dtype=float)
+        self._last_speeds = (self._step, vids, speed)
+        return accel
 
     def _actors(self, ids, pos, angle, speed, accel, signals, static_of) -> Actors:
         if not ids:
