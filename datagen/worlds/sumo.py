@@ -74,6 +74,7 @@ class SumoWorld:
         self._static: dict[str, tuple[ActorKind, float, float, float]] = {}
         self._columns: dict[str, tuple[tuple[str, ...], tuple]] = {}  # see _static_columns
         self._last_speeds: tuple[int, tuple[str, ...], np.ndarray] = (-2, (), np.zeros(0))
+        self._ids: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())  # see _background_ids
         self._step = 0
         self._traffic: Traffic | None = None
         self._refill_every = 1
@@ -202,7 +203,7 @@ class SumoWorld:
 
     def _view(self) -> WorldView:
         v, p = libsumo.vehicle, libsumo.person
-        vids = tuple(vid for vid in v.getIDList() if vid != EGO_ID and not vid.startswith(HIDDEN_PREFIX))
+        vids = self._background_ids(v.getIDList())
         speed = np.array([v.getSpeed(i) for i in vids], dtype=float)
         vehicles = self._actors(
             vids,
@@ -239,6 +240,13 @@ class SumoWorld:
             signals=signals,
             map=self.map,
         )
+
+    def _background_ids(self, ids: tuple[str, ...]) -> tuple[str, ...]:
+        """SUMO's vehicle ids less the ego and hidden ones; the last tick's answer while SUMO's list
+        is unchanged (most ticks)."""
+        if ids != self._ids[0]:
+            self._ids = (ids, tuple(i for i in ids if i != EGO_ID and not i.startswith(HIDDEN_PREFIX)))
+        return self._ids[1]
 
     def _accelerations(self, vids: tuple[str, ...], speed: np.ndarray) -> np.ndarray:
         """The vehicles' accelerations over the last step. SUMO's own is exactly (v - v_prev) / dt
