@@ -9,6 +9,9 @@ at least 4 of its pixels show in the 512x256 image).
 
 Targets (issue 5): <= 2 ms median render at 512x256, <= 6 ms at 1024x512.
 
+Also printed: a collect frame's two views (front and augmented, 512x256, clear), rendered together
+by `Renderer.render_views` (one shared face table) and, as the peer in the same run, one by one.
+
 `--contact PATH` also writes a contact sheet of the frame with the most vehicles and walkers in
 view, in every weather, with the augmented (shifted) and the rear view (docs/camera_contact.png is
 made this way: `python bench/render.py --contact docs/camera_contact.png`).
@@ -125,9 +128,24 @@ def main() -> None:
             )
             print(f"{row} {np.median(encode_ms):>6.2f} ms   {mark}")
 
+    shift = draw_shift(args.seed)
+    cameras = (FRONT_CAMERA, shift.camera(FRONT_CAMERA))
+    together, apart = [], []
+    for _ in range(args.repeats):  # alternating, so both share the machine's phase
+        for view in views:
+            t = time.perf_counter()
+            renderer.render_views(view, "clear", cameras)
+            together.append((time.perf_counter() - t) * 1e3)
+            t = time.perf_counter()
+            for camera in cameras:
+                renderer.render(view, "clear", camera)
+            apart.append((time.perf_counter() - t) * 1e3)
+    t_med, a_med = float(np.median(together)), float(np.median(apart))
+    print(f"\nfront + augmented 512x256, one frame: together {t_med:.2f} ms, one by one {a_med:.2f} ms "
+          f"(ratio {t_med / a_med:.2f})")  # fmt: skip
+
     if args.contact:
         view = views[busiest]
-        shift = draw_shift(args.seed)
         tiles = [(f"{w} 512x256", renderer.render(view, w, FRONT_CAMERA)) for w in WEATHERS]
         tiles.append((f"augmented: {shift.lateral:+.2f} m, {np.degrees(shift.yaw):+.1f} deg",
                       renderer.render(view, "clear", shift.camera(FRONT_CAMERA))))  # fmt: skip
