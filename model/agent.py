@@ -116,7 +116,10 @@ class LearnedAgent:
     @torch.no_grad()
     def _predict(self, view: WorldView) -> None:
         ego, cfg = view.ego, self.model.cfg
-        image = self._image(view, self.camera)
+        # Rendered together, as the collector renders them (one face table for the frame).
+        cameras = (self.camera, self.rear_camera) if cfg.configuration == "C2T1" else (self.camera,)
+        bgr = self.renderer.render_views(view, self.weather, cameras)
+        image = self._image(bgr[0])
         targets = to_ego(self.episode.route.next_target_points(self.episode.ego_s), ego)
         batch = {
             "image": image[None],
@@ -126,7 +129,7 @@ class LearnedAgent:
         if cfg.configuration == "C1T2":
             batch["image_prev"] = (self.previous if self.previous is not None else image)[None]
         if cfg.configuration == "C2T1":
-            batch["image_rear"] = self._image(view, self.rear_camera)[None]
+            batch["image_rear"] = self._image(bgr[1])[None]
         self.previous = image
         out = self.model({k: v.to(self.device) for k, v in batch.items()})
         path = out["path"][0].cpu().numpy()
@@ -140,8 +143,8 @@ class LearnedAgent:
             self.path_world = densify(from_ego(np.vstack([[0.0, 0.0], targets[:1]]), ego.x, ego.y, ego.yaw))
         self.plan = self._as_plan(path, waypoints)
 
-    def _image(self, view: WorldView, camera: CameraSpec) -> torch.Tensor:
-        bgr = self.renderer.render(view, self.weather, camera=camera)
+    def _image(self, bgr: np.ndarray) -> torch.Tensor:
+        """A rendered image as the model reads it: through the shard's JPEG, decoded as in training."""
         ok, jpeg = cv2.imencode(".jpg", bgr, [int(cv2.IMWRITE_JPEG_QUALITY), JPEG_QUALITY])
         return image_tensor(decode_rgb(jpeg.tobytes(), equalize=self.equalize and self.weather.night))
 
