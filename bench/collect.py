@@ -29,6 +29,14 @@ from expert.agents import ExpertAgent
 SCENARIOS = ("PedestrianCrossing", "StopSign", "SignalizedJunctionStraight", "ParkedObstacle")
 
 
+def bench_routes(tmp: Path, per_scenario: int = 1) -> list[RouteFile]:
+    """The benchmark's town routes (eval split, fixed seeds), saved as tmp/<id>.toml."""
+    routes = generate_routes(GenerateConfig(SCENARIOS, per_scenario, split="eval"), tmp / "maps")
+    for route in routes:
+        route.save(tmp / f"{route.id}.toml")
+    return routes
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--per-scenario", type=int, default=1)
@@ -37,11 +45,8 @@ def main() -> None:
     cv2.setNumThreads(1)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        routes = generate_routes(GenerateConfig(SCENARIOS, args.per_scenario, split="eval"), tmp / "maps")
-        paths = []
-        for route in routes:
-            route.save(tmp / f"{route.id}.toml")
-            paths.append(tmp / f"{route.id}.toml")
+        routes = bench_routes(tmp, args.per_scenario)
+        paths = [tmp / f"{route.id}.toml" for route in routes]
         collect_route(paths[0], tmp / "warm", tmp / "maps", CollectConfig())  # imports, caches, one map
         # Every map's static scene, once: a worker builds it once per map and keeps it (a collection
         # of thousands of routes over the map pool pays it a handful of times), so it is printed apart.

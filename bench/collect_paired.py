@@ -26,17 +26,13 @@ ROOT = Path(__file__).resolve().parent.parent
 def serve() -> None:
     """Worker: collect route i for every line i read; answer seconds and frames."""
     import cv2
-    from collect import SCENARIOS  # bench/collect.py, this script's neighbour
+    from collect import bench_routes  # bench/collect.py, this script's neighbour
 
     from datagen.collect import CollectConfig, collect_route
-    from datagen.routes.generate import GenerateConfig, generate_routes
 
     cv2.setNumThreads(1)
     tmp = Path(tempfile.mkdtemp())
-    paths = []
-    for route in generate_routes(GenerateConfig(SCENARIOS, 1, split="eval"), tmp / "maps"):
-        route.save(tmp / f"{route.id}.toml")
-        paths.append(tmp / f"{route.id}.toml")
+    paths = [tmp / f"{route.id}.toml" for route in bench_routes(tmp)]
     for path in paths:
         collect_route(path, tmp / "warm", tmp / "maps", CollectConfig())
     print(len(paths), flush=True)
@@ -57,6 +53,8 @@ def main() -> None:
         return
     if args.peer is None:
         ap.error("--peer is required")
+    if not (args.peer / "datagen" / "collect.py").is_file():
+        ap.error(f"{args.peer}: not a drivebuckets checkout (no datagen/collect.py)")
     trees = {"this tree": ROOT, "peer": args.peer.resolve()}
     workers = {
         name: subprocess.Popen(
@@ -69,10 +67,15 @@ def main() -> None:
         )  # fmt: skip
         for name, tree in trees.items()
     }
-    routes = {int(w.stdout.readline()) for w in workers.values()}
-    if len(routes) != 1:
-        sys.exit("the two trees generated different route sets")
-    n = routes.pop()
+    answers = {name: w.stdout.readline().strip() for name, w in workers.items()}
+    for name, answer in answers.items():
+        if not answer.isdigit():
+            print(f"{trees[name]}: its collect worker failed to start (its error is above)", file=sys.stderr)
+            sys.exit(2)
+    if len(set(answers.values())) != 1:
+        print(f"{args.peer}: generated other routes than this tree", file=sys.stderr)
+        sys.exit(2)
+    n = int(answers["peer"])
     seconds, frames, ratios = dict.fromkeys(workers, 0.0), dict.fromkeys(workers, 0), []
     for r in range(args.rounds):
         for i in range(n):

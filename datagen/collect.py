@@ -84,7 +84,8 @@ class Recorder:
         self.pending: deque[PendingFrame] = deque()
         self.frames = 0
         self.encode = [int(cv2.IMWRITE_JPEG_QUALITY), cfg.jpeg_quality]
-        self.cameras = cfg.cameras(shift)
+        cameras = cfg.cameras(shift)
+        self.topics, self.cameras = tuple(cameras), tuple(cameras.values())
 
     def __call__(self, tick: Tick) -> None:
         view, ep = tick.view, tick.episode
@@ -106,8 +107,8 @@ class Recorder:
                 del self.trajectory[step]
 
     def _record(self, view: WorldView, tick: Tick, ep) -> PendingFrame:
-        rendered = self.renderer.render_views(view, self.weather, tuple(self.cameras.values()))
-        images = {topic: self._jpeg(image) for topic, image in zip(self.cameras, rendered, strict=True)}
+        rendered = self.renderer.render_views(view, self.weather, self.cameras)
+        images = {topic: self._jpeg(image) for topic, image in zip(self.topics, rendered, strict=True)}
         frame = PendingFrame(
             frame=self.frames,
             step=view.step,
