@@ -33,6 +33,11 @@ from expert.world import ActorKind, Actors, Control, StaticObstacle, WorldView
 
 EGO_ID = "ego"
 EGO_TYPE = "ego_type"
+# How far from the ego SUMO looks for the lane to put it on (moveToXY's matchThreshold, 100 m by
+# default): the ego is always within a lane width of one, and the search over every lane within
+# 100 m of a town street was half the cost of the push. Farther from any lane than this (a learned
+# agent gone far off the road), SUMO keeps it on its last road at the pushed position.
+EGO_MATCH_RADIUS = 10.0
 # SUMO vehicles that only make SUMO's traffic respect something the WorldView shows otherwise (a lane
 # blocker under a static obstacle): never part of a view.
 HIDDEN_PREFIX = "hidden."
@@ -175,7 +180,9 @@ class SumoWorld:
     def _push_ego(self) -> None:
         e = self.ego
         fx, fy = front_from_centre(e.x, e.y, e.yaw, e.params.length)
-        libsumo.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, sumo_angle(e.yaw), keepRoute=2)
+        libsumo.vehicle.moveToXY(
+            EGO_ID, "", -1, fx, fy, sumo_angle(e.yaw), keepRoute=2, matchThreshold=EGO_MATCH_RADIUS
+        )
 
     def _ego_xy(self) -> tuple[float, float] | None:
         return (self.ego.x, self.ego.y) if self.ego else None
