@@ -211,7 +211,7 @@ def surrounding_traffic_speed(view: WorldView) -> float | None:
     (None when there is none): what the min-speed test compares the ego with."""
     ego, vehicles = view.ego, view.vehicles
     radius = SURROUNDING_M + SURROUNDING_M_PER_MPS * ego.speed
-    near = np.flatnonzero(np.hypot(vehicles.xy[:, 0] - ego.x, vehicles.xy[:, 1] - ego.y) <= radius)
+    near = (np.hypot(vehicles.xy[:, 0] - ego.x, vehicles.xy[:, 1] - ego.y) <= radius).nonzero()[0]
     background = [i for i in near.tolist() if vehicles.ids[i].startswith(BACKGROUND_PREFIX)]
     return float(vehicles.speed[background].mean()) if background else None
 

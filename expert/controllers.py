@@ -115,5 +115,5 @@ class RouteFollower:
 def _point_ahead(path: np.ndarray, origin: np.ndarray, distance: float) -> np.ndarray:
     """The first path point at least `distance` from origin (the last point if none is)."""
     d = np.hypot(*(path - origin).T)
-    far = np.flatnonzero(d >= distance)
+    far = (d >= distance).nonzero()[0]
     return path[far[0]] if len(far) else path[-1]

@@ -256,7 +256,7 @@ class Expert:
         ego = np.array([view.ego.x, view.ego.y])
         if len(tracks.ids) == 0:
             return np.zeros(0, dtype=int)
-        return np.flatnonzero(np.hypot(*(tracks.xy - ego).T) < radius)
+        return (np.hypot(*(tracks.xy - ego).T) < radius).nonzero()[0]
 
     # -- desired speed -------------------------------------------------------------------------
 
@@ -306,7 +306,7 @@ class Expert:
         ok = close & (np.abs(rel) < cfg.leading_heading) & (arc[k] > 0.5)
         if not ok.any():
             return None
-        j = np.flatnonzero(ok)[np.argmin(arc[k][ok])]
+        j = ok.nonzero()[0][np.argmin(arc[k][ok])]
         i = idx[j]
         gap = arc[k[j]] - view.vehicles.length[i] / 2 - ego.length / 2
         speed = float(tracks.speed[i] * math.cos(rel[j]))
@@ -373,7 +373,7 @@ class Expert:
             view, xy, yaw, view.vehicles.length[idx], view.vehicles.width[idx], 0.4
         )
         out = []
-        for j in np.flatnonzero(first >= 0):
+        for j in (first >= 0).nonzero()[0]:
             i = idx[j]
             rel = float((view.vehicles.yaw[i] - ego.yaw + np.pi) % (2 * np.pi) - np.pi)
             gap = travelled[first[j]] - 1.0
@@ -419,7 +419,7 @@ class Expert:
         length, width = view.walkers.length[idx], view.walkers.width[idx]
         _, _, reach = _conflict_boxes(ego, length, width, 0.6, WALKER_GROWTH, horizon)
         walk = np.maximum(tracks.speed[idx], MIN_WALKER_SPEED) * horizon
-        may = np.flatnonzero(gap < reach + walk + 1.0)
+        may = (gap < reach + walk + 1.0).nonzero()[0]
         if len(may):
             sub = idx[may]
             floor = floor[may] if isinstance(floor, np.ndarray) else floor
@@ -427,7 +427,7 @@ class Expert:
             first, travelled = self._conflicts(
                 view, xy, yaw, length[may], width[may], 0.6, growth=WALKER_GROWTH
             )
-            for j in np.flatnonzero(first >= 0):
+            for j in (first >= 0).nonzero()[0]:
                 walker = view.walkers.ids[sub[j]]
                 out.append(_Candidate("walker", "walker", walker, travelled[first[j]] - 1.0))
         out += self._crosswalks(view, tracks, idx)
@@ -441,7 +441,7 @@ class Expert:
             k = d.argmin(axis=1)
             # In the lane itself (a walker waiting on the kerb is 1.75 m from the lane centre: not in it).
             inside = (d[np.arange(len(idx)), k] < ego.width / 2 + 0.3) & (arc[k] > ego.length / 2)
-            for j in np.flatnonzero(inside):
+            for j in inside.nonzero()[0]:
                 out.append(
                     _Candidate("walker", "walker", view.walkers.ids[idx[j]], arc[k[j]] - ego.length / 2 - 0.3)
                 )
@@ -473,7 +473,7 @@ class Expert:
                 using |= at_kerb & (edge - front > 3.0)
             out += [
                 _Candidate("walker", "walker", view.walkers.ids[idx[j]], edge - front)
-                for j in np.flatnonzero(using)
+                for j in using.nonzero()[0]
             ]
         return out
 
@@ -546,7 +546,7 @@ class Expert:
             along = rel @ heading
             lateral = np.abs(rel[:, 0] * heading[1] - rel[:, 1] * heading[0])
             waiting = (along > -9.0) & (along < 1.0) & (lateral < 4.0) & (tracks.speed < 0.5)
-            for i in np.flatnonzero(waiting):
+            for i in waiting.nonzero()[0]:
                 vid = view.vehicles.ids[i]
                 present.add(vid)
                 queue.setdefault(vid, view.time)
@@ -598,7 +598,7 @@ class Expert:
             facing = (tracks.velocity @ heading) > 0.5
             coming = (along < 2.0) & (along > -70.0) & (lateral < 5.0) & facing
             t_arrive = -along / np.maximum(tracks.speed, 0.1)
-            out += np.flatnonzero(coming & (t_arrive < t_clear)).tolist()
+            out += (coming & (t_arrive < t_clear)).nonzero()[0].tolist()
         return out
 
     def _yield(self, view: WorldView, tracks) -> list[_Candidate]:
@@ -738,7 +738,7 @@ class Expert:
             else (math.sqrt(v0**2 + 2 * accel * d) - v0) / accel
         ) + 0.2
         speed = tracks.speed
-        for i in np.flatnonzero(in_lane):
+        for i in in_lane.nonzero()[0]:
             if oncoming[i]:
                 if along[i] < s - 5.0:
                     continue  # already behind the ego

@@ -146,6 +146,6 @@ def route_crossings(route: Route, roadmap: RoadMap) -> list[tuple[float, str]]:
         if lane.kind is not LaneKind.CROSSING:
             continue
         c0, c1 = lane.centre[0], lane.centre[-1]
-        hit = np.flatnonzero(crosses_left_to_right(c0, c1, a, b) | crosses_left_to_right(c1, c0, a, b))
+        hit = (crosses_left_to_right(c0, c1, a, b) | crosses_left_to_right(c1, c0, a, b)).nonzero()[0]
         out += [(float(route.s[i]), lane.id) for i in hit[:1]]
     return sorted(out)

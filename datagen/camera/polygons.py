@@ -197,10 +197,10 @@ def camera_polygons(
     u, v = project(cam, spec)
     w, h = spec.width * _SCALE, spec.height * _SCALE
     on = all_in & _on_screen(u, v, w, h)
-    idx = np.flatnonzero(on)
+    idx = on.nonzero()[0]
     polys = list(_pixels(u[:, idx], v[:, idx]))
     unclipped = len(polys)
-    clipped = np.flatnonzero(some)
+    clipped = some.nonzero()[0]
     if len(clipped):
         cu, cv = project(clip_near(cam[:, :, clipped], near), spec)
         con = _on_screen(cu, cv, w, h)

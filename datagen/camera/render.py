@@ -298,10 +298,10 @@ class Renderer:
         keep &= (((flags & HALO) == 0) | lit) & (((flags & NEAR) == 0) | near_ok[item])
         if seen is not None:
             keep &= seen[item]
-        idx = np.flatnonzero(keep)
+        idx = keep.nonzero()[0]
         verts = f[idx, :12]
         board = table.boards[idx]
-        turned = np.flatnonzero(board >= 0)
+        turned = (board >= 0).nonzero()[0]
         if len(turned):
             b, scene = board[turned], self.scene
             verts[turned] = _billboards(scene.board_base[b], scene.board_a[b], scene.board_b[b], cam).reshape(
@@ -318,7 +318,7 @@ class Renderer:
                 rows = img[row0:]
                 cv2.multiply(rows, mul, dst=rows, scale=1.0 / 255.0)
                 cv2.add(rows, add, dst=rows)
-        upright = np.flatnonzero(~ground)
+        upright = (~ground).nonzero()[0]
         up_sel = sel[upright]
         up_item = item[up_sel]
         if ids:
@@ -360,21 +360,21 @@ class Renderer:
         for spec, pose in zip(specs, poses, strict=True):
             keep = cull_circles(centre[:, :2], radius, pose, spec, reach=reach)
             blockers = keep[occ.item]
-            upright = np.flatnonzero(keep & stands)
+            upright = (keep & stands).nonzero()[0]
             foot, height = occ.foot[blockers], occ.top[blockers]
             hidden = occluded(centre[upright, :2], radius[upright], top[upright], foot, height, pose)
             keep[upright[hidden]] = False
             seen.append(keep)
         keep = seen[0] if len(seen) == 1 else np.logical_or.reduce(seen)
 
-        sel = np.flatnonzero(keep[:n_static][scene.faces.item])
+        sel = keep[:n_static][scene.faces.item].nonzero()[0]
         static = scene.faces.take(sel)
         parts, emits = [static], [self._static_emission(static, view, w)]
         boards = [scene.board_index[sel]]
         category = self._static_category
         flip = (_NONE, _NONE, np.zeros((0, 2)), np.zeros((0, 2)))
         if n_act:
-            kept = np.flatnonzero(keep[n_static:])
+            kept = keep[n_static:].nonzero()[0]
             rel = cols[1][kept, :2] - poses[0].position[:2]
             far = rel[:, 0] ** 2 + rel[:, 1] ** 2 > ACTOR_LOD_DISTANCE**2
             actors = self._actors(view, cols, kept, far)
@@ -383,7 +383,7 @@ class Renderer:
                 parts.append(faces)
                 emits.append(actor_emit)
                 boards.append(np.full(len(faces), -1))
-                rows = np.flatnonzero(sign)
+                rows = sign.nonzero()[0]
                 if len(rows):
                     yaw = actors.yaw[actor[rows]]
                     flip = (len(static) + rows, sign[rows], actors.xy[actor[rows]],
@@ -549,12 +549,12 @@ class Renderer:
         colours = self._ground_colours.get(w)
         if colours is None:
             colours = self._ground_colours[w] = _ground_colours(w)
-        g = np.flatnonzero(ground)
+        g = ground.nonzero()[0]
         if not len(g):
             return 0
         g = g[np.argsort(layer[g], kind="stable")]
         layers = layer[g]
-        cuts = [0, *(np.flatnonzero(layers[1:] != layers[:-1]) + 1).tolist(), len(g)]
+        cuts = [0, *((layers[1:] != layers[:-1]).nonzero()[0] + 1).tolist(), len(g)]
         order = g.tolist()
         lays = layers.tolist()
         # A marking 0.15 m wide is at least MARKING_PIXELS wide on screen up to this depth.
@@ -592,12 +592,12 @@ class Renderer:
             same = (it[1:] == it[:-1]) & (od[1:] == od[:-1]) & octo[1:] & octo[:-1]
             for ch in range(3):
                 same &= col[1:, ch] == col[:-1, ch]
-            first = np.flatnonzero(octo[:-2] & same[:-1] & same[1:] & ~np.concatenate([[False], same[:-2]]))
+            first = (octo[:-2] & same[:-1] & same[1:] & ~np.concatenate([[False], same[:-2]])).nonzero()[0]
             first = first[(at[first] < unclipped) & (at[first + 2] < unclipped)]
         if len(first):
             drop = np.zeros(len(at), dtype=bool)
             drop[first + 1] = drop[first + 2] = True
-            kept = np.flatnonzero(~drop)
+            kept = (~drop).nonzero()[0]
             plist = [polys[i] for i in at[kept].tolist()]
             col_list = col[kept].tolist()
             for k, a in zip(np.searchsorted(kept, first).tolist(), first.tolist(), strict=True):

@@ -137,7 +137,7 @@ class EventMonitor:
                 continue
             d = actors.xy - (ego.x, ego.y)
             r = reach + 0.5 * np.hypot(actors.length, actors.width)
-            idx = np.flatnonzero(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= r * r)
+            idx = (d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= r * r).nonzero()[0]
             if len(idx):
                 corners = boxes_corners(
                     actors.xy[idx], actors.yaw[idx], actors.length[idx], actors.width[idx]
@@ -153,7 +153,7 @@ class EventMonitor:
                 radius = np.hypot(*(corners[:, 0] - centre).T)
                 self._obstacles = (view.obstacles, corners, centre, radius)
             _, corners, centre, radius = self._obstacles
-            near = np.flatnonzero(np.hypot(*(centre - (ego.x, ego.y)).T) <= reach + radius)
+            near = (np.hypot(*(centre - (ego.x, ego.y)).T) <= reach + radius).nonzero()[0]
             for i in near[boxes_overlap(box, corners[near])] if len(near) else ():
                 obstacle = view.obstacles[i]
                 contacts.add(obstacle.id)
@@ -183,12 +183,12 @@ class EventMonitor:
             ahead = np.einsum("kd,kd->k", mid - front, self._line_dir)
             lateral = np.abs(cross2(self._line_dir, mid - front))
             zone = self._line_is_sign & along & (ahead >= -0.5) & (ahead <= self.STOP_ZONE) & (lateral < 2.5)
-            self._stopped_at.update(np.flatnonzero(zone).tolist())
+            self._stopped_at.update(zone.nonzero()[0].tolist())
         if self._prev_front is None:
             return
         # Stop lines run from the lane's right edge to its left, so driving on crosses them left to right.
         crossed = crosses_left_to_right(self._prev_front, front, self._line_a, self._line_b)
-        for k in np.flatnonzero(crossed):
+        for k in crossed.nonzero()[0]:
             lane, owner = self._line_lane[k], self._line_owner[k]
             if self._line_is_sign[k]:
                 if k not in self._stopped_at:
