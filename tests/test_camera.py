@@ -15,11 +15,12 @@ import numpy as np
 import pytest
 from conftest import controlled_lane
 
+from datagen.camera import render as render_module
 from datagen.camera.augment import CameraShift, draw_shift
 from datagen.camera.camera import FRONT_CAMERA, REAR_CAMERA, CameraSpec
 from datagen.camera.contact import contact_sheet
 from datagen.camera.models import CAR_PAINT, actor_colour
-from datagen.camera.polygons import camera_polygons, clip_near, occluded
+from datagen.camera.polygons import camera_polygons, clip_near, cull_circles, occluded
 from datagen.camera.render import Renderer
 from datagen.camera.scene import GROUND, TREE, build_static_scene
 from datagen.camera.topdown import PATH, render_topdown
@@ -285,6 +286,56 @@ def test_the_cameras_of_a_frame_rendered_together_look_as_rendered_alone(roadmap
     renderer.render(view, "night", FRONT_CAMERA)
     assert first == renderer.stats.objects  # stats describe the first camera's image
     assert first.get("vehicle") == 2
+
+
+def test_a_frame_drawn_from_the_items_near_it_looks_as_drawn_from_the_whole_map(roadmap, lane, monkeypatch):
+    """A frame draws from the static items near its cameras (the first camera's grid cell widened by
+    the far plane); leaving out the rest of the map must change no pixel. Frames along a lane,
+    across grid cells, looking every way, with the three cameras of a collect frame, against a
+    renderer made to draw from the whole map."""
+    cameras = (FRONT_CAMERA, CameraShift(-1.5, math.radians(-20)).camera(FRONT_CAMERA), REAR_CAMERA)
+    views = []
+    for k, s in enumerate(np.arange(5.0, 140.0, 9.0)):
+        x, y, yaw = pose_on(lane, float(s))
+        pose = (x, y, yaw + k * math.pi / 2)
+        views.append(make_view(roadmap, pose, [(f"car{k}", *ahead(pose, 14.0), pose[2])], signal="g"))
+    near = Renderer(roadmap)
+    local = [
+        near.render_views(view, "night" if k % 3 == 0 else "clear", cameras) for k, view in enumerate(views)
+    ]
+    assert len(near._locals) >= 3 and None not in near._locals
+    assert all(len(c.scene.kind) < len(near.scene.kind) for c in near._locals.values())
+    monkeypatch.setattr(render_module, "LOCAL_SPREAD", -1.0)  # no camera is that close: the whole map
+    whole = Renderer(roadmap)
+    for k, (view, images) in enumerate(zip(views, local, strict=True)):
+        for a, b in zip(
+            images, whole.render_views(view, "night" if k % 3 == 0 else "clear", cameras), strict=True
+        ):
+            assert np.array_equal(a, b)
+    assert list(whole._locals) == [None]
+
+
+def test_the_items_near_a_cell_hold_every_item_a_camera_near_it_can_keep(roadmap):
+    """The cull of a camera up to LOCAL_SPREAD from the first camera (which lies in the cell) keeps
+    nothing outside the cell's local scene: cameras anywhere on the map, looking every way, the
+    second exactly LOCAL_SPREAD away."""
+    renderer = Renderer(roadmap)
+    scene = renderer.scene
+    xmin, ymin, xmax, ymax = roadmap.bounds
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        x, y, yaw, turn, away = rng.uniform(
+            (xmin, ymin, -math.pi, -math.pi, -math.pi), (xmax, ymax, math.pi, math.pi, math.pi)
+        )
+        first = FRONT_CAMERA.pose(x, y, yaw)
+        other = FRONT_CAMERA.pose(x + render_module.LOCAL_SPREAD * math.cos(away),
+                                  y + render_module.LOCAL_SPREAD * math.sin(away), yaw + turn)  # fmt: skip
+        local = renderer._local((FRONT_CAMERA, FRONT_CAMERA), [first, other]).scene
+        near = {(float(c[0]), float(c[1]), float(r)) for c, r in zip(local.centre, local.radius, strict=True)}
+        for pose in (first, other):
+            kept = cull_circles(scene.centre[:, :2], scene.radius, pose, FRONT_CAMERA, reach=scene.reach)
+            for c, r in zip(scene.centre[kept], scene.radius[kept], strict=True):
+                assert (float(c[0]), float(c[1]), float(r)) in near
 
 
 def test_frames_are_deterministic_and_colours_stable_per_actor(roadmap, renderer, lane):

@@ -26,6 +26,7 @@ polygon except the fills themselves, is what keeps a frame around a millisecond.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import cv2
@@ -60,6 +61,7 @@ from datagen.camera.scene import (
     OCTAGON,
     TWO_SIDED,
     Faces,
+    StaticScene,
     static_scene,
 )
 from datagen.camera.weather import Weather
@@ -79,6 +81,12 @@ DETAIL_DISTANCE = 30.0  # small unlit parts (lamps, tyres, tree tops) are left o
 NEAR_DISTANCE = 45.0  # a signal's lamps, lit or not, beyond this (its halo shows the colour)
 WINDOW_DISTANCE = 60.0  # building windows beyond this
 MARKING_PIXELS = 2.5  # markings wider than this on screen are filled without anti-aliasing
+# A frame draws from the static items near its cameras (`Renderer._local`): those some camera within
+# LOCAL_SPREAD of the first camera's cell of a LOCAL_CELL grid could keep. The most recently used
+# LOCAL_SCENES of them are kept.
+LOCAL_CELL = 50.0
+LOCAL_SPREAD = 10.0
+LOCAL_SCENES = 128
 # SUMO's vehicle signal bits (Actors.signals); another backend maps its own onto these.
 BLINK_RIGHT, BLINK_LEFT, BLINK_BOTH = 1, 2, 4
 _LAYER_MATERIALS = [material for _, material in GROUND_LAYERS]
@@ -141,6 +149,7 @@ class _FrameTable:
     chosen by its distance from the first camera.
     """
 
+    scene: StaticScene  # the static items near the frame's cameras (their items come first)
     faces: Faces
     emit: np.ndarray  # (F,) how brightly each face glows
     centres: np.ndarray  # (I, 3) per item (static items, then every actor of the view)
@@ -163,6 +172,20 @@ class _FrameTable:
         order = order.copy()
         order[self.flip_rows] += 20 * (self.flip_sign * side > 0)
         return order
+
+
+@dataclass(frozen=True)
+class _Local:
+    """The static items near one place (a `StaticScene.subset`), with the per-item columns every
+    frame there uses."""
+
+    scene: StaticScene
+    category: np.ndarray  # (I,) each item's class for statistics (ground 0: never counted)
+    standing: np.ndarray  # (I,) upright: may be hidden behind a building
+
+    @staticmethod
+    def of(scene: StaticScene) -> _Local:
+        return _Local(scene, np.where(scene.kind == GROUND, 0, scene.kind), scene.kind != GROUND)
 
 
 @dataclass
@@ -208,10 +231,7 @@ class Renderer:
         self._palette_array = np.zeros((0, 3, 3), np.float32)
         self._lamp_cache: dict[tuple[int, str], int] = {}
         self._columns: tuple[WorldView | None, tuple] = (None, ())
-        self._upright: np.ndarray | None = None
-        self._static_category = np.where(
-            self.scene.kind == GROUND, 0, self.scene.kind
-        )  # ground: never counted
+        self._locals: OrderedDict[tuple | None, _Local] = OrderedDict()
 
     def render(
         self, view: WorldView, weather: Weather | str = "clear", camera: CameraSpec | None = None
@@ -284,9 +304,10 @@ class Renderer:
         rel = centres - cam
         dist = np.sqrt(rel[:, 0] ** 2 + rel[:, 1] ** 2 + rel[:, 2] ** 2)
         item = faces.item
-        n_static = len(self.scene.kind)
+        scene = table.scene
+        n_static = len(scene.kind)
         detail_ok = dist < DETAIL_DISTANCE
-        detail_ok[:n_static] |= (self.scene.kind == BUILDING) & (dist[:n_static] < WINDOW_DISTANCE)
+        detail_ok[:n_static] |= (scene.kind == BUILDING) & (dist[:n_static] < WINDOW_DISTANCE)
         f = faces.f
         facing = (
             f[:, 12] * (cam[0] - f[:, 0]) + f[:, 13] * (cam[1] - f[:, 1]) + f[:, 14] * (cam[2] - f[:, 2])
@@ -303,7 +324,7 @@ class Renderer:
         board = table.boards[idx]
         turned = (board >= 0).nonzero()[0]
         if len(turned):
-            b, scene = board[turned], self.scene
+            b = board[turned]
             verts[turned] = _billboards(scene.board_base[b], scene.board_a[b], scene.board_b[b], cam).reshape(
                 -1, 12
             )
@@ -344,7 +365,8 @@ class Renderer:
         Static items and actors are culled together, per camera: one bounding-circle test against
         its view, then one occlusion test of everything upright against the buildings in view.
         """
-        scene = self.scene
+        local = self._local(specs, poses)
+        scene = local.scene
         n_static = len(scene.kind)
         if self._columns[0] is not view:  # every render of a frame shares them
             self._columns = (view, _actor_columns(view))
@@ -355,7 +377,7 @@ class Renderer:
         top = np.concatenate([scene.top, cols[1][:, 2] * 2]) if n_act else scene.top
         reach = np.concatenate([scene.reach, np.full(n_act, np.inf)]) if n_act else scene.reach
         occ = scene.occluders
-        stands = self._upright_mask(n_act)
+        stands = np.concatenate([local.standing, np.ones(n_act, dtype=bool)]) if n_act else local.standing
         seen = []
         for spec, pose in zip(specs, poses, strict=True):
             keep = cull_circles(centre[:, :2], radius, pose, spec, reach=reach)
@@ -371,7 +393,7 @@ class Renderer:
         static = scene.faces.take(sel)
         parts, emits = [static], [self._static_emission(static, view, w)]
         boards = [scene.board_index[sel]]
-        category = self._static_category
+        category = local.category
         flip = (_NONE, _NONE, np.zeros((0, 2)), np.zeros((0, 2)))
         if n_act:
             kept = keep[n_static:].nonzero()[0]
@@ -390,13 +412,43 @@ class Renderer:
                             np.column_stack([np.cos(yaw), np.sin(yaw)]))  # fmt: skip
             category = np.concatenate([category, cols[4]])
         boards = boards[0] if len(boards) == 1 else np.concatenate(boards)
-        return _FrameTable(Faces.concat(parts), np.concatenate(emits), centre, category, seen, boards, *flip)
+        return _FrameTable(
+            scene, Faces.concat(parts), np.concatenate(emits), centre, category, seen, boards, *flip
+        )
 
-    def _upright_mask(self, n_actors: int) -> np.ndarray:
-        """Items that stand up (may be hidden by a building): static non-ground items, then actors."""
-        if self._upright is None or len(self._upright) != len(self.scene.kind) + n_actors:
-            self._upright = np.concatenate([self.scene.kind != GROUND, np.ones(n_actors, dtype=bool)])
-        return self._upright
+    def _local(self, specs: tuple[CameraSpec, ...], poses: list[CameraPose]) -> _Local:
+        """The static items near the frame's cameras: those that some camera within LOCAL_SPREAD of
+        the first camera's grid cell could keep (nearer than its far plane, or the item's reach,
+        plus the item's radius). The frame's cull, gather and per-item arithmetic then scale with
+        what is around the ego, not with the size of the map, and the images stay the same: every
+        item left out is one the cull would drop. Cameras spread wider than that see the whole map.
+        """
+        first = poses[0].position[:2]
+        far = max(spec.far for spec in specs)
+        spread = max((math.dist(p.position[:2], first) for p in poses[1:]), default=0.0)
+        key = None
+        if spread <= LOCAL_SPREAD:
+            key = (math.floor(first[0] / LOCAL_CELL), math.floor(first[1] / LOCAL_CELL), far)
+        local = self._locals.get(key)
+        if local is not None:
+            self._locals.move_to_end(key)
+            return local
+        scene = self.scene
+        if key is not None:
+            lo = np.array(key[:2], dtype=float) * LOCAL_CELL
+            gap = np.maximum(
+                np.maximum(lo - scene.centre[:, :2], scene.centre[:, :2] - (lo + LOCAL_CELL)), 0.0
+            )
+            # 1 m of slack: the cull's own arithmetic must never keep an item this test left out.
+            keep = (
+                np.hypot(gap[:, 0], gap[:, 1])
+                < np.minimum(scene.reach, far) + scene.radius + LOCAL_SPREAD + 1.0
+            )
+            scene = scene.subset(keep.nonzero()[0])
+        local = self._locals[key] = _Local.of(scene)
+        if len(self._locals) > LOCAL_SCENES:
+            self._locals.popitem(last=False)
+        return local
 
     def _static_emission(self, faces: Faces, view: WorldView, w: Weather) -> np.ndarray:
         """Signal lamps and their halos light by their head's state; windows and street lamps at night."""

@@ -186,6 +186,33 @@ class StaticScene:
     occluders: Occluders
     counts: dict[str, int] = field(default_factory=dict)
 
+    def subset(self, keep: np.ndarray) -> StaticScene:
+        """The items `keep` (ascending indices) with their faces and occluders, renumbered in
+        order, so every sort by item comes out as in the whole scene. Billboards and signal heads
+        keep their tables (faces index into them); `counts` stays the whole map's."""
+        number = np.full(len(self.kind), -1, dtype=np.int32)
+        number[keep] = np.arange(len(keep), dtype=np.int32)
+        rows = (number[self.faces.item] >= 0).nonzero()[0]
+        faces = self.faces.take(rows)
+        faces.i[:, 2] = number[faces.i[:, 2]]  # take copied the table
+        occ = self.occluders
+        blocks = (number[occ.item] >= 0).nonzero()[0]
+        return StaticScene(
+            centre=self.centre[keep],
+            radius=self.radius[keep],
+            kind=self.kind[keep],
+            faces=faces,
+            board_index=self.board_index[rows],
+            board_base=self.board_base,
+            board_a=self.board_a,
+            board_b=self.board_b,
+            heads=self.heads,
+            top=self.top[keep],
+            reach=self.reach[keep],
+            occluders=Occluders(number[occ.item[blocks]], occ.foot[blocks], occ.top[blocks]),
+            counts=self.counts,
+        )
+
 
 _SCENES: weakref.WeakKeyDictionary[RoadMap, StaticScene] = weakref.WeakKeyDictionary()
 
