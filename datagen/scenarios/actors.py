@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from datagen.worlds.sumo import HIDDEN_PREFIX
+from datagen.worlds.sumo import HIDDEN_PREFIX, MATCH_RADIUS
 from datagen.worlds.sumo_frames import front_from_centre, sumo_angle
 from datagen.worlds.traffic import define_vtype
 
@@ -155,4 +155,6 @@ class ScriptedWalker:
         yaw = float(np.arctan2(d[1], d[0]))
         length = self.world.sim.person.getLength(self.pid)
         fx, fy = front_from_centre(x, y, yaw, length)
-        self.world.sim.person.moveToXY(self.pid, "", fx, fy, sumo_angle(yaw), keepRoute=2)
+        self.world.sim.person.moveToXY(
+            self.pid, "", fx, fy, sumo_angle(yaw), keepRoute=2, matchThreshold=MATCH_RADIUS
+        )

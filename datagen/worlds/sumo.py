@@ -33,11 +33,12 @@ from expert.world import ActorKind, Actors, Control, StaticObstacle, WorldView
 
 EGO_ID = "ego"
 EGO_TYPE = "ego_type"
-# How far from the ego SUMO looks for the lane to put it on (moveToXY's matchThreshold, 100 m by
-# default): the ego is always within a lane width of one, and the search over every lane within
-# 100 m of a town street was half the cost of the push. Farther from any lane than this (a learned
-# agent gone far off the road), SUMO keeps it on its last road at the pushed position.
-EGO_MATCH_RADIUS = 10.0
+# How far from an actor we move ourselves (the ego, a scenario's walker) SUMO looks for the lane to
+# put it on (moveToXY's matchThreshold, 100 m by default): it is always within a lane width or two
+# of one, and the search over every lane within 100 m of a town street was half the cost of the
+# move. Farther from any lane than this (a learned agent gone far off the road), SUMO keeps it on
+# its last road at the position given.
+MATCH_RADIUS = 10.0
 # SUMO vehicles that only make SUMO's traffic respect something the WorldView shows otherwise (a lane
 # blocker under a static obstacle): never part of a view.
 HIDDEN_PREFIX = "hidden."
@@ -181,7 +182,7 @@ class SumoWorld:
         e = self.ego
         fx, fy = front_from_centre(e.x, e.y, e.yaw, e.params.length)
         libsumo.vehicle.moveToXY(
-            EGO_ID, "", -1, fx, fy, sumo_angle(e.yaw), keepRoute=2, matchThreshold=EGO_MATCH_RADIUS
+            EGO_ID, "", -1, fx, fy, sumo_angle(e.yaw), keepRoute=2, matchThreshold=MATCH_RADIUS
         )
 
     def _ego_xy(self) -> tuple[float, float] | None:
