@@ -10,6 +10,7 @@ as many events would be wrong.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 from enum import Enum
 
@@ -62,14 +63,16 @@ class DrivableArea:
             pts = np.round((junction.polygon - self.origin) * scale).astype(np.int32)
             cv2.fillPoly(self.mask, [pts], 1, lineType=cv2.LINE_8, shift=shift)
 
-    def contains(self, points: np.ndarray) -> np.ndarray:
-        """Whether each world point (N, 2) lies on a lane or in a junction."""
-        ij = np.floor((np.asarray(points) - self.origin) / self.resolution).astype(int)
+    def covers(self, points: np.ndarray) -> bool:
+        """Whether every world point (N, 2) lies on a lane or in a junction. In plain floats: it is
+        asked of the ego's four corners every tick, where numpy's per-call cost would be most of it."""
+        (ox, oy), res = self.origin.tolist(), self.resolution
         h, w = self.mask.shape
-        inside = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
-        out = np.zeros(len(ij), dtype=bool)
-        out[inside] = self.mask[ij[inside, 1], ij[inside, 0]] > 0
-        return out
+        for x, y in points.tolist():
+            i, j = math.floor((x - ox) / res), math.floor((y - oy) / res)
+            if not (0 <= i < w and 0 <= j < h and self.mask[j, i]):
+                return False
+        return True
 
 
 @functools.lru_cache(maxsize=4)
@@ -101,6 +104,11 @@ class EventMonitor:
         self._line_b = np.array([ln[2] for ln in lines]).reshape(-1, 2)
         self._line_owner = [ln[3] for ln in lines]
         self._line_is_sign = np.array([ln[4] for ln in lines], dtype=bool)
+        # A move of the front can cross a line only if it ends within the line's half length plus
+        # the move's length of the line's midpoint (+1 m against rounding): lines farther away are
+        # not tested.
+        self._line_mid = 0.5 * (self._line_a + self._line_b)
+        self._line_reach = 0.5 * np.hypot(*(self._line_b - self._line_a).T) + 1.0
         # Direction of travel over each line: the lane's last segment.
         self._line_dir = np.array(
             [
@@ -163,12 +171,13 @@ class EventMonitor:
 
         tol = 2 * self.OFFROAD_TOLERANCE
         inner = box_corners(ego.x, ego.y, ego.yaw, ego.length - tol, ego.width - tol)
-        offroad = not self.drivable.contains(inner).all()
+        offroad = not self.drivable.covers(inner)
         if offroad and not self._offroad:
             emit(EventKind.COLLISION_LAYOUT, "", "left the drivable area")
         self._offroad = offroad
 
-        front = np.array([ego.x, ego.y]) + 0.5 * ego.length * np.array([np.cos(ego.yaw), np.sin(ego.yaw)])
+        half = 0.5 * ego.length
+        front = np.array([ego.x + half * math.cos(ego.yaw), ego.y + half * math.sin(ego.yaw)])
         if len(self._line_lane):
             self._check_lines(view, front, route_roads, emit)
         self._prev_front = front
@@ -176,10 +185,10 @@ class EventMonitor:
 
     def _check_lines(self, view: WorldView, front: np.ndarray, route_roads, emit) -> None:
         ego = view.ego
-        heading = np.array([np.cos(ego.yaw), np.sin(ego.yaw)])
-        along = self._line_dir @ heading > 0.3  # driving over the line the way its lane runs
         if ego.speed < self.FULL_STOP_SPEED:
-            mid = 0.5 * (self._line_a + self._line_b)
+            heading = np.array([np.cos(ego.yaw), np.sin(ego.yaw)])
+            along = self._line_dir @ heading > 0.3  # driving over the line the way its lane runs
+            mid = self._line_mid
             ahead = np.einsum("kd,kd->k", mid - front, self._line_dir)
             lateral = np.abs(cross2(self._line_dir, mid - front))
             zone = self._line_is_sign & along & (ahead >= -0.5) & (ahead <= self.STOP_ZONE) & (lateral < 2.5)
@@ -187,8 +196,12 @@ class EventMonitor:
         if self._prev_front is None:
             return
         # Stop lines run from the lane's right edge to its left, so driving on crosses them left to right.
-        crossed = crosses_left_to_right(self._prev_front, front, self._line_a, self._line_b)
-        for k in crossed.nonzero()[0]:
+        move = math.dist(self._prev_front, front)
+        near = (np.hypot(*(self._line_mid - front).T) <= self._line_reach + move).nonzero()[0]
+        if not len(near):
+            return
+        crossed = crosses_left_to_right(self._prev_front, front, self._line_a[near], self._line_b[near])
+        for k in near[crossed].tolist():
             lane, owner = self._line_lane[k], self._line_owner[k]
             if self._line_is_sign[k]:
                 if k not in self._stopped_at:
