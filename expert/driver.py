@@ -148,7 +148,10 @@ class Expert:
             limits.append(last)
         self.limit = np.interp(self.ds, r.s, np.array(limits))
 
-    def _index(self, s) -> np.ndarray:
+    def _index(self, s) -> np.ndarray | int:
+        """The dense path's point nearest to route arc length(s) `s`."""
+        if isinstance(s, float):  # one position (half the calls): plain floats, the same rounding
+            return min(max(round(s / DENSE), 0), len(self.ds) - 1)
         # Bare ufuncs: np.clip and np.round cost more in Python-level checks than the work here.
         return np.minimum(np.maximum(np.rint(np.asarray(s) / DENSE).astype(int), 0), len(self.ds) - 1)
 
