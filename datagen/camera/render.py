@@ -5,8 +5,9 @@ Per frame, in this order:
 1. the sky and the bare ground, a gradient image precomputed per camera and weather, copied in;
 2. one face table for the whole frame, shared by every camera of the frame (front, augmented,
    rear): the static scene's faces whose item survives a bounding-circle cull against some camera
-   (roads, markings, buildings, trees, poles, lights...) and the visible actors' faces (one
-   template gather for all of them), their shadows and cones;
+   (roads, markings, buildings, trees, poles, lights...; culled from the items near the cameras,
+   a subset of the map kept per 50 m cell) and the visible actors' faces (one template gather
+   for all of them), their shadows and cones;
 3. per camera, one projection of the faces it sees (its cull and occlusion test passed, back
    faces and far-away small parts dropped, billboards turned to it): a matrix product, near-plane
    clipping of the faces that cross it (clipped, never dropped or flipped), fixed-point pixels;
