@@ -26,6 +26,7 @@ polygon except the fills themselves, is what keeps a frame around a millisecond.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -224,9 +225,6 @@ class Renderer:
         self.camera = camera
         self.line = cv2.LINE_AA if antialias else cv2.LINE_8
         self.stats = RenderStats()
-        self._backgrounds: dict[tuple[CameraSpec, Weather], np.ndarray] = {}
-        self._passes: dict[tuple[CameraSpec, Weather], tuple[int, np.ndarray, np.ndarray] | None] = {}
-        self._ground_colours: dict[Weather, list[tuple[float, float, float]]] = {}
         self._actor_rows: dict[tuple[str, ActorKind, str | None], tuple[int, int]] = {}
         self._palette_list: list[np.ndarray] = []
         self._palette_array = np.zeros((0, 3, 3), np.float32)
@@ -297,7 +295,7 @@ class Renderer:
             img = np.zeros((spec.height, spec.width, 3), np.uint8)
             calls = 0
         else:
-            img = self._background(spec, w, pose).copy()
+            img = _background(spec, w).copy()
             calls = self._sun(img, spec, pose, w)
 
         faces, emit, centres = table.faces, table.emit, table.centres
@@ -334,7 +332,7 @@ class Renderer:
         ground = faces.layer[sel] >= 0
         if not ids:
             calls += self._draw_ground(img, polys, faces.layer[sel], ground, depth, spec, w)
-            ground_pass = self._ground_pass(spec, w)
+            ground_pass = _ground_pass(spec, w)
             if ground_pass is not None:
                 row0, mul, add = ground_pass
                 rows = img[row0:]
@@ -584,24 +582,9 @@ class Renderer:
 
     # --- drawing -----------------------------------------------------------------------------------
 
-    def _background(self, spec: CameraSpec, w: Weather, pose: CameraPose) -> np.ndarray:
-        key = (spec, w)
-        img = self._backgrounds.get(key)
-        if img is None:
-            img = self._backgrounds[key] = _background(spec, w, pose.horizon_row(spec), _ground_light(w))
-        return img
-
-    def _ground_pass(self, spec: CameraSpec, w: Weather) -> tuple[int, np.ndarray, np.ndarray] | None:
-        key = (spec, w)
-        if key not in self._passes:
-            self._passes[key] = _ground_pass(spec, w)
-        return self._passes[key]
-
     def _draw_ground(self, img, polys, layer, ground, depth, spec: CameraSpec, w: Weather) -> int:
         """Ground faces, one fill per layer in the layers' order (two for markings)."""
-        colours = self._ground_colours.get(w)
-        if colours is None:
-            colours = self._ground_colours[w] = _ground_colours(w)
+        colours = _ground_colours(w)
         g = ground.nonzero()[0]
         if not len(g):
             return 0
@@ -748,6 +731,9 @@ def _ground_light(w: Weather) -> float:
     return 1.0 if w.night else w.ambient + w.sun_strength * max(0.0, w.sun[2]) + 0.05
 
 
+# The per-camera and per-weather images and colours below are pure functions of their arguments,
+# worked out once per process (every renderer, every route) and shared read-only.
+@functools.lru_cache(maxsize=64)
 def _ground_colours(w: Weather) -> list[tuple[float, float, float]]:
     """One BGR colour per ground layer (GROUND_LAYERS, then shadows) in this weather."""
     light = _ground_light(w)
@@ -801,8 +787,11 @@ def headlight(points: np.ndarray) -> np.ndarray:
     return edge * start / (1.0 + (d / 18.0) ** 2)
 
 
-def _background(spec: CameraSpec, w: Weather, horizon: float, ground_light: float) -> np.ndarray:
-    """The sky gradient above the horizon and the bare ground below it (stars at night)."""
+@functools.lru_cache(maxsize=64)
+def _background(spec: CameraSpec, w: Weather) -> np.ndarray:
+    """The sky gradient above the horizon and the bare ground below it (stars at night); the
+    horizon row depends on the camera's pitch alone, never on where the ego is or faces."""
+    horizon, ground_light = spec.ego_pose().horizon_row(spec), _ground_light(w)
     h, width = spec.height, spec.width
     rows = np.arange(h, dtype=float)
     t = np.clip(rows / max(horizon, 1.0), 0.0, 1.0)[:, None] ** 0.7
@@ -815,9 +804,11 @@ def _background(spec: CameraSpec, w: Weather, horizon: float, ground_light: floa
         n = spec.width * spec.height // 900
         ys = rng.integers(0, max(1, int(horizon * 0.8)), n)
         img[ys, rng.integers(0, width, n)] = rng.integers(90, 200, (n, 1))
+    img.flags.writeable = False
     return img
 
 
+@functools.lru_cache(maxsize=64)
 def _ground_pass(spec: CameraSpec, w: Weather) -> tuple[int, np.ndarray, np.ndarray] | None:
     """The per-pixel multiply and add images that put fog and headlights on the flat ground.
 
@@ -843,4 +834,5 @@ def _ground_pass(spec: CameraSpec, w: Weather) -> tuple[int, np.ndarray, np.ndar
         alpha = np.where(down, 1.0 - np.exp(-3.0 * dist / w.fog_distance), 1.0)
     m = np.clip(255.0 * (mul * (1 - alpha))[..., None] * np.ones(3), 0, 255).astype(np.uint8)
     a = np.clip(alpha[..., None] * np.asarray(w.fog_colour), 0, 255).astype(np.uint8)
+    m.flags.writeable = a.flags.writeable = False
     return row0, m, a
