@@ -734,14 +734,14 @@ def _ground_light(w: Weather) -> float:
 # The per-camera and per-weather images and colours below are pure functions of their arguments,
 # worked out once per process (every renderer, every route) and shared read-only.
 @functools.lru_cache(maxsize=64)
-def _ground_colours(w: Weather) -> list[tuple[float, float, float]]:
+def _ground_colours(w: Weather) -> tuple[tuple[float, float, float], ...]:
     """One BGR colour per ground layer (GROUND_LAYERS, then shadows) in this weather."""
     light = _ground_light(w)
     out = []
     for material in _LAYER_MATERIALS:
         c = np.array(GROUND_BASE[material]) * np.array(w.tint) * light * (WET[material] if w.wet else 1.0)
         out.append(tuple(float(v) for v in np.clip(c, 0, 255)))
-    return out
+    return tuple(out)  # shared by every caller: immutable
 
 
 def _face_colours(
