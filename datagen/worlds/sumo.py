@@ -9,6 +9,7 @@ and lets background traffic see and react to it.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from pathlib import Path
 
@@ -60,6 +61,18 @@ _VCLASS_KIND = {
     "authority": ActorKind.EMERGENCY,
 }
 _started = False
+# The state of every actor is read every tick, hundreds of calls: they go to libsumo's SWIG functions
+# directly, not through libsumo.py's Python function around each (a third of a getter's time).
+_swig = libsumo.libsumo._libsumo
+
+
+def _floats(get: Callable[[str], float], ids: tuple[str, ...]) -> np.ndarray:
+    return np.fromiter(map(get, ids), float, len(ids))
+
+
+def _points(get: Callable[[str], tuple[float, float]], ids: tuple[str, ...]) -> np.ndarray:
+    """(N, 2) from a getter of (x, y) per id."""
+    return np.fromiter(itertools.chain.from_iterable(map(get, ids)), float, 2 * len(ids)).reshape(-1, 2)
 
 
 class SumoWorld:
@@ -210,33 +223,30 @@ class SumoWorld:
         libsumo.edge.adaptTraveltime(road, 1e6)
 
     def _view(self) -> WorldView:
-        v, p = libsumo.vehicle, libsumo.person
-        vids = self._background_ids(v.getIDList())
-        speed = np.array([v.getSpeed(i) for i in vids], dtype=float)
+        vids = self._background_ids(_swig.vehicle_getIDList())
+        speed = _floats(_swig.vehicle_getSpeed, vids)
         vehicles = self._actors(
             vids,
-            [v.getPosition(i) for i in vids],
-            [v.getAngle(i) for i in vids],
+            _points(_swig.vehicle_getPosition, vids),
+            _floats(_swig.vehicle_getAngle, vids),
             speed,
             self._accelerations(vids, speed),
-            [v.getSignals(i) for i in vids],
+            np.fromiter(map(_swig.vehicle_getSignals, vids), int, len(vids)),
             self._vehicle_static,
         )
-        pids = p.getIDList()
+        pids = _swig.person_getIDList()
         n = len(pids)
         walkers = self._actors(
             pids,
-            [p.getPosition(i) for i in pids],
-            [p.getAngle(i) for i in pids],
-            [p.getSpeed(i) for i in pids],
-            [0.0] * n,
-            [0] * n,
+            _points(_swig.person_getPosition, pids),
+            _floats(_swig.person_getAngle, pids),
+            _floats(_swig.person_getSpeed, pids),
+            np.zeros(n),
+            np.zeros(n, dtype=int),
             self._walker_static,
         )
-        tl = libsumo.trafficlight
-        signals = {
-            tid: tl.getRedYellowGreenState(tid).translate(SIGNAL_LETTERS) for tid in self.map.traffic_lights
-        }
+        tl_state = _swig.trafficlight_getRedYellowGreenState
+        signals = {tid: tl_state(tid).translate(SIGNAL_LETTERS) for tid in self.map.traffic_lights}
         return WorldView(
             time=self._step * self.dt,
             step=self._step,
@@ -268,25 +278,25 @@ class SumoWorld:
         self._last_speeds = (self._step, vids, speed)
         return accel
 
-    def _actors(self, ids, pos, angle, speed, accel, signals, static_of) -> Actors:
+    def _actors(self, ids, front, angle, speed, accel, signals, static_of) -> Actors:
+        """Actors from fresh per-actor columns as SUMO gives them (front-bumper positions (N, 2),
+        compass degrees), converted to the world frame."""
         if not ids:
             return Actors.empty()
-        ids = tuple(ids)
         kinds, length, width, height = self._static_columns(ids, static_of)
-        yaw = yaw_from_sumo(np.array(angle))
-        sig = np.array(signals, dtype=int)
+        yaw = yaw_from_sumo(angle)
         return Actors(
             ids=ids,
             kinds=kinds,
-            xy=centres_from_fronts(np.array(pos, dtype=float), yaw, length),
+            xy=centres_from_fronts(front, yaw, length),
             yaw=yaw,
-            speed=np.array(speed, dtype=float),
-            accel=np.array(accel, dtype=float),
+            speed=speed,
+            accel=accel,
             length=length,
             width=width,
             height=height,
-            braking=(sig & VEH_SIGNAL_BRAKELIGHT) > 0,
-            signals=sig,
+            braking=(signals & VEH_SIGNAL_BRAKELIGHT) > 0,
+            signals=signals,
         )
 
     def _static_columns(self, ids: tuple[str, ...], static_of) -> tuple:
