@@ -135,8 +135,8 @@ def test_polygons_behind_or_beside_the_camera_are_dropped_and_crossing_ones_clip
     behind = [[-10.0, -1, 0], [-10.0, 1, 0], [-8.0, 1, 0], [-8.0, -1, 0]]
     crossing = [[-10.0, -1, 0], [-10.0, 1, 0], [30.0, 1, 0], [30.0, -1, 0]]  # under the car to 30 m ahead
     far_left = [[5.0, 60, 0], [5.0, 62, 0], [7.0, 62, 0], [7.0, 60, 0]]
-    polys, index, _, unclipped = camera_polygons(
-        np.array([behind, crossing, far_left], np.float32), pose, spec
+    [(polys, index, _, unclipped)] = camera_polygons(
+        [np.array([behind, crossing, far_left], np.float32)], [pose], spec
     )
     assert index.tolist() == [1] and unclipped == 0
     px = polys[0] / 16.0

@@ -172,23 +172,28 @@ def _pixels(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def camera_polygons(
-    world: np.ndarray, pose: CameraPose, spec: CameraSpec
-) -> tuple[list[np.ndarray], np.ndarray, np.ndarray, int]:
-    """Project world quads (N, 4, 3): fixed-point pixel polygons, the input index of each, its
-    farthest depth, and how many of them (the first ones) are unclipped quads.
+    worlds: list[np.ndarray], poses: list[CameraPose], spec: CameraSpec
+) -> list[tuple[list[np.ndarray], np.ndarray, np.ndarray, int]]:
+    """Project world quads (N, 4, 3), one array per camera of `spec`'s lens: per camera, fixed-point
+    pixel polygons, the input index of each, its farthest depth, and how many of them (the first
+    ones) are unclipped quads.
 
     Quads wholly behind the near plane or wholly off one side of the image are dropped; those
     crossing the near plane are clipped (up to 8 vertices). The arithmetic runs vertex-major,
     (vertex, coordinate, quad), so that every per-quad minimum or maximum is a reduction over
-    the first axis: numpy's reductions over a short last axis cost ten times more.
+    the first axis: numpy's reductions over a short last axis cost ten times more. The cameras'
+    quads go through it together, side by side (a frame's front and augmented views are a few
+    hundred quads each, and the cost is the number of numpy calls, not their length).
     """
-    n = len(world)
-    if n == 0:
-        return [], np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.float32), 0
-    rot = pose.rotation.astype(np.float32)
-    shift = (-pose.rotation @ pose.position).astype(np.float32)
-    cam = rot @ world.reshape(n, 12).T.reshape(4, 3, n)
-    cam += shift[:, None]
+    blocks = []
+    for world, pose in zip(worlds, poses, strict=True):
+        n = len(world)
+        rot = pose.rotation.astype(np.float32)
+        shift = (-pose.rotation @ pose.position).astype(np.float32)
+        cam = rot @ world.reshape(n, 12).T.reshape(4, 3, n)
+        cam += shift[:, None]
+        blocks.append(cam)
+    cam = blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=2)
     z = cam[:, 2]  # (4, N)
     near = spec.near
     all_in = z.min(axis=0) >= near
@@ -196,17 +201,24 @@ def camera_polygons(
     some = ~all_in & (zmax >= near)
     u, v = project(cam, spec)
     w, h = spec.width * _SCALE, spec.height * _SCALE
-    on = all_in & _on_screen(u, v, w, h)
-    idx = on.nonzero()[0]
-    polys = list(_pixels(u[:, idx], v[:, idx]))
-    unclipped = len(polys)
+    idx = (all_in & _on_screen(u, v, w, h)).nonzero()[0]
+    px = _pixels(u[:, idx], v[:, idx])
     clipped = some.nonzero()[0]
     if len(clipped):
         cu, cv = project(clip_near(cam[:, :, clipped], near), spec)
         con = _on_screen(cu, cv, w, h)
-        polys.extend(_pixels(cu[:, con], cv[:, con]))
-        idx = np.concatenate([idx, clipped[con]])
-    return polys, idx, zmax[idx], unclipped
+        clipped, clipped_px = clipped[con], _pixels(cu[:, con], cv[:, con])
+    else:
+        clipped_px = np.zeros((0, 2 * 4, 2), dtype=np.int32)
+    ends = np.cumsum([len(world) for world in worlds])
+    cuts, clipped_cuts = np.searchsorted(idx, ends).tolist(), np.searchsorted(clipped, ends).tolist()
+    out = []
+    a = ca = start = 0
+    for b, cb, end in zip(cuts, clipped_cuts, ends.tolist(), strict=True):
+        index = np.concatenate([idx[a:b], clipped[ca:cb]])
+        out.append(([*px[a:b], *clipped_px[ca:cb]], index - start, zmax[index], b - a))
+        a, ca, start = b, cb, end
+    return out
 
 
 def _on_screen(u: np.ndarray, v: np.ndarray, w: float, h: float) -> np.ndarray:

@@ -208,6 +208,23 @@ class _Actors:
         return len(self.model)
 
 
+@dataclass
+class _Shot:
+    """What one camera sees of a frame, ready to fill: its projected faces and, of the upright ones,
+    item, drawing order and colour."""
+
+    polys: list[np.ndarray]  # fixed-point pixel polygons, the unclipped quads first
+    layer: np.ndarray  # (P,) each polygon's ground layer, -1 for upright faces
+    depth: np.ndarray  # (P,) its farthest depth
+    unclipped: int
+    upright: np.ndarray  # (U,) the upright polygons' positions in `polys`
+    item: np.ndarray  # (U,) and their items, orders within the item and colours
+    order: np.ndarray
+    colours: np.ndarray
+    dist: np.ndarray  # (I,) each item's distance from the camera
+    faces: int  # faces on screen
+
+
 class Renderer:
     """Renders camera images of one map. Build once per map (the static scene is cached per map).
 
@@ -277,82 +294,109 @@ class Renderer:
         poses = [spec.pose(ego.x, ego.y, ego.yaw) for spec in specs]
         table = self._frame_faces(view, specs, poses, w)
         self._category = table.category
+        # One camera: the table is what it sees. Several: each keeps its own cull's result.
+        seen = table.seen if len(specs) > 1 else [None]
+        shots: list[_Shot | None] = [None] * len(specs)
+        lenses: dict[tuple, list[int]] = {}
+        for k, spec in enumerate(specs):
+            lenses.setdefault((spec.width, spec.height, spec.fov, spec.near), []).append(k)
+        for group in lenses.values():
+            taken = self._shoot(view, w, specs[group[0]], [poses[k] for k in group], table,
+                                [seen[k] for k in group], ids)  # fmt: skip
+            for k, shot in zip(group, taken, strict=True):
+                shots[k] = shot
         images = []
-        for k, (spec, pose) in enumerate(zip(specs, poses, strict=True)):
-            seen = table.seen[k] if len(specs) > 1 else None  # one camera: the table is what it sees
-            img, stats = self._draw(view, w, spec, pose, table, seen, ids)
+        for k, (spec, pose, shot) in enumerate(zip(specs, poses, shots, strict=True)):
+            img, stats = self._draw(view, w, spec, pose, shot, table, ids)
             if k == 0:
                 self.stats = stats
             images.append(img)
         return images
 
+    def _shoot(
+        self, view: WorldView, w: Weather, spec: CameraSpec, poses: list[CameraPose], table: _FrameTable,
+        seen: list[np.ndarray | None], ids: bool,
+    ) -> list[_Shot]:  # fmt: skip
+        """What each camera of one lens (`spec`'s size, field of view and near plane; the front and
+        augmented views) sees of the frame's table: its faces picked, projected and shaded, for
+        all of them in one pass of the arithmetic (the cost is the number of numpy calls)."""
+        faces, emit, centres, scene = table.faces, table.emit, table.centres, table.scene
+        cams = np.array([pose.position for pose in poses])  # (C, 3)
+        rel = centres[None] - cams[:, None]
+        dist = np.sqrt(rel[..., 0] ** 2 + rel[..., 1] ** 2 + rel[..., 2] ** 2)  # (C, I)
+        item = faces.item
+        n_static = len(scene.kind)
+        detail_ok = dist < DETAIL_DISTANCE
+        detail_ok[:, :n_static] |= (scene.kind == BUILDING) & (dist[:, :n_static] < WINDOW_DISTANCE)
+        f = faces.f
+        x, y, z = cams[:, 0:1], cams[:, 1:2], cams[:, 2:3]
+        facing = (f[:, 12] * (x - f[:, 0]) + f[:, 13] * (y - f[:, 1]) + f[:, 14] * (z - f[:, 2])) > 0
+        flags = faces.flags
+        lit = emit > 0
+        keep = (facing | ((flags & TWO_SIDED) > 0)) & (((flags & DETAIL) == 0) | detail_ok[:, item] | lit)
+        near_ok = dist < NEAR_DISTANCE
+        keep &= (((flags & HALO) == 0) | lit) & (((flags & NEAR) == 0) | near_ok[:, item])
+        if seen[0] is not None:
+            keep &= np.stack(seen)[:, item]
+        cam_of, idx = keep.nonzero()  # camera by camera
+        verts = f[idx, :12]
+        board = table.boards[idx]
+        turned = (board >= 0).nonzero()[0]
+        if len(turned):
+            b = board[turned]
+            base, side, up = scene.board_base[b], scene.board_a[b], scene.board_b[b]
+            verts[turned] = _billboards(base, side, up, cams[cam_of[turned]]).reshape(-1, 12)
+        ends = np.cumsum(np.bincount(cam_of, minlength=len(poses))).tolist()
+        starts = [0, *ends[:-1]]
+        blocks = [verts[a:b].reshape(-1, K, 3) for a, b in zip(starts, ends, strict=True)]
+        projected = camera_polygons(blocks, poses, spec)
+        sels = [idx[start + on] for start, (_, on, _, _) in zip(starts, projected, strict=True)]
+        layers = [faces.layer[sel] for sel in sels]
+        uprights = [(layer < 0).nonzero()[0] for layer in layers]
+        up_sels = [sel[up] for sel, up in zip(sels, uprights, strict=True)]
+        counts = [len(up) for up in uprights]
+        up_sel = np.concatenate(up_sels)
+        up_cam = np.repeat(np.arange(len(poses)), counts)
+        up_item = item[up_sel]
+        if ids:
+            code = up_item + 1
+            colours = np.stack([code & 255, (code >> 8) & 255, (code >> 16) & 255], axis=1).astype(np.uint8)
+        else:
+            colours = _face_colours(faces, up_sel, emit[up_sel], up_item, near_ok[up_cam, up_item],
+                                    dist[up_cam, up_item], centres, view, w)  # fmt: skip
+        shots, a = [], 0
+        for k, (polys, _, depth, unclipped) in enumerate(projected):
+            b = a + counts[k]
+            order = table.order(poses[k])[up_sels[k]]
+            shots.append(_Shot(polys, layers[k], depth, unclipped, uprights[k], up_item[a:b], order,
+                               colours[a:b], dist[k], len(sels[k])))  # fmt: skip
+            a = b
+        return shots
+
     def _draw(
-        self, view: WorldView, w: Weather, spec: CameraSpec, pose: CameraPose, table: _FrameTable,
-        seen: np.ndarray | None, ids: bool,
+        self, view: WorldView, w: Weather, spec: CameraSpec, pose: CameraPose, shot: _Shot,
+        table: _FrameTable, ids: bool,
     ) -> tuple[np.ndarray, RenderStats]:  # fmt: skip
-        """One camera's image of the frame's table: its faces picked, projected, shaded and filled."""
+        """One camera's image: the sky and ground, then its shot's faces filled."""
         if ids:
             img = np.zeros((spec.height, spec.width, 3), np.uint8)
             calls = 0
         else:
             img = _background(spec, w).copy()
             calls = self._sun(img, spec, pose, w)
-
-        faces, emit, centres = table.faces, table.emit, table.centres
-        cam = pose.position
-        rel = centres - cam
-        dist = np.sqrt(rel[:, 0] ** 2 + rel[:, 1] ** 2 + rel[:, 2] ** 2)
-        item = faces.item
-        scene = table.scene
-        n_static = len(scene.kind)
-        detail_ok = dist < DETAIL_DISTANCE
-        detail_ok[:n_static] |= (scene.kind == BUILDING) & (dist[:n_static] < WINDOW_DISTANCE)
-        f = faces.f
-        facing = (
-            f[:, 12] * (cam[0] - f[:, 0]) + f[:, 13] * (cam[1] - f[:, 1]) + f[:, 14] * (cam[2] - f[:, 2])
-        ) > 0
-        flags = faces.flags
-        lit = emit > 0
-        keep = (facing | ((flags & TWO_SIDED) > 0)) & (((flags & DETAIL) == 0) | detail_ok[item] | lit)
-        near_ok = dist < NEAR_DISTANCE
-        keep &= (((flags & HALO) == 0) | lit) & (((flags & NEAR) == 0) | near_ok[item])
-        if seen is not None:
-            keep &= seen[item]
-        idx = keep.nonzero()[0]
-        verts = f[idx, :12]
-        board = table.boards[idx]
-        turned = (board >= 0).nonzero()[0]
-        if len(turned):
-            b = board[turned]
-            verts[turned] = _billboards(scene.board_base[b], scene.board_a[b], scene.board_b[b], cam).reshape(
-                -1, 12
-            )
-        polys, on, depth, unclipped = camera_polygons(verts.reshape(-1, K, 3), pose, spec)
-        sel = idx[on]
-        ground = faces.layer[sel] >= 0
-        if not ids:
-            calls += self._draw_ground(img, polys, faces.layer[sel], ground, depth, spec, w)
+            calls += self._draw_ground(img, shot.polys, shot.layer, shot.depth, spec, w)
             ground_pass = _ground_pass(spec, w)
             if ground_pass is not None:
                 row0, mul, add = ground_pass
                 rows = img[row0:]
                 cv2.multiply(rows, mul, dst=rows, scale=1.0 / 255.0)
                 cv2.add(rows, add, dst=rows)
-        upright = (~ground).nonzero()[0]
-        up_sel = sel[upright]
-        up_item = item[up_sel]
-        if ids:
-            code = up_item + 1
-            colours = np.stack([code & 255, (code >> 8) & 255, (code >> 16) & 255], axis=1).astype(np.uint8)
-        else:
-            near = near_ok[up_item]
-            colours = _face_colours(faces, up_sel, emit[up_sel], up_item, near, dist, centres, view, w)
         line = cv2.LINE_8 if ids else self.line
-        order = table.order(pose)[up_sel]
-        calls += self._draw_upright(img, polys, upright, unclipped, up_item, order, colours, dist, line)
+        calls += self._draw_upright(img, shot.polys, shot.upright, shot.unclipped, shot.item, shot.order,
+                                    shot.colours, shot.dist, line)  # fmt: skip
         if w.rain > 0 and not ids:
             calls += self._rain(img, spec, w, view.step)
-        return img, RenderStats(len(sel), calls, up_item, table.category)
+        return img, RenderStats(shot.faces, calls, shot.item, table.category)
 
     # --- the frame's face table --------------------------------------------------------------------
 
@@ -582,10 +626,10 @@ class Renderer:
 
     # --- drawing -----------------------------------------------------------------------------------
 
-    def _draw_ground(self, img, polys, layer, ground, depth, spec: CameraSpec, w: Weather) -> int:
-        """Ground faces, one fill per layer in the layers' order (two for markings)."""
+    def _draw_ground(self, img, polys, layer, depth, spec: CameraSpec, w: Weather) -> int:
+        """Ground faces (those of a layer), one fill per layer in the layers' order (two for markings)."""
         colours = _ground_colours(w)
-        g = ground.nonzero()[0]
+        g = (layer >= 0).nonzero()[0]
         if not len(g):
             return 0
         g = g[np.argsort(layer[g], kind="stable")]
@@ -716,8 +760,9 @@ def _normals(verts: np.ndarray) -> np.ndarray:
 
 
 def _billboards(base: np.ndarray, a: np.ndarray, b: np.ndarray, cam: np.ndarray) -> np.ndarray:
-    """Vertices (B, K, 3) base + a * side + b * up, side horizontal and across the line of sight."""
-    d = base[:, :2] - cam[:2]
+    """Vertices (B, K, 3) base + a * side + b * up, side horizontal and across the line of sight
+    from each one's camera position (B, 3)."""
+    d = base[:, :2] - cam[:, :2]
     norm = np.maximum(np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2), 1e-6)
     verts = np.empty((len(base), K, 3), dtype=np.float32)
     verts[..., 0] = base[:, 0:1] + a * (d[:, 1] / norm)[:, None]
@@ -746,7 +791,7 @@ def _ground_colours(w: Weather) -> tuple[tuple[float, float, float], ...]:
 
 def _face_colours(
     faces: Faces, sel, emit, item, near, dist, centres, view: WorldView, w: Weather
-) -> np.ndarray:
+) -> np.ndarray:  # dist: each face's item's distance from its camera
     """Final BGR per upright face: shaded by the sun and the sky, lit by the headlights at night,
     glowing where it is a lit lamp (far away, where a signal's lamp is left out, its halo takes
     the lamp's colour), and faded into the fog by its item's distance."""
@@ -770,7 +815,7 @@ def _face_colours(
         glow = np.where(near[:, None], _LIT_TABLE[role], _LIT_FAR[role])
         col = col * (1 - e) + glow * e
     if w.fog_distance:
-        alpha = 1.0 - np.exp(-3.0 * dist[item] / w.fog_distance)
+        alpha = 1.0 - np.exp(-3.0 * dist / w.fog_distance)
         alpha = np.where(emit > 0, alpha * 0.6, alpha)[:, None]
         col = col * (1 - alpha) + np.asarray(w.fog_colour) * alpha
     return np.clip(col, 0, 255).astype(np.uint8)
