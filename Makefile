@@ -29,8 +29,12 @@ test: $(VENV)/.installed-dev
 test-fast: $(VENV)/.installed-dev
 	$(PY) -m pytest -q -m "not slow"
 
+# collect_paired.py compares against another checkout (--peer DIR): run by hand.
 bench: $(VENV)/.installed
-	@for f in bench/*.py; do echo "== $$f"; $(PY) $$f || exit 1; done
+	@for f in bench/*.py; do \
+	  case $$f in bench/collect_paired.py) echo "== $$f: needs --peer DIR, skipped"; continue;; esac; \
+	  echo "== $$f"; $(PY) $$f || exit 1; \
+	done
 
 lint: $(VENV)/.installed-dev
 	$(VENV)/bin/ruff check .

@@ -8,9 +8,11 @@ Per frame, in this order:
    (roads, markings, buildings, trees, poles, lights...; culled from the items near the cameras,
    a subset of the map kept per 50 m cell) and the visible actors' faces (one template gather
    for all of them), their shadows and cones;
-3. per camera, one projection of the faces it sees (its cull and occlusion test passed, back
-   faces and far-away small parts dropped, billboards turned to it): a matrix product, near-plane
+3. per camera, the faces it sees (its cull and occlusion test passed, back faces and far-away
+   small parts dropped, billboards turned to it), projected: a matrix product, near-plane
    clipping of the faces that cross it (clipped, never dropped or flipped), fixed-point pixels;
+   the cameras of one lens (the front and augmented views) go through this and the shading of
+   step 6 side by side, in one pass of the arithmetic;
 4. the ground faces, one cv2 fill per layer (roads, sidewalks, markings, shadows...);
 5. for fog and night, one multiply-add over the ground rows with two precomputed images: on flat
    ground the distance of a pixel is fixed by the camera, so fog (contrast falling with distance)
