@@ -149,7 +149,7 @@ def test_buildings_hide_only_what_lies_wholly_behind_them():
     foot = np.array([[[20.0, -10], [30.0, -10], [30.0, 10], [20.0, 10]]])  # 20 m wide, 10 m deep, ahead
     centre = np.array([[50.0, 0.0], [50.0, 30.0], [25.0, 0.0], [50.0, 0.0]])
     hidden = occluded(centre, np.array([1.0, 1.0, 1.0, 1.0]), np.array([1.5, 1.5, 1.5, 30.0]), foot,
-                      np.array([12.0]), pose)  # fmt: skip
+                      np.array([12.0]), [pose])  # fmt: skip
     assert hidden.tolist() == [True, False, False, False]  # behind; beside; inside; taller than it
 
 
@@ -333,7 +333,7 @@ def test_the_items_near_a_cell_hold_every_item_a_camera_near_it_can_keep(roadmap
         local = renderer._local((FRONT_CAMERA, FRONT_CAMERA), [first, other]).scene
         near = {(float(c[0]), float(c[1]), float(r)) for c, r in zip(local.centre, local.radius, strict=True)}
         for pose in (first, other):
-            kept = cull_circles(scene.centre[:, :2], scene.radius, pose, FRONT_CAMERA, reach=scene.reach)
+            kept = cull_circles(scene.centre[:, :2], scene.radius, [pose], FRONT_CAMERA, reach=scene.reach)[0]
             for c, r in zip(scene.centre[kept], scene.radius[kept], strict=True):
                 assert (float(c[0]), float(c[1]), float(r)) in near
 

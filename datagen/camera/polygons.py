@@ -38,12 +38,13 @@ def pad(polygons: list[np.ndarray], k: int | None = None) -> np.ndarray:
 def cull_circles(
     centre: np.ndarray,
     radius: np.ndarray,
-    pose: CameraPose,
+    poses: list[CameraPose],
     spec: CameraSpec,
     margin: float = 0.0,
     reach: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Which bounding circles (ground-plane centres (N, 2), radii (N,)) can be in view.
+    """Which bounding circles (ground-plane centres (N, 2), radii (N,)) can be in view of each
+    camera of `spec`'s lens at `poses`: (C, N).
 
     A circle is kept when some of it lies within the far distance (or its own `reach`, if that is
     nearer: small things are left out sooner), in front of the camera and inside the horizontal
@@ -51,21 +52,21 @@ def cull_circles(
     out invisible costs a little work, one dropped would be a hole).
     """
     far = spec.far if reach is None else np.minimum(reach, spec.far)
-    d = centre - pose.position[:2]
-    fwd = pose.forward[:2]
-    norm = math.hypot(float(fwd[0]), float(fwd[1]))
-    if norm < 1e-6:  # looking straight down or up: only the distance test applies
-        return np.hypot(d[:, 0], d[:, 1]) - radius < far
-    fx, fy = fwd / norm
-    ahead = d[:, 0] * fx + d[:, 1] * fy
-    side = np.abs(d[:, 1] * fx - d[:, 0] * fy)
+    position, facing, level = _ground_frames(poses)
+    dx, dy = centre[:, 0] - position[:, 0:1], centre[:, 1] - position[:, 1:2]  # (C, N)
+    fx, fy = facing[:, 0:1], facing[:, 1:2]
+    ahead = dx * fx + dy * fy
+    side = np.abs(dy * fx - dx * fy)
     half = math.radians(spec.fov) / 2.0
     r = radius + margin
-    return (
+    keep = (
         (ahead > -r)
         & (side - r / math.cos(half) < np.maximum(ahead, 0.0) * math.tan(half))
-        & (d[:, 0] ** 2 + d[:, 1] ** 2 < (far + r) ** 2)
+        & (dx**2 + dy**2 < (far + r) ** 2)
     )
+    for k in (~level).nonzero()[0]:  # looking straight down or up: only the distance test applies
+        keep[k] = np.hypot(dx[k], dy[k]) - radius < far
+    return keep
 
 
 def occluded(
@@ -74,7 +75,9 @@ def occluded(
     top: np.ndarray,
     foot: np.ndarray,
     height: np.ndarray,
-    pose: CameraPose,
+    poses: list[CameraPose],
+    item_camera: np.ndarray | None = None,
+    foot_camera: np.ndarray | None = None,
 ) -> np.ndarray:
     """Which items (ground circles centre (M, 2), radius, top height) are hidden behind a building.
 
@@ -83,27 +86,31 @@ def occluded(
     ends nearer than the item begins, and is at least as tall as both the item and the camera.
     Every sight line to the item then passes through the building: from the camera's height
     down to the ground in front, and up to the item's top, all below the building's roof.
+
+    Several cameras at once: item i is seen from poses[item_camera[i]] and tested against the
+    buildings whose foot_camera is the same (both all 0, the first camera, where not given).
     """
     hidden = np.zeros(len(centre), dtype=bool)
     if not len(foot) or not len(centre):
         return hidden
-    fwd = pose.forward[:2]
-    norm = math.hypot(float(fwd[0]), float(fwd[1]))
-    if norm < 1e-6:
-        return hidden
-    fx, fy = fwd / norm
-    cam = pose.position[:2]
-    eye = float(pose.position[2])
-    bx, by = foot[..., 0] - cam[0], foot[..., 1] - cam[1]
+    item_camera = np.zeros(len(centre), dtype=int) if item_camera is None else item_camera
+    foot_camera = np.zeros(len(foot), dtype=int) if foot_camera is None else foot_camera
+    position, facing, level = _ground_frames(poses)
+    eye = np.array([float(pose.position[2]) for pose in poses])
+    cam, f = position[foot_camera], facing[foot_camera]
+    bx, by = foot[..., 0] - cam[:, 0:1], foot[..., 1] - cam[:, 1:2]
+    fx, fy = f[:, 0:1], f[:, 1:2]
     bz, bs = bx * fx + by * fy, bx * fy - by * fx  # ahead, to the right
     ang = np.arctan2(bs, bz)
-    usable = (_min4(bz) > 0.5) & (height >= eye)
-    if not usable.any():
+    usable = (_min4(bz) > 0.5) & (height >= eye[foot_camera]) & level[foot_camera]
+    if not np.count_nonzero(usable):
         return hidden
     lo_b, hi_b = _min4(ang)[usable], _max4(ang)[usable]
     far_b = np.sqrt(_max4(bz * bz + bs * bs))[usable]
-    top_b = height[usable]
-    dx, dy = centre[:, 0] - cam[0], centre[:, 1] - cam[1]
+    top_b, camera_b = height[usable], foot_camera[usable]
+    cam, f = position[item_camera], facing[item_camera]
+    dx, dy = centre[:, 0] - cam[:, 0], centre[:, 1] - cam[:, 1]
+    fx, fy = f[:, 0], f[:, 1]
     dist = np.sqrt(dx * dx + dy * dy)
     a = np.arctan2(dx * fy - dy * fx, dx * fx + dy * fy)
     half = np.arcsin(np.clip(radius / np.maximum(dist, 1e-6), 0.0, 1.0))
@@ -113,8 +120,22 @@ def occluded(
         & ((a + half)[:, None] <= hi_b[None])
         & ((dist - radius)[:, None] > far_b[None])
         & (top[:, None] <= top_b[None])
+        & (item_camera[:, None] == camera_b[None])
     )
     return testable & occ.any(axis=1)
+
+
+def _ground_frames(poses: list[CameraPose]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per camera: its ground position (C, 2), its unit heading on the ground (C, 2), and whether it
+    has one (False for a camera looking straight down or up; its heading is then +x)."""
+    position = np.array([pose.position[:2] for pose in poses])
+    facing, level = np.zeros((len(poses), 2)), np.zeros(len(poses), dtype=bool)
+    for k, pose in enumerate(poses):
+        fwd = pose.forward[:2]
+        norm = math.hypot(float(fwd[0]), float(fwd[1]))
+        level[k] = norm >= 1e-6
+        facing[k] = fwd / norm if level[k] else (1.0, 0.0)
+    return position, facing, level
 
 
 def clip_near(cam: np.ndarray, near: float) -> np.ndarray:

@@ -299,10 +299,7 @@ class Renderer:
         # One camera: the table is what it sees. Several: each keeps its own cull's result.
         seen = table.seen if len(specs) > 1 else [None]
         shots: list[_Shot | None] = [None] * len(specs)
-        lenses: dict[tuple, list[int]] = {}
-        for k, spec in enumerate(specs):
-            lenses.setdefault((spec.width, spec.height, spec.fov, spec.near), []).append(k)
-        for group in lenses.values():
+        for group in _lenses(specs):
             taken = self._shoot(view, w, specs[group[0]], [poses[k] for k in group], table,
                                 [seen[k] for k in group], ids)  # fmt: skip
             for k, shot in zip(group, taken, strict=True):
@@ -423,16 +420,16 @@ class Renderer:
         reach = np.concatenate([scene.reach, np.full(n_act, np.inf)]) if n_act else scene.reach
         occ = scene.occluders
         stands = np.concatenate([local.standing, np.ones(n_act, dtype=bool)]) if n_act else local.standing
-        seen = []
-        for spec, pose in zip(specs, poses, strict=True):
-            keep = cull_circles(centre[:, :2], radius, pose, spec, reach=reach)
-            blockers = keep[occ.item]
-            upright = (keep & stands).nonzero()[0]
-            foot, height = occ.foot[blockers], occ.top[blockers]
-            hidden = occluded(centre[upright, :2], radius[upright], top[upright], foot, height, pose)
-            keep[upright[hidden]] = False
-            seen.append(keep)
-        keep = seen[0] if len(seen) == 1 else np.logical_or.reduce(seen)
+        seen = np.empty((len(specs), len(centre)), dtype=bool)
+        for group in _lenses(specs):
+            seen[group] = cull_circles(centre[:, :2], radius, [poses[k] for k in group], specs[group[0]],
+                                       reach=reach)  # fmt: skip
+        foot_camera, blocker = seen[:, occ.item].nonzero()
+        up_camera, upright = (seen & stands).nonzero()
+        hidden = occluded(centre[upright, :2], radius[upright], top[upright], occ.foot[blocker],
+                          occ.top[blocker], poses, up_camera, foot_camera)  # fmt: skip
+        seen[up_camera[hidden], upright[hidden]] = False
+        keep = seen[0] if len(specs) == 1 else seen.any(axis=0)
 
         sel = keep[:n_static][scene.faces.item].nonzero()[0]
         static = scene.faces.take(sel)
@@ -458,7 +455,7 @@ class Renderer:
             category = np.concatenate([category, cols[4]])
         boards = boards[0] if len(boards) == 1 else np.concatenate(boards)
         return _FrameTable(
-            scene, Faces.concat(parts), np.concatenate(emits), centre, category, seen, boards, *flip
+            scene, Faces.concat(parts), np.concatenate(emits), centre, category, list(seen), boards, *flip
         )
 
     def _local(self, specs: tuple[CameraSpec, ...], poses: list[CameraPose]) -> _Local:
@@ -722,6 +719,15 @@ class Renderer:
 _NONE = np.zeros(0, int)
 _EMPTY_ACTORS = _Actors(_NONE, np.zeros((0, 2)), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3, 3)),
                         _NONE.astype(bool), _NONE, _NONE, _NONE)  # fmt: skip
+
+
+def _lenses(specs: tuple[CameraSpec, ...]) -> list[list[int]]:
+    """The cameras grouped by lens (size, field of view, near and far planes), by index: a group's
+    cameras differ in pose alone, so their culls and projections run side by side."""
+    groups: dict[tuple, list[int]] = {}
+    for k, spec in enumerate(specs):
+        groups.setdefault((spec.width, spec.height, spec.fov, spec.near, spec.far), []).append(k)
+    return list(groups.values())
 
 
 def _actor_columns(view: WorldView):
