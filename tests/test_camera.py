@@ -288,6 +288,21 @@ def test_the_cameras_of_a_frame_rendered_together_look_as_rendered_alone(roadmap
     assert first.get("vehicle") == 2
 
 
+def test_cameras_that_see_nothing_draw_the_bare_sky_and_ground(roadmap, renderer):
+    """Far off the map, a frame's cameras have no face to draw (every table empty, for one lens and
+    for two): each image is its bare background (in clear weather; at night with the headlights'
+    ground pass, as when drawn alone)."""
+    far = make_view(roadmap, (5000.0, -5000.0, 0.3))
+    cameras = (FRONT_CAMERA, CameraShift(1.0, 0.1).camera(FRONT_CAMERA), REAR_CAMERA)
+    for image, camera in zip(renderer.render_views(far, "clear", cameras), cameras, strict=True):
+        assert np.array_equal(image, render_module._background(camera, Weather.preset("clear")))
+        assert renderer.stats.faces == 0
+    at_night = renderer.render_views(far, "night", cameras)
+    for image, camera in zip(at_night, cameras, strict=True):
+        assert np.array_equal(image, renderer.render(far, "night", camera))
+        assert renderer.stats.faces == 0
+
+
 def test_a_frame_drawn_from_the_items_near_it_looks_as_drawn_from_the_whole_map(roadmap, lane, monkeypatch):
     """A frame draws from the static items near its cameras (the first camera's grid cell widened by
     the far plane); leaving out the rest of the map must change no pixel. Frames along a lane,

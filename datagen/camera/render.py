@@ -316,9 +316,9 @@ class Renderer:
         self, view: WorldView, w: Weather, spec: CameraSpec, poses: list[CameraPose], table: _FrameTable,
         seen: list[np.ndarray | None], ids: bool,
     ) -> list[_Shot]:  # fmt: skip
-        """What each camera of one lens (`spec`'s size, field of view and near plane; the front and
-        augmented views) sees of the frame's table: its faces picked, projected and shaded, for
-        all of them in one pass of the arithmetic (the cost is the number of numpy calls)."""
+        """What each camera of one lens (`_lenses`: the front and augmented views) sees of the frame's
+        table: its faces picked, projected and shaded, for all of them in one pass of the
+        arithmetic (the cost is the number of numpy calls, not their length)."""
         faces, emit, centres, scene = table.faces, table.emit, table.centres, table.scene
         cams = np.array([pose.position for pose in poses])  # (C, 3)
         rel = centres[None] - cams[:, None]
@@ -799,10 +799,11 @@ def _ground_colours(w: Weather) -> tuple[tuple[float, float, float], ...]:
 
 def _face_colours(
     faces: Faces, sel, emit, item, near, dist, centres, view: WorldView, w: Weather
-) -> np.ndarray:  # dist: each face's item's distance from its camera
+) -> np.ndarray:
     """Final BGR per upright face: shaded by the sun and the sky, lit by the headlights at night,
     glowing where it is a lit lamp (far away, where a signal's lamp is left out, its halo takes
-    the lamp's colour), and faded into the fog by its item's distance."""
+    the lamp's colour), and faded into the fog by its item's distance (`dist`, per face) from the
+    face's camera."""
     rows = faces.f[sel]
     n = rows[:, 12:15]
     sun = np.asarray(w.sun) / math.sqrt(sum(c * c for c in w.sun))
