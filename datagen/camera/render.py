@@ -158,7 +158,7 @@ class _FrameTable:
     emit: np.ndarray  # (F,) how brightly each face glows
     centres: np.ndarray  # (I, 3) per item (static items, then every actor of the view)
     category: np.ndarray  # (I,)
-    seen: list[np.ndarray]  # per camera, per item: in its view and not hidden behind a building
+    seen: np.ndarray  # (C, I) per camera, per item: in its view and not hidden behind a building
     boards: np.ndarray  # (F,) each face's billboard, -1 for none
     flip_rows: np.ndarray  # faces of two-part actors whose drawing order depends on the camera's side
     flip_sign: np.ndarray
@@ -294,14 +294,14 @@ class Renderer:
             raise ValueError(f"this renderer draws map {self.map.name!r}, the view is of {view.map.name!r}")
         ego = view.ego
         poses = [spec.pose(ego.x, ego.y, ego.yaw) for spec in specs]
-        table = self._frame_faces(view, specs, poses, w)
+        lenses = _lenses(specs)
+        table = self._frame_faces(view, specs, poses, lenses, w)
         self._category = table.category
-        # One camera: the table is what it sees. Several: each keeps its own cull's result.
-        seen = table.seen if len(specs) > 1 else [None]
         shots: list[_Shot | None] = [None] * len(specs)
-        for group in _lenses(specs):
-            taken = self._shoot(view, w, specs[group[0]], [poses[k] for k in group], table,
-                                [seen[k] for k in group], ids)  # fmt: skip
+        for group in lenses:
+            # One camera: the table is what it sees. Several: each keeps its own cull's result.
+            seen = table.seen[group] if len(specs) > 1 else None
+            taken = self._shoot(view, w, specs[group[0]], [poses[k] for k in group], table, seen, ids)
             for k, shot in zip(group, taken, strict=True):
                 shots[k] = shot
         images = []
@@ -314,7 +314,7 @@ class Renderer:
 
     def _shoot(
         self, view: WorldView, w: Weather, spec: CameraSpec, poses: list[CameraPose], table: _FrameTable,
-        seen: list[np.ndarray | None], ids: bool,
+        seen: np.ndarray | None, ids: bool,
     ) -> list[_Shot]:  # fmt: skip
         """What each camera of one lens (`_lenses`: the front and augmented views) sees of the frame's
         table: its faces picked, projected and shaded, for all of them in one pass of the
@@ -335,8 +335,8 @@ class Renderer:
         keep = (facing | ((flags & TWO_SIDED) > 0)) & (((flags & DETAIL) == 0) | detail_ok[:, item] | lit)
         near_ok = dist < NEAR_DISTANCE
         keep &= (((flags & HALO) == 0) | lit) & (((flags & NEAR) == 0) | near_ok[:, item])
-        if seen[0] is not None:
-            keep &= np.stack(seen)[:, item]
+        if seen is not None:
+            keep &= seen[:, item]
         cam_of, idx = keep.nonzero()  # camera by camera
         verts = f[idx, :12]
         board = table.boards[idx]
@@ -400,12 +400,14 @@ class Renderer:
     # --- the frame's face table --------------------------------------------------------------------
 
     def _frame_faces(
-        self, view: WorldView, specs: tuple[CameraSpec, ...], poses: list[CameraPose], w: Weather
-    ) -> _FrameTable:
+        self, view: WorldView, specs: tuple[CameraSpec, ...], poses: list[CameraPose],
+        lenses: list[list[int]], w: Weather,
+    ) -> _FrameTable:  # fmt: skip
         """All faces that some camera may see, their emission, and per item a centre and a category.
 
         Static items and actors are culled together, per camera: one bounding-circle test against
-        its view, then one occlusion test of everything upright against the buildings in view.
+        its view (the cameras of each of `lenses` side by side), then one occlusion test of
+        everything upright against the buildings in view (every camera's at once).
         """
         local = self._local(specs, poses)
         scene = local.scene
@@ -421,7 +423,7 @@ class Renderer:
         occ = scene.occluders
         stands = np.concatenate([local.standing, np.ones(n_act, dtype=bool)]) if n_act else local.standing
         seen = np.empty((len(specs), len(centre)), dtype=bool)
-        for group in _lenses(specs):
+        for group in lenses:
             seen[group] = cull_circles(centre[:, :2], radius, [poses[k] for k in group], specs[group[0]],
                                        reach=reach)  # fmt: skip
         foot_camera, blocker = seen[:, occ.item].nonzero()
@@ -455,7 +457,7 @@ class Renderer:
             category = np.concatenate([category, cols[4]])
         boards = boards[0] if len(boards) == 1 else np.concatenate(boards)
         return _FrameTable(
-            scene, Faces.concat(parts), np.concatenate(emits), centre, category, list(seen), boards, *flip
+            scene, Faces.concat(parts), np.concatenate(emits), centre, category, seen, boards, *flip
         )
 
     def _local(self, specs: tuple[CameraSpec, ...], poses: list[CameraPose]) -> _Local:
