@@ -24,6 +24,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
@@ -132,7 +133,24 @@ class Recorder:
 
 
 def _quat(yaw: float, q) -> None:
-    q.x, q.y, q.z, q.w = 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)
+    """A turn by `yaw` about z, into a fresh quaternion message (x and y keep proto3's default 0)."""
+    q.z, q.w = math.sin(yaw / 2), math.cos(yaw / 2)
+
+
+_VEHICLE_COLOUR = Color(r=0.2, g=0.5, b=0.9, a=0.8)
+_WALKER_COLOUR = Color(r=0.9, g=0.3, b=0.3, a=0.8)
+_OBSTACLE_COLOUR = Color(r=1.0, g=0.55, b=0.0, a=0.9)
+
+
+def _cube(cube, x: float, y: float, height: float, yaw: float, length: float, width: float, colour) -> None:
+    """One box standing on the ground, filled in place (each nested message looked up once)."""
+    pose = cube.pose
+    position = pose.position
+    position.x, position.y, position.z = x, y, height / 2
+    _quat(yaw, pose.orientation)
+    size = cube.size
+    size.x, size.y, size.z = length, width, height
+    cube.color.CopyFrom(colour)
 
 
 def scene_update(view: WorldView) -> bytes:
@@ -141,28 +159,17 @@ def scene_update(view: WorldView) -> bytes:
     entity = update.entities.add()
     entity.frame_id, entity.id = "world", "actors"
     entity.timestamp.FromNanoseconds(int(round(view.time * 1e9)))
-    # Columns as Python floats once, and each nested message looked up once per cube: a busy town
-    # has a few hundred actors, and the per-element numpy indexing was most of the cost.
-    for actors, (r, g, b) in ((view.vehicles, (0.2, 0.5, 0.9)), (view.walkers, (0.9, 0.3, 0.3))):
+    add = entity.cubes.add
+    # Columns as Python floats once: a busy town has a few hundred actors, and the per-element
+    # numpy indexing was most of the cost.
+    for actors, colour in ((view.vehicles, _VEHICLE_COLOUR), (view.walkers, _WALKER_COLOUR)):
         if not len(actors):
             continue
         columns = (actors.xy[:, 0], actors.xy[:, 1], actors.height, actors.yaw, actors.length, actors.width)
         for x, y, height, yaw, length, width in zip(*(c.tolist() for c in columns), strict=True):
-            cube = entity.cubes.add()
-            pose = cube.pose
-            position = pose.position
-            position.x, position.y, position.z = x, y, height / 2
-            _quat(yaw, pose.orientation)
-            size = cube.size
-            size.x, size.y, size.z = length, width, height
-            color = cube.color
-            color.r, color.g, color.b, color.a = r, g, b, 0.8
+            _cube(add(), x, y, height, yaw, length, width, colour)
     for o in view.obstacles:
-        cube = entity.cubes.add()
-        cube.pose.position.x, cube.pose.position.y, cube.pose.position.z = o.x, o.y, o.height / 2
-        _quat(o.yaw, cube.pose.orientation)
-        cube.size.x, cube.size.y, cube.size.z = o.length, o.width, o.height
-        cube.color.r, cube.color.g, cube.color.b, cube.color.a = 1.0, 0.55, 0.0, 0.9
+        _cube(add(), o.x, o.y, o.height, o.yaw, o.length, o.width, _OBSTACLE_COLOUR)
     return update.SerializeToString()
 
 

@@ -51,8 +51,9 @@ class Tracks:
     yaw: np.ndarray  # (N,)
     yaw_rate: np.ndarray  # (N,)
 
-    @property
+    @functools.cached_property
     def speed(self) -> np.ndarray:
+        """Speeds (N,), worked out on first use (a tick reads them in several tests)."""
         return np.hypot(self.velocity[:, 0], self.velocity[:, 1])
 
 
@@ -83,17 +84,20 @@ class Tracker:
             )
         dt = self.dt
         pos = prev[:, 0:2] + prev[:, 2:4] * dt  # predict
-        vel = prev[:, 2:4].copy()
         innov = xy - pos
         pos = pos + innov * self.k_pos[0, 0]
-        vel = vel + innov * self.k_pos[2, 0]
+        vel = prev[:, 2:4] + innov * self.k_pos[2, 0]
         yaw_pred = prev[:, 4] + prev[:, 5] * dt
         yaw_innov = (yaw - yaw_pred + np.pi) % (2 * np.pi) - np.pi
         new_yaw = yaw_pred + yaw_innov * self.k_yaw[0, 0]
         new_rate = prev[:, 5] + yaw_innov * self.k_yaw[1, 0]
         if fresh is not None:
             pos[fresh], new_yaw[fresh] = xy[fresh], yaw[fresh]
-        self.ids, self.rows = actors.ids, np.column_stack([pos, vel, new_yaw, new_rate])
+        # The next tick's rows, filled column by column (np.column_stack costs more in its Python
+        # checks than the copy); the returned tracks keep their own contiguous arrays.
+        rows = np.empty((n, 6))
+        rows[:, 0:2], rows[:, 2:4], rows[:, 4], rows[:, 5] = pos, vel, new_yaw, new_rate
+        self.ids, self.rows = actors.ids, rows
         return Tracks(actors.ids, pos, vel, new_yaw, new_rate)
 
 
