@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -22,6 +23,7 @@ def run(args: argparse.Namespace) -> int:
     data: Path = args.out
     data.mkdir(parents=True, exist_ok=True)
     cfg = CollectConfig(rear=args.rear, augmented=not args.no_augmented)
+    start = time.perf_counter()
     with tqdm(total=len(paths), desc="collect", unit="route", leave=False) as bar:
         frames = 0
 
@@ -35,7 +37,11 @@ def run(args: argparse.Namespace) -> int:
             rows = collect_on_ray(paths, data, cfg, args.ray, progress=progress)
         else:
             rows = collect(paths, data, cfg, workers=args.workers, progress=progress)
-    report = {"routes": rows, "per_scenario": per_scenario(rows)}
+    report = {
+        "routes": rows,
+        "per_scenario": per_scenario(rows),
+        "throughput": throughput(rows, time.perf_counter() - start),
+    }
     (data / "collect_report.json").write_text(json.dumps(report, indent=1))
     print(format_report(report))
     failed = [r for r in rows if r["status"] == "failed"]
@@ -63,6 +69,21 @@ def per_scenario(rows: list[dict]) -> dict:
     return out
 
 
+def throughput(rows: list[dict], wall: float) -> dict:
+    """How fast this run recorded: frames of the routes collected now (not those skipped) over the
+    wall time, and over the routes' own seconds (one worker's rate: what sizes a collection)."""
+    done = [r for r in rows if r["status"] == "collected"]
+    frames = sum(r["frames"] for r in done)
+    worker = sum(r["seconds"] for r in done)
+    return {
+        "frames": frames,
+        "wall_seconds": wall,
+        "frames_per_second": frames / wall if wall > 0 else 0.0,
+        "worker_seconds": worker,
+        "frames_per_worker_second": frames / worker if worker > 0 else 0.0,
+    }
+
+
 def format_report(report: dict) -> str:
     rows = report["per_scenario"]
     if not rows:
@@ -72,4 +93,10 @@ def format_report(report: dict) -> str:
     for name, r in rows.items():
         cells = f"{r['routes']:6d}  {r['frames']:6d}  {r['driving_score']:9.1f}  {r['failed']:6d}"
         lines.append(f"  {name:<{width}}  {cells}")
+    t = report["throughput"]
+    if t["frames"]:
+        lines.append(
+            f"\n  recorded {t['frames']:,} frames in {t['wall_seconds']:.1f} s: {t['frames_per_second']:.1f}"
+            f" frames/s, {t['frames_per_worker_second']:.1f} per worker (start-ups included)"
+        )
     return "\n".join(lines)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing as mp
+import time
 import traceback
 from collections import deque
 from collections.abc import Callable
@@ -190,7 +191,9 @@ def transforms(view: WorldView, camera: CameraSpec) -> list[bytes]:
 
 
 def collect_route(route_path: Path, data: Path, map_cache: Path, cfg: CollectConfig) -> dict:
-    """Drive and record one route; a row of the collect report."""
+    """Drive and record one route; a row of the collect report (with the seconds it took, where
+    it was collected now)."""
+    start = time.perf_counter()
     cv2.setNumThreads(1)
     route = RouteFile.load(route_path)
     final = shard_path(data, route)
@@ -213,6 +216,7 @@ def collect_route(route_path: Path, data: Path, map_cache: Path, cfg: CollectCon
         "shard": str(final),
         "frames": frames,
         "driving_score": score.driving_score,
+        "seconds": time.perf_counter() - start,
     }
 
 

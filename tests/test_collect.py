@@ -19,6 +19,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from cli.collect import format_report, per_scenario, throughput
 from cli.main import main
 from datagen.collect import CollectConfig, collect_route, shard_path
 from datagen.routes.file import RouteFile
@@ -114,6 +115,28 @@ def test_a_killed_collect_reruns_to_complete_shards(routes, tmp_path):
     for route_file in sorted(routes.glob("*.toml")):
         assert is_complete(shard_path(data, RouteFile.load(route_file)))
     assert not list(data.rglob("*.partial"))
+    # The rerun's throughput is the work it did: the routes it collected, not the shards it skipped.
+    now = [r for r in report["routes"] if r["status"] == "collected"]
+    assert now and all(r["seconds"] > 0 for r in now)
+    assert report["throughput"]["frames"] == sum(r["frames"] for r in now)
+
+
+def test_the_report_rates_only_routes_collected_in_this_run():
+    def row(scenario, status, frames, **extra):
+        return {"scenarios": [scenario], "status": status, "frames": frames, "driving_score": 90.0, **extra}
+
+    rows = [
+        row("HardBrake", "collected", 300, seconds=4.0),
+        row("StopSign", "collected", 100, seconds=1.0),
+        row("StopSign", "skipped", 250),
+        row("HardBrake", "failed", 0),
+    ]
+    t = throughput(rows, wall=2.5)
+    assert t["frames"] == 400
+    assert t["frames_per_second"] == pytest.approx(160.0)  # two workers side by side
+    assert t["frames_per_worker_second"] == pytest.approx(80.0)
+    table = format_report({"per_scenario": per_scenario(rows), "throughput": t})
+    assert "recorded 400 frames in 2.5 s: 160.0 frames/s, 80.0 per worker" in table
 
 
 def test_a_bad_route_file_exits_2_with_one_line(tmp_path, capsys):
