@@ -143,7 +143,9 @@ _WALKER_COLOUR = Color(r=0.9, g=0.3, b=0.3, a=0.8)
 _OBSTACLE_COLOUR = Color(r=1.0, g=0.55, b=0.0, a=0.9)
 
 
-def _cube(cube, x: float, y: float, height: float, yaw: float, length: float, width: float, colour) -> None:
+def _cube(
+    cube, x: float, y: float, height: float, yaw: float, length: float, width: float, colour: Color
+) -> None:
     """One box standing on the ground, filled in place (each nested message looked up once)."""
     pose = cube.pose
     position = pose.position

@@ -64,41 +64,40 @@ class Tracker:
         self.dt = dt
         self.k_pos = steady_state_gain(dt, accel_noise, obs_noise, 2)  # (4, 2)
         self.k_yaw = steady_state_gain(dt, 1.0, yaw_noise, 1)  # (2, 1)
-        self.ids: tuple[str, ...] = ()
-        self.rows = np.zeros((0, 6))  # per id in self.ids: [x, y, vx, vy, yaw, yaw_rate]
+        z = np.zeros(0)
+        self.last = Tracks((), z.reshape(0, 2), z.reshape(0, 2), z, z)  # the state the next tick updates
 
     def update(self, actors: Actors, xy: np.ndarray, yaw: np.ndarray) -> Tracks:
         """Fold in one observation (positions and headings, possibly noisy) of `actors`."""
         n = len(actors)
+        last = self.last
         fresh = None  # rows of actors seen for the first time
-        if actors.ids == self.ids:  # the usual tick: the same actors in the same order (read only)
-            prev = self.rows
+        if actors.ids == last.ids:  # the usual tick: the same actors in the same order (read only)
+            p_xy, p_vel, p_yaw, p_rate = last.xy, last.velocity, last.yaw, last.yaw_rate
         else:
-            where = {vid: k for k, vid in enumerate(self.ids)}
-            prev = np.array([self.rows[where[i]] if i in where else _NEW for i in actors.ids]).reshape(n, 6)
+            rows = np.column_stack([last.xy, last.velocity, last.yaw, last.yaw_rate])
+            where = {vid: k for k, vid in enumerate(last.ids)}
+            prev = np.array([rows[where[i]] if i in where else _NEW for i in actors.ids]).reshape(n, 6)
             fresh = np.isnan(prev[:, 0])
             # New tracks start at the observation, moving as observed.
             v0, yaw0 = actors.speed[fresh], yaw[fresh]
             prev[fresh] = np.column_stack(
                 [xy[fresh], v0 * np.cos(yaw0), v0 * np.sin(yaw0), yaw0, np.zeros(fresh.sum())]
             )
+            p_xy, p_vel, p_yaw, p_rate = prev[:, 0:2], prev[:, 2:4], prev[:, 4], prev[:, 5]
         dt = self.dt
-        pos = prev[:, 0:2] + prev[:, 2:4] * dt  # predict
+        pos = p_xy + p_vel * dt  # predict
         innov = xy - pos
         pos = pos + innov * self.k_pos[0, 0]
-        vel = prev[:, 2:4] + innov * self.k_pos[2, 0]
-        yaw_pred = prev[:, 4] + prev[:, 5] * dt
+        vel = p_vel + innov * self.k_pos[2, 0]
+        yaw_pred = p_yaw + p_rate * dt
         yaw_innov = (yaw - yaw_pred + np.pi) % (2 * np.pi) - np.pi
         new_yaw = yaw_pred + yaw_innov * self.k_yaw[0, 0]
-        new_rate = prev[:, 5] + yaw_innov * self.k_yaw[1, 0]
+        new_rate = p_rate + yaw_innov * self.k_yaw[1, 0]
         if fresh is not None:
             pos[fresh], new_yaw[fresh] = xy[fresh], yaw[fresh]
-        # The next tick's rows, filled column by column (np.column_stack costs more in its Python
-        # checks than the copy); the returned tracks keep their own contiguous arrays.
-        rows = np.empty((n, 6))
-        rows[:, 0:2], rows[:, 2:4], rows[:, 4], rows[:, 5] = pos, vel, new_yaw, new_rate
-        self.ids, self.rows = actors.ids, rows
-        return Tracks(actors.ids, pos, vel, new_yaw, new_rate)
+        self.last = Tracks(actors.ids, pos, vel, new_yaw, new_rate)
+        return self.last
 
 
 _NEW = np.full(6, np.nan)
