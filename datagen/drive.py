@@ -54,7 +54,10 @@ class Agent(Protocol):
 
 @dataclass
 class Tick:
-    """What one tick hands to an observer (the shard writer records these)."""
+    """What one tick hands to an observer (the shard writer records these): the view the agent
+    acted on, the control it chose from that view, and the episode before the step that control
+    drives. So an image rendered from `view` and the agent's plan belong to the same instant (a
+    recorded path is not one tick older than its image)."""
 
     view: WorldView
     control: Control
@@ -231,10 +234,10 @@ def drive_route(
     monitor = RouteMonitor(episode)
     while True:
         control = agent.act(view)
-        view = episode.step(control)
-        monitor.observe(view)
         if observer is not None:
             observer(Tick(view, control, episode))
+        view = episode.step(control)
+        monitor.observe(view)
         collided = any(e.kind in _COLLISIONS for e in episode.world.events)
         if episode.finished or monitor.status or (stop_at_collision and collided):
             if collided and not episode.finished and not monitor.status:

@@ -16,7 +16,7 @@ import numpy as np
 from expert.plan import Plan
 from expert.world import Control, EgoState
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: a frame's plan, control and image are of the same tick
 WAYPOINTS = 10  # future ego positions ...
 WAYPOINT_DT = 0.25  # ... this many seconds apart (2.5 s in all)
 HORIZON = WAYPOINTS * WAYPOINT_DT

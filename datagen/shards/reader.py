@@ -245,7 +245,10 @@ class ShardReader:
         version = int(self.metadata["dataset"].get("schema_version", -1))
         if version != SCHEMA_VERSION:
             self.stream.close()
-            raise InputError(f"{self.path}: label schema {version}, this version reads {SCHEMA_VERSION}")
+            raise InputError(
+                f"{self.path}: label schema {version}, this version reads {SCHEMA_VERSION} "
+                "(collect the routes again with this version)"
+            )
         self.topics = {c.topic for c in self.summary.channels.values()}
         self._slots: dict[str, dict[int, tuple[int, int]] | None] = {}
         self._map: mmap.mmap | None = None  # the file mapped read-only, on the first direct image read
