@@ -112,7 +112,16 @@ def carla_style(root: Path, frames: int) -> float:
             json.dump(label(k, rng), f)
     t = time.perf_counter()
     feats = {
-        c: [] for c in ("speed", "target_speed", "lateral", "leading_type", "leading_distance", "leading_yaw")
+        c: []
+        for c in (
+            "speed",
+            "target_speed",
+            "lateral",
+            "travel",
+            "leading_type",
+            "leading_distance",
+            "leading_yaw",
+        )
     }
     for path in sorted(folder.iterdir()):
         with gzip.open(path, "rt") as f:
@@ -120,6 +129,7 @@ def carla_style(root: Path, frames: int) -> float:
         feats["speed"].append(lab["speed"])
         feats["target_speed"].append(lab["target_speed"])
         feats["lateral"].append(abs(lab["waypoints"][-1][1]))
+        feats["travel"].append(float(np.hypot(*lab["waypoints"][-1])))
         feats["leading_type"].append(lab["leading"]["type"])
         feats["leading_distance"].append(lab["leading"]["distance"])
         feats["leading_yaw"].append(lab["leading"]["relative_yaw"])

@@ -8,6 +8,7 @@ other thresholds needs the index alone:
   speed            m/s
   target_speed     m/s, the expert's
   lateral          m, |lateral offset| of the last waypoint (2.5 s ahead): how much the ego steers
+  travel           m, distance to the last waypoint: how far the ego gets in the next 2.5 s
   leading_type     str, the expert's leading object (vehicle, walker, red_light, stop_sign, obstacle, none)
   leading_distance m
   leading_yaw      rad, its heading relative to the ego's
@@ -50,8 +51,13 @@ DEFAULT_WEIGHTS = {
 @dataclass(frozen=True)
 class Thresholds:
     accel_bins: tuple[float, ...] = (-20.0, -5.0, -1.0, 1.0, 5.0, 20.0)  # [-20,-5) [-5,-1) gap [1,5) [5,20)
-    start_speed: float = 0.5  # start from stop: speed below this ...
-    start_target: float = 0.8  # ... and the expert's target speed above this
+    # Start from stop: speed below start_speed, and the expert's target speed above start_target or
+    # at least start_travel metres driven in the next 2.5 s. The travel rule catches the standing
+    # frames before a start (up to ~2 s of them), not only the one frame where the target rises:
+    # at 5 Hz and 3.5 m/s² the ego is under 0.5 m/s for about one frame per start.
+    start_speed: float = 0.5
+    start_target: float = 0.8
+    start_travel: float = 0.5
     steer_slight: tuple[float, float] = (0.1, 2.0)  # |lateral| in [0.1, 2) m
     steer_strong: float = 2.0  # |lateral| >= 2 m
     oncoming_yaw: float = 0.6  # relative yaw within pi +- this
@@ -142,7 +148,10 @@ def tag(features: dict[str, np.ndarray], cfg: BucketConfig | None = None) -> dic
         "accel_gentle": (accel >= b[3]) & (accel < b[4]),
         "accel_strong": (accel >= b[4]) & (accel < b[5]),
         "start_from_stop": (np.asarray(features["speed"]) < t.start_speed)
-        & (np.asarray(features["target_speed"]) > t.start_target),
+        & (
+            (np.asarray(features["target_speed"]) > t.start_target)
+            | (np.asarray(features["travel"], dtype=float) >= t.start_travel)
+        ),
         "steer_slight": (lateral >= t.steer_slight[0]) & (lateral < t.steer_slight[1]),
         "steer_strong": lateral >= t.steer_strong,
         "vehicle_oncoming": oncoming,

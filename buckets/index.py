@@ -5,10 +5,12 @@ Built from the labels alone (each shard's feature attachment, or its label messa
 decoded). Acceleration is the ego's speed through a Rauch-Tung-Striebel smoother (constant-
 acceleration model at the true frame intervals, all routes at once), so a one-frame jolt does not
 make a braking frame. `usable` is the route filter
-(the expert's route scored DS 100, or RC > 94 with only minor infractions), the glitch filter (a
-leading vehicle within 10 m that vanishes from one frame to the next while the ego stands) and the
-first second of every route. A rebuild reads only shards that are new or changed since the last one;
-re-bucketing with other thresholds or weights works from the index alone.
+(the expert's route scored DS 100, or RC > 94 with only minor infractions) and the glitch filter (a
+leading vehicle within 10 m that vanishes from one frame to the next while the ego stands). A
+route's first frames stay usable: every route starts at rest, and those starts are what teaches a
+model to pull away (without them a model shown speed 0 learns to stay). A rebuild reads only
+shards that are new or changed since the last one; re-bucketing with other thresholds or weights
+works from the index alone.
 """
 
 from __future__ import annotations
@@ -31,15 +33,14 @@ from datagen.shards.labels import decode_features
 from datagen.shards.reader import ShardReader, index_records
 from datagen.toml_io import parse_toml
 
-SKIP_FIRST_S = 1.0  # the first frames of a route: the ego starting up, not the data we want
 GLITCH_DISTANCE = 10.0
 # What the bucket rules read (buckets/definitions.py), and every feature the index keeps.
-TAG_INPUTS = ("speed", "target_speed", "accel", "lateral", "leading_type", "leading_distance", "leading_yaw",
-              "changed_route", "usable")  # fmt: skip
+TAG_INPUTS = ("speed", "target_speed", "accel", "lateral", "travel", "leading_type", "leading_distance",
+              "leading_yaw", "changed_route", "usable")  # fmt: skip
 FEATURES = (*TAG_INPUTS, "command")
 # The index's columns that come from a shard's feature attachment as they are.
-_ATTACHED = ("frame", "speed", "target_speed", "lateral", "leading_type", "leading_distance", "leading_yaw",
-             "changed_route", "command")  # fmt: skip
+_ATTACHED = ("frame", "speed", "target_speed", "lateral", "travel", "leading_type", "leading_distance",
+             "leading_yaw", "changed_route", "command")  # fmt: skip
 
 
 @dataclass
@@ -165,7 +166,6 @@ def index_rows(parts: list[ShardPart]) -> pa.Table:
     speeds = [p.feats.column("speed").to_numpy() for p in parts]
     time = np.concatenate(times)
     usable = np.repeat([p.route_usable for p in parts], counts)
-    usable &= time - np.repeat([t[0] for t in times], counts) >= SKIP_FIRST_S
     usable &= ~_glitches(feats, parts, ends)
     shard_of_row = pa.array(np.repeat(np.arange(len(parts)), counts))
     columns = {

@@ -109,11 +109,21 @@ class BucketSampler(Sampler[int]):
         ) // readers  # equal length: the last partial stride is dropped
 
     def __iter__(self):
+        for row, _ in self.keyed():
+            yield row
+
+    def keyed(self):
+        """This reader's draws as (frame index, draw number): the number is the draw's place in the
+        whole run (epoch x epoch size + position in the epoch), the same on every rank and after a
+        resume, so a choice made per draw (which camera a frame is seen through) can be seeded by it
+        and differs each time the frame is drawn again."""
         slot, readers = self._slots()
         items = self.epoch_list(self.epoch)[self.consumed :]
         n = self._remaining_per_reader(readers)
+        base = self.epoch * self.epoch_size + self.consumed
         for k in range(n):
-            yield int(items[k * readers + slot])
+            position = k * readers + slot
+            yield int(items[position]), base + position
 
     def advance(self, draws: int) -> None:
         """Record that `draws` more draws of this epoch were consumed (all ranks together)."""
@@ -131,3 +141,17 @@ class BucketSampler(Sampler[int]):
         if state["seed"] != self.seed or state["epoch_size"] != self.epoch_size:
             raise ValueError("the sampler state belongs to another seed or epoch size")
         self.epoch, self.consumed = int(state["epoch"]), int(state["consumed"])
+
+
+class KeyedDraws(Sampler[tuple[int, int]]):
+    """A BucketSampler handing a DataLoader (frame index, draw number) pairs (see `keyed`); the
+    trainer keeps driving the sampler itself (advance, set_epoch, state_dict)."""
+
+    def __init__(self, sampler: BucketSampler) -> None:
+        self.sampler = sampler
+
+    def __len__(self) -> int:
+        return len(self.sampler)
+
+    def __iter__(self):
+        return self.sampler.keyed()

@@ -29,7 +29,7 @@ from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
-from datagen.camera.augment import CameraShift, draw_shift
+from datagen.camera.augment import SEGMENT_FRAMES, CameraShift, draw_shift
 from datagen.camera.camera import CameraSpec
 from datagen.camera.render import Renderer
 from datagen.drive import Agent, Tick, drive_route
@@ -59,7 +59,7 @@ class CollectConfig:
 
     def cameras(self, shift: CameraShift) -> dict[str, CameraSpec]:
         """Every recorded camera by its topic; a frame renders them together (they share its face
-        table), the augmented one shifted and turned by the route's `shift`."""
+        table), the augmented one shifted and turned by the frame's `shift`."""
         cameras = {"/camera/front": self.camera}
         if self.augmented:
             cameras["/camera/front_aug"] = shift.camera(self.camera)
@@ -76,18 +76,16 @@ def shard_path(data: Path, route: RouteFile) -> Path:
 class Recorder:
     """The observer `drive_route` calls every tick: records frames, finishes their labels."""
 
-    def __init__(
-        self, agent: Agent, writer: ShardWriter, cfg: CollectConfig, weather: str, shift: CameraShift
-    ):
-        self.agent, self.writer, self.cfg, self.weather, self.shift = agent, writer, cfg, weather, shift
+    def __init__(self, agent: Agent, writer: ShardWriter, cfg: CollectConfig, weather: str, seed: int):
+        self.agent, self.writer, self.cfg, self.weather, self.seed = agent, writer, cfg, weather, seed
         self.renderer: Renderer | None = None
         self.every = 0
         self.trajectory: dict[int, tuple[float, float]] = {}
         self.pending: deque[PendingFrame] = deque()
         self.frames = 0
         self.encode = [int(cv2.IMWRITE_JPEG_QUALITY), cfg.jpeg_quality]
-        cameras = cfg.cameras(shift)
-        self.topics, self.cameras = tuple(cameras), tuple(cameras.values())
+        self.topics = tuple(cfg.cameras(CameraShift()))
+        self.segment: tuple[int, CameraShift, tuple[CameraSpec, ...]] | None = None
 
     def __call__(self, tick: Tick) -> None:
         view, ep = tick.view, tick.episode
@@ -108,8 +106,19 @@ class Recorder:
             for step in [s for s in self.trajectory if s < oldest]:
                 del self.trajectory[step]
 
+    def _cameras(self) -> tuple[CameraShift | None, tuple[CameraSpec, ...]]:
+        """This frame's augmented-camera shift (None without that view) and cameras: a new shift
+        every SEGMENT_FRAMES frames, drawn from the route's seed and the segment."""
+        segment = self.frames // SEGMENT_FRAMES
+        if self.segment is None or self.segment[0] != segment:
+            shift = draw_shift(self.seed, segment)
+            self.segment = (segment, shift, tuple(self.cfg.cameras(shift).values()))
+        _, shift, cameras = self.segment
+        return (shift if self.cfg.augmented else None), cameras
+
     def _record(self, view: WorldView, tick: Tick, ep) -> PendingFrame:
-        rendered = self.renderer.render_views(view, self.weather, self.cameras)
+        shift, cameras = self._cameras()
+        rendered = self.renderer.render_views(view, self.weather, cameras)
         images = {topic: self._jpeg(image) for topic, image in zip(self.topics, rendered, strict=True)}
         frame = PendingFrame(
             frame=self.frames,
@@ -121,6 +130,7 @@ class Recorder:
             target_points=ep.route.next_target_points(ep.ego_s),
             route_s=ep.ego_s,
             lateral=ep.lateral,
+            camera_shift=shift,
             images=images,
             scene=scene_update(view),
             tf=transforms(view, self.cfg.camera),
@@ -229,7 +239,6 @@ def record_route(
     agent) and record it as the shard `final`; the route's score and the frames recorded."""
     partial_path(final).unlink(missing_ok=True)
     final.unlink(missing_ok=True)  # a file with the final name that is not whole
-    shift = draw_shift(route.seed)
     writer = ShardWriter(
         final,
         route_meta={
@@ -244,12 +253,12 @@ def record_route(
             "package_version": version("drivebuckets"),
             "fps": str(cfg.fps),
             "camera": json.dumps(asdict(cfg.camera)),
-            "augmented_shift": json.dumps(shift.to_dict()),
+            "augmented_shift": "per frame: camera_shift in /expert/labels" if cfg.augmented else "none",
             "rear": str(cfg.rear),
         },
-        image_topics=tuple(cfg.cameras(shift)),
+        image_topics=tuple(cfg.cameras(CameraShift())),
     )
-    recorder = Recorder(agent, writer, cfg, route.weather, shift)
+    recorder = Recorder(agent, writer, cfg, route.weather, route.seed)
     try:
         score = drive_route(route, agent, map_cache, source=str(route_path), observer=recorder)
     except BaseException:

@@ -2,8 +2,9 @@
 
 Row i of the index (buckets/index.py) is sample i, so the BucketSampler's indices address the
 Dataset directly. A sample is the front image (or the augmented camera's view, with its labels
-moved into that camera's frame), optionally the previous recorded frame (C1T2) and the rear view
-(C2T1), and the labels as tensors.
+moved into that frame's camera shift), optionally the previous recorded frame (C1T2; seen from the
+same camera, so where the augmented camera's shift changed in between, the frame itself) and the
+rear view (C2T1), and the labels as tensors.
 
 Readers are opened lazily, once per process and shard, and kept open: the Dataset is pickled to
 DataLoader workers (also with the spawn start method), so `__init__` keeps only plain arrays, and a
@@ -14,7 +15,6 @@ datagen/shards/reader.py) and one JPEG decode.
 
 from __future__ import annotations
 
-import json
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -27,7 +27,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
-from datagen.camera.augment import CameraShift
+from datagen.camera.augment import to_frames
 from datagen.camera.weather import WEATHERS, Weather
 from datagen.errors import InputError
 from datagen.shards.reader import ShardReader
@@ -59,6 +59,15 @@ class DatasetConfig:
             raise InputError(f"camera {self.camera!r}: one of {', '.join(CAMERAS)}")
         if not 0.0 <= self.aug_prob <= 1.0:
             raise InputError(f"aug_prob {self.aug_prob}: a probability in [0, 1]")
+
+
+def uniform(seed: int, key: int) -> float:
+    """A number in [0, 1) fixed by (seed, key): SplitMix64's finaliser over the pair, cheap enough
+    to call per sample (a numpy Generator per draw costs more than the rest of the draw's logic)."""
+    z = (seed * 0x9E3779B97F4A7C15 + key + 0x632BE59BD9B4E019) & 0xFFFFFFFFFFFFFFFF
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & 0xFFFFFFFFFFFFFFFF
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
+    return ((z ^ (z >> 31)) >> 11) / float(1 << 53)
 
 
 def worker_init_fn(worker_id: int) -> None:
@@ -109,6 +118,7 @@ class _Shard:
     points: np.ndarray
     speed: np.ndarray  # (n,) float32
     augmented: bool  # whether the shard has /camera/front_aug
+    shift: np.ndarray | None  # (n, 2): the augmented camera's lateral and yaw per frame, where it has one
 
     @classmethod
     def open(cls, path: Path, cfg: DatasetConfig) -> _Shard:
@@ -135,10 +145,17 @@ class _Shard:
             ) from None
         if points.shape[1:] != (32, 2):
             raise InputError(f"{path}: labels without 2 target points, 20 path points, 10 waypoints")
-        moved = points
+        moved, shift = points, None
         if augmented:
-            shift = json.loads(reader.metadata["dataset"]["augmented_shift"])
-            moved = CameraShift(shift["lateral"], shift["yaw"]).to_frame(points)
+            try:
+                shift = np.array(
+                    [[lab["camera_shift"]["lateral"], lab["camera_shift"]["yaw"]] for lab in labels]
+                )
+            except (KeyError, TypeError):
+                raise InputError(
+                    f"{path}: {AUGMENTED} without a camera_shift in every frame's labels"
+                ) from None
+            moved = to_frames(points, shift[:, :1], shift[:, 1:])
         return cls(
             reader=reader,
             position={int(lab["frame"]): k for k, lab in enumerate(labels)},
@@ -146,6 +163,7 @@ class _Shard:
             points=np.stack([points, moved]).astype(np.float32),
             speed=np.array([lab["speed"] for lab in labels], dtype=np.float32),
             augmented=augmented,
+            shift=shift,
         )
 
 
@@ -163,8 +181,6 @@ class ShardDataset(torch.utils.data.Dataset):
         self.shard = shards.indices.to_numpy().astype(np.int32)
         self.frame = table.column("frame").to_numpy().astype(np.int32)
         self.night = np.isin(table.column("weather").to_numpy(zero_copy_only=False), list(NIGHT))
-        # The camera draw of every row, fixed by (seed, row): the row-th number of the seed's stream.
-        self.draw = np.random.default_rng(config.seed).random(len(self.frame)) < config.aug_prob
         for rel in self.shards:
             if not (self.data / rel).is_file():
                 raise InputError(f"{self.data / rel}: no such shard (named by the index)")
@@ -181,8 +197,12 @@ class ShardDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.frame)
 
-    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+    def __getitem__(self, i: int | tuple[int, int]) -> dict[str, torch.Tensor]:
+        """Sample of row i; or, for (row, draw) from buckets.sampler.KeyedDraws, of that row with
+        the camera drawn per draw, so a frame drawn again is seen through the other camera half the
+        time (a plain row index draws by the row: the same camera every time)."""
         cfg = self.config
+        i, draw = (i, i) if isinstance(i, int) else (int(i[0]), int(i[1]))
         code, frame = int(self.shard[i]), int(self.frame[i])
         shard = self._shard(code)
         k = shard.position.get(frame)
@@ -191,14 +211,17 @@ class ShardDataset(torch.utils.data.Dataset):
                 f"{self.data / self.shards[code]}: no frame {frame} (an index of another version?)"
             )
         augmented = shard.augmented and (
-            cfg.camera == "augmented" or (cfg.camera == "mixed" and bool(self.draw[i]))
+            cfg.camera == "augmented" or (cfg.camera == "mixed" and uniform(cfg.seed, draw) < cfg.aug_prob)
         )
         topic = AUGMENTED if augmented else FRONT
         equalize = cfg.equalize_night and bool(self.night[i])
         points = shard.points[int(augmented), k]
         sample = {"image": self._image(shard, code, k, topic, equalize)}
         if cfg.previous_frame:
-            sample["image_prev"] = self._image(shard, code, max(k - 1, 0), topic, equalize)
+            before = max(k - 1, 0)
+            if augmented and (shard.shift[before] != shard.shift[k]).any():
+                before = k  # the camera moved between the two: the frame itself, as at a route's start
+            sample["image_prev"] = self._image(shard, code, before, topic, equalize)
         if cfg.rear:
             sample["image_rear"] = self._image(shard, code, k, REAR, equalize)
         sample.update({name: torch.from_numpy(points[rows].copy()) for name, rows in POINTS.items()})
@@ -207,7 +230,7 @@ class ShardDataset(torch.utils.data.Dataset):
         sample["row"] = torch.tensor(i, dtype=torch.int64)
         return sample
 
-    def __getitems__(self, rows: list[int]) -> list[dict[str, torch.Tensor]]:
+    def __getitems__(self, rows: list) -> list[dict[str, torch.Tensor]]:
         """A batch's samples (the DataLoader's batched fetch), on `threads` threads."""
         if self.config.threads <= 1 or len(rows) <= 1:
             return [self[i] for i in rows]

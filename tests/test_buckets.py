@@ -20,6 +20,7 @@ def frames(**columns):
         "speed": [5.0] * n,
         "target_speed": [5.0] * n,
         "lateral": [0.0] * n,
+        "travel": [12.5] * n,
         "leading_type": ["none"] * n,
         "leading_distance": [0.0] * n,
         "leading_yaw": [0.0] * n,
@@ -35,6 +36,7 @@ def test_tags_follow_the_rules_on_hand_made_labels():
         speed=[5, 5, 0.2, 5, 5, 0.2, 5, 5, 5],
         target_speed=[5, 5, 3.0, 5, 5, 0.3, 5, 5, 5],
         lateral=[0, 0, 0, 0, 0, 0, 0.05, 1.0, -3.0],
+        travel=[12, 12, 0.1, 12, 12, 0.0, 12, 12, 12],
     )
     t = tag(f)
     assert t["accel_strong_brake"].tolist() == [1, 0, 0, 0, 0, 0, 0, 0, 0]
@@ -42,6 +44,11 @@ def test_tags_follow_the_rules_on_hand_made_labels():
     assert t["accel_gentle"].tolist() == [0, 0, 0, 1, 0, 0, 0, 0, 0]
     assert t["accel_strong"].tolist() == [0, 0, 0, 0, 1, 0, 0, 0, 0]
     assert t["start_from_stop"].tolist() == [0, 0, 1, 0, 0, 0, 0, 0, 0]  # stopped, but the expert wants to go
+    # Standing before a start: the target still zero, but the ego moves off within the 2.5 s ahead.
+    starts = tag(
+        frames(speed=[0.0, 0.0, 0.0, 3.0], target_speed=[0.0, 0.0, 0.0, 3.0], travel=[0.0, 0.4, 2.0, 9.0])
+    )
+    assert starts["start_from_stop"].tolist() == [0, 0, 1, 0]  # 0.5 m ahead is a start, 0.4 m is not
     assert t["steer_slight"].tolist() == [0, 0, 0, 0, 0, 0, 0, 1, 0]
     assert t["steer_strong"].tolist() == [0, 0, 0, 0, 0, 0, 0, 0, 1]
     v = frames(

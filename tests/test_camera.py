@@ -246,6 +246,7 @@ def test_a_path_moved_into_the_augmented_frame_lies_on_the_drawn_road(roadmap, r
 def test_the_shift_is_drawn_per_seed_within_bounds():
     shifts = [draw_shift(s) for s in range(200)]
     assert draw_shift(5) == draw_shift(5) and draw_shift(5) != draw_shift(6)
+    assert draw_shift(5, 1) == draw_shift(5, 1) and draw_shift(5, 1) != draw_shift(5, 0)  # per segment
     assert max(abs(s.lateral) for s in shifts) <= 1.5 and max(abs(s.yaw) for s in shifts) <= math.radians(20)
     assert max(abs(s.lateral) for s in shifts) > 1.3  # the whole range is used
 

@@ -3,7 +3,6 @@ workers and the BucketSampler; the reader's direct image reads against mcap's ow
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 
 import cv2
@@ -18,8 +17,8 @@ from mcap.writer import CompressionType, Writer
 
 from buckets.definitions import BucketConfig
 from buckets.index import build_index
-from buckets.sampler import BucketSampler
-from datagen.camera.augment import CameraShift
+from buckets.sampler import BucketSampler, KeyedDraws
+from datagen.camera.augment import SEGMENT_FRAMES, CameraShift
 from datagen.collect import CollectConfig, collect_route
 from datagen.errors import InputError
 from datagen.shards.reader import ShardReader
@@ -152,17 +151,31 @@ def test_augmented_sample_has_its_labels_in_the_shifted_cameras_frame(index, dat
     augmented = ShardDataset(table, data, DatasetConfig(camera="augmented"))
     path = data / table.column("shard")[0].as_py()
     with ShardReader(path) as reader:
-        recorded = json.loads(reader.metadata["dataset"]["augmented_shift"])
+        labels = reader.labels()
+        times = [int(round(lab["time"] * 1e9)) for lab in labels]
+        frames = table.column("frame").to_pylist()
+        jpegs = {i: reader.image(times[frames[i]], AUGMENTED) for i in (5, 25)}
+    for i in (5, 25):  # two segments of the route: each frame moved by its own camera's shift
+        recorded = labels[frames[i]]["camera_shift"]
         shift = CameraShift(recorded["lateral"], recorded["yaw"])
-        times = [int(round(lab["time"] * 1e9)) for lab in reader.labels()]
-        frame = table.column("frame")[5].as_py()
-        jpeg = reader.image(times[frame], AUGMENTED)
-    assert shift != CameraShift()
-    a, f = augmented[5], front[5]
-    assert a["augmented"]
-    for name in ("target_points", "path", "waypoints"):
-        assert np.allclose(a[name].numpy(), shift.to_frame(f[name].numpy()), atol=1e-5)
-    assert np.array_equal(a["image"].numpy(), bgr_to_chw_rgb(jpeg))
+        assert shift != CameraShift()
+        a, f = augmented[i], front[i]
+        assert a["augmented"]
+        for name in ("target_points", "path", "waypoints"):
+            assert np.allclose(a[name].numpy(), shift.to_frame(f[name].numpy()), atol=1e-5)
+        assert np.array_equal(a["image"].numpy(), bgr_to_chw_rgb(jpegs[i]))
+    assert labels[frames[5]]["camera_shift"] != labels[frames[25]]["camera_shift"]
+
+
+def test_previous_augmented_frame_is_seen_from_the_same_camera(index, data):
+    """C1T2 pairs a frame with the one before through the same augmented camera; where the shift
+    changed between them (a new segment), the frame stands in for its predecessor."""
+    table = rows_of(index, "HardBrake")
+    ds = ShardDataset(table, data, DatasetConfig(camera="augmented", previous_frame=True))
+    frames = table.column("frame").to_pylist()
+    inside, boundary = frames.index(SEGMENT_FRAMES + 3), frames.index(SEGMENT_FRAMES)
+    assert torch.equal(ds[inside]["image_prev"], ds[frames.index(SEGMENT_FRAMES + 2)]["image"])
+    assert torch.equal(ds[boundary]["image_prev"], ds[boundary]["image"])
 
 
 def test_mixed_draws_are_fixed_by_seed_and_row_and_only_where_a_shard_has_the_view(index, data):
@@ -175,6 +188,30 @@ def test_mixed_draws_are_fixed_by_seed_and_row_and_only_where_a_shard_has_the_vi
     hard_brake = np.array(index.column("scenario").to_pylist()) == "HardBrake"
     assert not first[~hard_brake].any()  # StopSign was collected without the augmented view
     assert 0.35 < first[hard_brake].mean() < 0.65
+
+
+def test_a_frame_drawn_again_is_seen_through_either_camera_by_its_draw_number(index, data):
+    """The recipe repeats frames many times: the camera is drawn per draw (KeyedDraws), not once per
+    row for the whole run, and a draw's camera is fixed by (seed, draw) so a resumed run redraws it."""
+    ds = ShardDataset(index, data, DatasetConfig(seed=0))
+    row = np.array(index.column("scenario").to_pylist()).tolist().index("HardBrake")
+    seen = [bool(ds[(row, draw)]["augmented"]) for draw in range(40)]
+    assert 0.2 < np.mean(seen) < 0.8  # both cameras, about half each
+    assert seen == [bool(ds[(row, draw)]["augmented"]) for draw in range(40)]
+    assert int(ds[(row, 7)]["row"]) == row
+    # Through the trainer's loader: draw numbers run on across epochs, so epoch 1 redraws the cameras.
+    cfg = BucketConfig()
+    membership = {name: index.column(name).to_numpy(zero_copy_only=False) for name in cfg.names}
+    sampler = BucketSampler(membership, cfg.weights, epoch_size=64, seed=2)
+    loader = torch.utils.data.DataLoader(ds, batch_size=64, sampler=KeyedDraws(sampler), collate_fn=collate)
+    epochs = []
+    for epoch in (0, 1):
+        sampler.set_epoch(epoch)
+        batch = next(iter(loader))
+        epochs.append(dict(zip(batch["row"].tolist(), batch["augmented"].tolist(), strict=False)))
+    again = set(epochs[0]) & set(epochs[1])
+    hard_brake = {r for r in again if index.column("scenario")[r].as_py() == "HardBrake"}
+    assert hard_brake and any(epochs[0][r] != epochs[1][r] for r in hard_brake)
 
 
 def test_previous_frame_is_the_frame_before_and_the_first_frame_at_the_start(index, data):

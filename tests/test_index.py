@@ -46,7 +46,7 @@ def test_index_has_a_row_per_frame_with_features_and_buckets(dataset, capsys):
     features = {c: table.column(c).to_numpy(zero_copy_only=False) for c in FEATURES}
     for name, column in tag(features, cfg).items():
         assert np.array_equal(table.column(name).to_numpy(zero_copy_only=False), column)
-    # The route filter: a clean route keeps all but its first second; a route with a crash keeps nothing.
+    # The route filter: a clean route keeps (nearly) all, its start from rest included; a crash keeps nothing.
     usable = table.column("usable").to_numpy(zero_copy_only=False)
     shard_col = np.array(table.column("shard").to_pylist())
     for shard in shards:

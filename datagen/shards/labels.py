@@ -10,13 +10,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from expert.plan import Plan
 from expert.world import Control, EgoState
 
-SCHEMA_VERSION = 2  # 2: a frame's plan, control and image are of the same tick
+if TYPE_CHECKING:
+    from datagen.camera.augment import CameraShift
+
+SCHEMA_VERSION = 2  # 2: a frame's plan, control and image of the same tick; camera_shift per frame
 WAYPOINTS = 10  # future ego positions ...
 WAYPOINT_DT = 0.25  # ... this many seconds apart (2.5 s in all)
 HORIZON = WAYPOINTS * WAYPOINT_DT
@@ -74,6 +78,9 @@ LABEL_SCHEMA = {
         "hazards": {"type": "object"},  # one boolean per hazard kind
         "commentary": {"type": "string"},
         "route_s": _NUMBER,
+        # where the frame has /camera/front_aug: that camera's shift (lateral m, yaw rad), into
+        # whose frame a reader moves the labels for that view (datagen/camera/augment.py)
+        "camera_shift": {"type": "object"},
     },
 }
 
@@ -109,6 +116,8 @@ def features(labels: dict) -> dict:
         "speed": labels["speed"],
         "target_speed": labels["target_speed"],
         "lateral": abs(labels["waypoints"][-1][1]),
+        # how far the ego gets in the next 2.5 s: a standing frame with travel ahead is a start
+        "travel": math.hypot(*labels["waypoints"][-1]),
         "leading_type": lead["type"],
         "leading_id": lead["id"],
         "leading_distance": lead["distance"],
@@ -150,6 +159,7 @@ class PendingFrame:
     target_points: np.ndarray  # world frame
     route_s: float
     lateral: float
+    camera_shift: CameraShift | None  # the augmented camera's, where the frame has that view
     images: dict[str, bytes]  # topic -> JPEG
     scene: bytes  # serialised foxglove.SceneUpdate
     tf: list[bytes]  # serialised foxglove.FrameTransform
@@ -205,4 +215,9 @@ class PendingFrame:
             "hazards": {k: bool(v) for k, v in asdict(p.hazards).items()},
             "commentary": p.commentary,
             "route_s": round(self.route_s, 3),
+            **(
+                {"camera_shift": {"lateral": self.camera_shift.lateral, "yaw": self.camera_shift.yaw}}
+                if self.camera_shift is not None
+                else {}
+            ),
         }
