@@ -1,37 +1,38 @@
 """The training recipe, measured closed-loop: buckets against uniform sampling, and waypoints alone
-against waypoints plus path, at equal compute (the paper's two ablations).
+against waypoints plus path, at equal compute (the paper's two ablations), over several seeds.
 
 Everything through the `drivebuckets` command, as a user would run it: routes for the train and
-eval splits, the expert collects the train routes, the index, then three trainings of the same
-model for the same number of steps and batch size:
+eval splits, the expert collects the train routes, the index, then for each training seed three
+trainings of the same model for the same number of steps and batch size:
   (a) buckets, waypoints + path  (the recipe)
   (b) uniform over the usable frames, waypoints + path
   (c) buckets, waypoints only (the path loss switched off; the agent steers along the waypoints)
-and each drives the eval routes. Prints the tables in the form of the paper's ablations (DS and
-layout collisions), and writes OUT/recipe.json. Not part of CI: it takes tens of minutes.
+and each drives the eval routes. Prints each arm's mean and spread (min-max over seeds) of DS,
+DS(B2D) and RC, and for each ablation whether the difference of the means exceeds the spread or
+the spread hides it. Writes OUT/recipe.json. Not part of CI: it takes tens of minutes.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 
-from cli.main import main as drivebuckets
+import numpy as np
+from driving import evaluate, prepare, train  # bench/driving.py, this script's neighbour
 
-RUNS = {
+from cli.report import machine
+
+ARMS = {
     "buckets, waypoints + path": ["--sampling", "buckets"],
     "uniform, waypoints + path": ["--sampling", "uniform"],
     "buckets, waypoints only": ["--sampling", "buckets", "--path-loss", "0"],
 }
-
-
-def run(command: list[str]) -> None:
-    started = time.perf_counter()
-    if drivebuckets(command) != 0:
-        raise SystemExit(f"failed: drivebuckets {' '.join(command)}")
-    print(f"  ({time.perf_counter() - started:.0f} s: drivebuckets {' '.join(command[:2])})")
+ABLATIONS = (
+    ("Data sampling", "buckets, waypoints + path", "uniform, waypoints + path"),
+    ("Output representation", "buckets, waypoints + path", "buckets, waypoints only"),
+)
+SHOWN = (("driving_score", "DS"), ("driving_score_b2d", "DS(B2D)"), ("route_completion", "RC"))
 
 
 def main() -> None:
@@ -40,100 +41,78 @@ def main() -> None:
     parser.add_argument("--per-scenario", type=int, default=4, help="train routes per scenario type")
     parser.add_argument("--eval-per-scenario", type=int, default=2, help="eval routes per scenario type")
     parser.add_argument("--model", default="tiny")
-    parser.add_argument("--steps", type=int, default=4000)
+    parser.add_argument("--encoder", default="cnn")
+    parser.add_argument("--steps", type=int, default=2500)
     parser.add_argument("--batch-size", type=int, default=16)
+    parser.add_argument("--seeds", type=int, default=2, help="training seeds per arm (at least 2)")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
+    if args.seeds < 2:
+        parser.error("--seeds must be at least 2: a spread needs two runs")
     out: Path = args.out
-    for split, n in (("train", args.per_scenario), ("eval", args.eval_per_scenario)):
-        if not (out / "routes" / split).exists():
-            run(
-                [
-                    "datagen",
-                    "routes",
-                    "--out",
-                    str(out / "routes" / split),
-                    "--per-scenario",
-                    str(n),
-                    "--split",
-                    split,
-                ]
-            )
-    data = out / "data"
-    run(
-        [
-            "datagen",
-            "collect",
-            str(out / "routes" / "train"),
-            "--out",
-            str(data),
-            "--workers",
-            str(args.workers),
-        ]
-    )
-    run(["buckets", "build", str(data)])
-    results = {}
-    for name, flags in RUNS.items():
-        folder = out / "runs" / name.replace(", ", "_").replace(" + ", "+").replace(" ", "_")
-        if not (folder / "train.json").exists():
-            run(
-                [
-                    "train",
-                    "--index",
-                    str(data / "index.parquet"),
-                    "--out",
-                    str(folder),
-                    "--model",
-                    args.model,
-                    "--steps",
-                    str(args.steps),
-                    "--batch-size",
-                    str(args.batch_size),
-                    "--lr",
-                    "1e-3",
-                    "--workers",
-                    "1",
-                    "--checkpoint-every",
-                    "1000",
-                    "--val-every",
-                    "1000",
-                    *(["--resume"] if (folder / "checkpoint.pt").exists() else []),
-                    *flags,
-                ]
-            )
-        run(
-            [
-                "eval",
-                str(out / "routes" / "eval"),
-                "--agent",
-                str(folder / "checkpoint.pt"),
-                "--out",
-                str(folder / "eval"),
+    print(f"machine: {machine()}", flush=True)
+    index, routes = prepare(out, args.per_scenario, args.eval_per_scenario, args.workers)
+    results: dict[str, list[dict]] = {name: [] for name in ARMS}
+    for seed in range(args.seeds):
+        for name, flags in ARMS.items():
+            slug = name.replace(", ", "_").replace(" + ", "+").replace(" ", "_")
+            folder = out / "runs" / f"{slug}-seed{seed}"
+            common = ["--model", args.model, "--encoder", args.encoder, "--steps", str(args.steps)]
+            common += [
+                "--batch-size",
+                str(args.batch_size),
+                "--lr",
+                "1e-3",
                 "--workers",
-                str(args.workers),
+                "1",
+                "--seed",
+                str(seed),
             ]
-        )
-        results[name] = json.loads((folder / "eval" / "summary.json").read_text())
+            train(index, folder, [*common, "--checkpoint-every", "1000", "--val-every", "1000", *flags])
+            results[name].append(
+                evaluate(routes, str(folder / "checkpoint.pt"), folder / "eval", args.workers)
+            )
     (out / "recipe.json").write_text(
         json.dumps({"args": {k: str(v) for k, v in vars(args).items()}, "results": results}, indent=1)
     )
-    routes = results[next(iter(RUNS))]["routes"]
-    print(f"\n  {args.model} model, {args.steps} steps of {args.batch_size}, {routes} eval routes")
-    print(table(results, ["buckets, waypoints + path", "uniform, waypoints + path"], "Data sampling"))
-    print(table(results, ["buckets, waypoints only", "buckets, waypoints + path"], "Output representation"))
+    routes_n = results[next(iter(ARMS))][0]["routes"]
+    print(
+        f"\n  {args.model} {args.encoder}, {args.steps} steps of {args.batch_size}, {args.seeds} seeds, "
+        f"{routes_n} eval routes; machine: {machine()}"
+    )
+    for title, ours, other in ABLATIONS:
+        print(table(results, [ours, other], title))
+        print("  " + verdict(results, ours, other))
 
 
-def table(results: dict[str, dict], names: list[str], title: str) -> str:
-    head = f"  {title:<28} {'DS':>6} {'DS(B2D)':>8} {'RC':>6} {'success %':>10} {'layout coll./km':>16}"
+def spread(runs: list[dict], key: str) -> tuple[float, float, float]:
+    values = np.array([r[key] for r in runs])
+    return float(values.mean()), float(values.min()), float(values.max())
+
+
+def table(results: dict[str, list[dict]], names: list[str], title: str) -> str:
+    head = f"  {title:<28}" + "".join(f"{label + ' mean [min, max]':>28}" for _, label in SHOWN)
     lines = [head]
     for name in names:
-        r = results[name]
-        layout = r["infractions_per_km"].get("collisions_layout", 0.0)
-        lines.append(
-            f"  {name:<28} {r['driving_score']:>6.1f} {r['driving_score_b2d']:>8.1f} "
-            f"{r['route_completion']:>6.1f} {r['success_rate']:>10.1f} {layout:>16.2f}"
+        cells = "".join(
+            f"{f'{m:.1f} [{lo:.1f}, {hi:.1f}]':>28}"
+            for m, lo, hi in (spread(results[name], k) for k, _ in SHOWN)
         )
+        lines.append(f"  {name:<28}{cells}")
     return "\n".join(lines)
+
+
+def verdict(results: dict[str, list[dict]], ours: str, other: str, key: str = "driving_score_b2d") -> str:
+    """Whether `ours` beats `other` on `key` by more than either arm's spread over seeds."""
+    a, b = spread(results[ours], key), spread(results[other], key)
+    gap, noise = a[0] - b[0], max(a[2] - a[1], b[2] - b[1])
+    if abs(gap) > noise:
+        better = ours if gap > 0 else other
+        return f"{better} ahead by {abs(gap):.1f} DS(B2D), more than the spread over seeds ({noise:.1f})"
+    return (
+        f"{ours} - {other}: {gap:+.1f} DS(B2D), within the spread over seeds ({noise:.1f}): "
+        "the spread hides it"
+    )
 
 
 if __name__ == "__main__":

@@ -21,9 +21,11 @@ from tqdm import tqdm
 from buckets.definitions import BucketConfig
 from buckets.index import build_index
 from buckets.stats import bucket_stats, plot_stats
+from cli.report import machine, markdown_agents
 from cli.summary import agents_table, map_summary, mean, table
 from datagen.camera.topdown import render_topdown
 from datagen.collect import CollectConfig, collect
+from datagen.errors import InputError
 from datagen.evaluate import RECORDING, evaluate, plot_summaries
 from datagen.maps import MapSpec, build_map
 from datagen.routes.generate import GenerateConfig, generate_routes
@@ -38,7 +40,7 @@ from model.train import TrainConfig, train
 
 DEFAULT_MAP = MapSpec(kind="grid", seed=0, size=5, block=150.0, lanes=(1, 2), speeds_kmh=(30.0, 60.0))
 DEFAULT_TRAFFIC = TrafficSpec(vehicles=120, walkers=80)
-TRAIN_ROUTES = 2  # per scenario type: ~7,000 frames, two minutes of collection on 2 cores
+TRAIN_ROUTES = 4  # per scenario type: ~13,000 frames, about 75 s of collection on 2 cores
 
 
 def run_demo(
@@ -47,7 +49,10 @@ def run_demo(
     scenarios: tuple[str, ...] = tuple(SCENARIOS),
     workers: int = 2,
     train_steps: int = 2500,
+    train_routes: int = TRAIN_ROUTES,
+    encoder: str = "cnn",
 ) -> int:
+    demo_started = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     built = build_map(DEFAULT_MAP, out / "maps")
     world = SumoWorld(built)
@@ -106,10 +111,10 @@ def run_demo(
             ]
         )
     )
-    print(f"\nRoutes ({TRAIN_ROUTES} per scenario type to train on, one to evaluate)")
+    print(f"\nRoutes ({train_routes} per scenario type to train on, one to evaluate)")
     for split in ("train", "eval"):
         cfg = GenerateConfig(
-            scenarios=scenarios, per_scenario=TRAIN_ROUTES if split == "train" else 1, split=split
+            scenarios=scenarios, per_scenario=train_routes if split == "train" else 1, split=split
         )
         routes = generate_routes(cfg, out / "maps")
         folder = out / "routes" / split
@@ -143,7 +148,10 @@ def run_demo(
     if shards:
         write_preview(shards[0], out / "preview.mp4", out / "maps", every=2)
 
-    print(f"\nTrain: the tiny model, {train_steps} steps from the buckets (a held-out route validates)")
+    print(
+        f"\nTrain: the tiny model ({encoder}), {train_steps} steps from the buckets "
+        "(held-out routes validate)"
+    )
     started = time.perf_counter()
     run = out / "run"
     done = run / "train.json"  # written at the end of a run: a rerun of the demo reuses it
@@ -153,6 +161,7 @@ def run_demo(
         cfg = TrainConfig(
             index=out / "data" / "index.parquet",
             out=run,
+            encoder=encoder,
             steps=train_steps,
             lr=1e-3,
             min_lr=1e-4,
@@ -162,6 +171,7 @@ def run_demo(
             resume=(run / "checkpoint.pt").exists(),
         )
         trained = train(cfg)
+    summary["train_steps"] = train_steps
     summary["train"] = {k: v for k, v in trained.items() if k.startswith(("loss", "val_"))}
     summary["train"]["wall_s"] = round(time.perf_counter() - started, 1)
     print(
@@ -184,15 +194,48 @@ def run_demo(
         summary[f"eval_{name}"] = {k: results[name][k] for k in SHOWN}
     print(agents_table(list(results.items())))
     plot_summaries(results, out / "eval.png")
-    drives = sorted((out / "eval" / "model" / "shards").rglob("*.mcap"))
-    if drives:
-        write_preview(drives[0], out / "model_drive.mp4", out / "maps", every=2)
+    model_drive(out)
+    summary["wall_s"] = round(time.perf_counter() - demo_started, 1)
+    summary["machine"] = machine()
     (out / "demo_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_table(out / "demo_table.md", results, summary)
     print(
-        f"\nWrote {out / 'demo_summary.json'}; pictures town.png, buckets.png, eval.png; videos preview.mp4 "
-        f"(an expert shard) and model_drive.mp4 (the model on an eval route); results under {out / 'eval'}"
+        f"\nWrote {out / 'demo_summary.json'} and {out / 'demo_table.md'}; pictures town.png, buckets.png, "
+        f"eval.png; videos preview.mp4 (an expert shard) and model_drive.mp4 (the model's longest eval "
+        f"drive); results under {out / 'eval'}\n{summary['machine']}, {summary['wall_s']:.0f} s in all"
     )
     return 0
+
+
+def model_drive(out: Path) -> None:
+    """model_drive.mp4: the model's longest recorded eval drive (a drive ended before its first
+    recorded frame has nothing to show; the demo says so and goes on)."""
+    drives = sorted((out / "eval" / "model" / "shards").rglob("*.mcap"), key=lambda p: -p.stat().st_size)
+    for drive in drives:
+        try:
+            write_preview(drive, out / "model_drive.mp4", out / "maps", every=2)
+            return
+        except InputError:  # no recorded frame in this one: try the next longest
+            continue
+    print("  (no model drive lasted long enough to record a frame: no model_drive.mp4)")
+
+
+def write_table(path: Path, results: dict[str, dict], summary: dict) -> None:
+    """The demo's own table, in markdown, with what it ran on: the README quotes this file."""
+    train = summary["train"]
+    lines = [
+        f"`make demo` ({summary['routes_eval']} eval routes on maps no train route uses; "
+        f"DS(B2D) without min speed)",
+        "",
+        markdown_agents(list(results.items())),
+        "",
+        f"Trained on {summary['index_usable']} usable frames of {summary['shards']} routes, "
+        f"{summary['train_steps']} steps ({train['wall_s']:.0f} s); held-out waypoint error at 1 s "
+        f"{train.get('val_waypoint_l2_1s', float('nan')):.2f} m. {summary['machine']}; "
+        f"{summary['wall_s']:.0f} s in all.",
+        "",
+    ]
+    path.write_text("\n".join(lines))
 
 
 SHOWN = ("driving_score", "driving_score_b2d", "route_completion", "success_rate", "collision_free")

@@ -66,10 +66,11 @@ def resolve_agent(args: argparse.Namespace) -> tuple[Callable[[], Agent], str]:
         raise InputError("--observation-noise must not be negative")
     if args.observation_noise > 0 and args.agent != "expert":
         raise InputError("--observation-noise applies to the expert only")
-    if args.early_stop is not None and args.early_stop < 0:
-        raise InputError("--early-stop must not be negative")
-    if args.early_stop is not None and args.agent in AGENTS:
-        raise InputError("--early-stop applies to a learned agent only")
+    for flag, value in (("--early-stop", args.early_stop), ("--creep", args.creep)):
+        if value is not None and value < 0:
+            raise InputError(f"{flag} must not be negative")
+        if value is not None and args.agent in AGENTS:
+            raise InputError(f"{flag} applies to a learned agent only")
     if args.agent in AGENTS:
         if args.observation_noise > 0:
             return functools.partial(noisy_expert, args.observation_noise), args.agent
@@ -81,7 +82,8 @@ def resolve_agent(args: argparse.Namespace) -> tuple[Callable[[], Agent], str]:
     from model.train import load_model
 
     load_model(path)  # a missing or foreign file is refused here, not in every worker
-    return functools.partial(LearnedAgent, path, AgentConfig(early_stop_m=args.early_stop)), path.parent.name
+    config = AgentConfig(early_stop_m=args.early_stop, creep_after_s=args.creep)
+    return functools.partial(LearnedAgent, path, config), path.parent.name
 
 
 def format_table(summary: dict) -> str:

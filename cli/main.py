@@ -110,6 +110,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="M",
         help="learned agent: stop for good after M metres once driving straight (the paper's trick)",
     )
+    ev.add_argument(
+        "--creep",
+        type=float,
+        metavar="S",
+        help="learned agent: after S seconds at a standstill, creep forward for a moment (TF++'s rule)",
+    )
     ev.set_defaults(run=_eval)
     view = groups.add_parser("view", help="render a shard to a preview video or contact sheet")
     view.add_argument("shard", type=Path, help="a shard (.mcap) written by datagen collect")
@@ -126,6 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--scenarios", default="all", help="all, or a comma-separated list of scenario types")
     demo.add_argument("--workers", type=int, default=2, help="parallel worker processes for driving")
     demo.add_argument("--train-steps", type=int, default=2500, help="training steps of the tiny model")
+    demo.add_argument("--train-routes", type=int, default=4, help="train routes per scenario type")
+    demo.add_argument("--encoder", choices=("vit", "cnn"), default="cnn", help="the tiny model's encoder")
     demo.set_defaults(run=_demo)
     return parser
 
@@ -219,6 +227,8 @@ def _demo(args: argparse.Namespace) -> int:
         scenarios=scenario_names(args.scenarios),
         workers=args.workers,
         train_steps=args.train_steps,
+        train_routes=args.train_routes,
+        encoder=args.encoder,
     )
 
 

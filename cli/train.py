@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from model.model import CONFIGURATIONS, SIZES
+from model.model import CONFIGURATIONS, ENCODERS, SIZES
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -15,6 +15,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--data", type=Path, help="the DATA folder of the shards (default: the index's folder)"
     )
     parser.add_argument("--model", choices=sorted(SIZES), default="tiny")
+    parser.add_argument(
+        "--encoder",
+        choices=ENCODERS,
+        default="vit",
+        help="vit: CLIP-shaped ViT per tile (the paper's); cnn: a small ResNet over the whole image",
+    )
     parser.add_argument(
         "--configuration",
         choices=CONFIGURATIONS,
@@ -35,6 +41,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="threads decoding each batch (in each worker, or in the rank)",
     )
     parser.add_argument("--checkpoint-every", type=int, default=500, metavar="N")
+    parser.add_argument(
+        "--snapshots",
+        type=_minutes,
+        default=(),
+        metavar="M,M,...",
+        help="also keep RUN/checkpoint-<M>min.pt after M minutes of training (a learning curve)",
+    )
     parser.add_argument("--val-every", type=int, default=500, metavar="N")
     parser.add_argument("--val-fraction", type=float, default=0.1, help="share of routes held out")
     parser.add_argument("--sampling", choices=("buckets", "uniform"), default="buckets")
@@ -43,12 +56,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--path-loss", type=float, default=1.0, help="weight of the path loss (0: waypoints only)"
     )
+    parser.add_argument(
+        "--no-horizon-weighting",
+        dest="horizon_weighting",
+        action="store_false",
+        help="plain MSE over all points (default: point k's error weighted by 1/k)",
+    )
     parser.add_argument("--equalize-night", action="store_true", help="histogram-equalise night images")
     parser.add_argument("--clip-weights", type=Path, help="pretrained CLIP vision weights (a local file)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     parser.add_argument("--log-rows", action="store_true", help="write every trained index row per rank")
+
+
+def _minutes(text: str) -> tuple[float, ...]:
+    try:
+        minutes = tuple(float(m) for m in text.split(",") if m.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of minutes: {text!r}") from None
+    if any(m <= 0 for m in minutes):
+        raise argparse.ArgumentTypeError(f"minutes must be positive: {text!r}")
+    return minutes
 
 
 def run(args: argparse.Namespace) -> int:
@@ -59,6 +88,7 @@ def run(args: argparse.Namespace) -> int:
         out=args.out,
         data=args.data,
         model=args.model,
+        encoder=args.encoder,
         configuration=args.configuration,
         steps=args.steps,
         epochs=args.epochs,
@@ -69,12 +99,14 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         loader_threads=args.loader_threads,
         checkpoint_every=args.checkpoint_every,
+        snapshots=args.snapshots,
         val_every=args.val_every,
         val_fraction=args.val_fraction,
         sampling=args.sampling,
         buckets=args.buckets,
         camera=args.camera,
         path_loss=args.path_loss,
+        horizon_weighting=args.horizon_weighting,
         equalize_night=args.equalize_night,
         clip_weights=args.clip_weights,
         seed=args.seed,

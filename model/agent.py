@@ -11,7 +11,11 @@ measures its plan, not a different controller. A model trained without the path 
 output ablation) steers along its waypoints instead.
 
 `early_stop_m` is the paper's trick for long leaderboard routes (stop for good once that far along
-and driving straight); it is off by default.
+and driving straight); it is off by default. `creep_after_s` is the public TF++/SimLingo agents'
+creep rule: after that long at a standstill, drive at `creep_speed` for `creep_s` whatever the
+model says, then listen to it again. A camera-only agent has no privileged hazard check to gate it
+(TF++ asks its LiDAR), so the rule can push into whatever keeps the model waiting; off unless
+configured, and measured on its own (bench/learning_curve.py drives with and without it).
 """
 
 from __future__ import annotations
@@ -42,6 +46,9 @@ JPEG_QUALITY = CollectConfig().jpeg_quality  # what the collector writes
 class AgentConfig:
     early_stop_m: float | None = None  # stop for good after this many metres driven, once |steer| is small
     early_stop_steer: float = 0.05
+    creep_after_s: float | None = None  # creep after this long stopped (None: never)
+    creep_speed: float = 2.0  # m/s
+    creep_s: float = 1.5  # seconds of a creep
     threads: int = 1  # torch threads: eval runs one agent per worker process
 
 
@@ -92,6 +99,7 @@ class LearnedAgent:
         self.path_world: np.ndarray | None = None
         self.speed = 0.0
         self.driven, self.last_xy, self.stopped = 0.0, None, False
+        self.still_s, self.creep_left_s, self.creeps = 0.0, 0.0, 0
 
     def act(self, view: WorldView) -> Control:
         ego = view.ego
@@ -101,7 +109,7 @@ class LearnedAgent:
         if self.tick % self.every == 0:
             self._predict(view)
         self.tick += 1
-        control = self.follower.control(ego, self.path_world, self.speed if self.speed >= STOP_BELOW else 0.0)
+        control = self.follower.control(ego, self.path_world, self._target_speed(ego.speed, view.dt))
         c = self.config
         if (
             c.early_stop_m is not None
@@ -112,6 +120,18 @@ class LearnedAgent:
         if self.stopped:
             control = replace(control, throttle=0.0, brake=1.0)
         return control
+
+    def _target_speed(self, speed: float, dt: float) -> float:
+        """The waypoints' speed (zero under STOP_BELOW), or the creep speed while a creep lasts."""
+        c = self.config
+        self.still_s = self.still_s + dt if speed < STOP_BELOW else 0.0
+        if self.creep_left_s <= 0.0 and c.creep_after_s is not None and self.still_s >= c.creep_after_s:
+            self.creep_left_s, self.still_s = c.creep_s, 0.0
+            self.creeps += 1
+        if self.creep_left_s > 0.0:
+            self.creep_left_s -= dt
+            return c.creep_speed
+        return self.speed if self.speed >= STOP_BELOW else 0.0
 
     @torch.no_grad()
     def _predict(self, view: WorldView) -> None:

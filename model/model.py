@@ -1,6 +1,6 @@
 """The CarLLaVA-style driving model, readable in one sitting.
 
-    front image ──tiles──> ViT ──concat, 2:1 merge, project──┐
+    front image ──tiles──> ViT (or one CNN) ──concat, 2:1 merge, project──┐
     (previous frame, rear view: the same ViT + an embedding) ─┤
     target points, speed ──norm──> MLP ───────────────────────┤──> LLaMA decoder ──> path (20 x 1 m)
     20 path queries, 10 waypoint queries ─────────────────────┘                 └──> waypoints (10 x 0.25 s)
@@ -12,12 +12,24 @@ of horizontally adjacent features are merged (concatenated, then projected), whi
 tokens the decoder attends over at little cost in detail. The decoder is a LLaMA stack (RMSNorm,
 rotary position embeddings, SwiGLU) over [image tokens, measurement token, queries]; each query's
 output goes through an MLP that predicts a step, and the cumulative sum of steps gives the points,
-so the heads learn small, similar increments instead of absolute positions.
+so the heads learn small, similar increments instead of absolute positions. The waypoints'
+increments are added to driving straight on at the current speed (`speed_prior`): a tiny model
+otherwise spends its first thousands of steps learning to multiply the speed by time, and still
+misses at 1 s by more than that constant-velocity guess does (1.29 m against 0.78 m on held-out
+routes of the demo's data).
 
 The ViT mirrors CLIP's vision tower (pre-norm, a class token, learned positions, a pre- and a
-post-LayerNorm), so pretrained CLIP weights load into it (model/clip.py). Sizes: `tiny` for CPU
-tests and the demo, `small`, and `base` (the paper's shape: ViT-L/14 on 336 px tiles and a 50M
-LLaMA).
+post-LayerNorm), so pretrained CLIP weights load into it (model/clip.py). With `encoder="cnn"` a
+small ResNet (basic blocks, batch norm) reads the whole resized image instead and hands the decoder
+the same feature map, one cell per `patch` pixels: without pretrained weights a convolutional
+encoder learns far more per CPU minute (the paper's own ablation: a ViT from scratch DS 0.45 against
+a ResNet-34 2.71). Sizes: `tiny` for CPU tests and the demo, `small`, and `base` (the paper's
+shape: ViT-L/14 on 336 px tiles and a 50M LLaMA).
+
+The loss is the mean squared error of every point weighted by the inverse of its horizon (point k
+of n weighs 1/k, normalised to mean 1; `horizon_weighting=False` for plain MSE): a plain MSE in
+metres is dominated by the far waypoints (errors of metres at 2.5 s), while the controllers read
+the first waypoints (the speed) and the path within ~10 m.
 """
 
 from __future__ import annotations
@@ -28,6 +40,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from datagen.shards.labels import WAYPOINT_DT
+
 # CLIP's image normalisation (the pretrained encoder expects it; harmless when training from scratch).
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
@@ -35,9 +49,14 @@ CONFIGURATIONS = ("C1T1", "C1T2", "C2T1")  # cameras x time steps: front; front 
 MEASUREMENTS = 5  # two target points (x, y) and the speed
 
 
+ENCODERS = ("vit", "cnn")
+
+
 @dataclass(frozen=True)
 class ModelConfig:
-    # the vision encoder (a CLIP-shaped ViT), applied per square tile of `tile` pixels
+    # the vision encoder: a CLIP-shaped ViT applied per square tile of `tile` pixels, or a CNN over
+    # the whole image of `tiles` x `tile` by `tile` pixels; either gives one feature per `patch` px
+    encoder: str = "vit"
     tile: int = 64
     patch: int = 16
     vit_width: int = 64
@@ -46,6 +65,7 @@ class ModelConfig:
     vit_mlp: int = 256
     quick_gelu: bool = False  # OpenAI's CLIP weights use x * sigmoid(1.702 x)
     tiles: int = 2  # tiles across the front image (its height is resized to one tile)
+    cnn_widths: tuple[int, ...] = (32, 48)  # the CNN's stem and stages before the last (vit_width)
     # the LLaMA decoder
     dim: int = 64
     layers: int = 2
@@ -58,12 +78,23 @@ class ModelConfig:
     configuration: str = "C1T1"
     rear_tiles: int = 2  # tiles across the low-resolution rear view (C2T1)
     path_loss: float = 1.0  # weight of the path term; 0 trains on waypoints alone (an ablation)
+    # Waypoints as the residual over driving straight on at the current speed (see the docstring)
+    speed_prior: bool = True
+    waypoint_dt: float = WAYPOINT_DT
+    horizon_weighting: bool = True  # point k's squared error weighs 1/k (see the module docstring)
 
     def __post_init__(self) -> None:
         if self.configuration not in CONFIGURATIONS:
             raise ValueError(f"configuration must be one of {CONFIGURATIONS}, got {self.configuration!r}")
+        if self.encoder not in ENCODERS:
+            raise ValueError(f"encoder must be one of {ENCODERS}, got {self.encoder!r}")
         if self.tile % self.patch or (self.grid * self.tiles) % 2 or (self.grid * self.rear_tiles) % 2:
             raise ValueError("tiles must hold a whole number of patches, an even number across")
+        if self.encoder == "cnn" and self.patch != 4 * 2 ** len(self.cnn_widths):
+            stride = 4 * 2 ** len(self.cnn_widths)
+            raise ValueError(
+                f"a CNN of {len(self.cnn_widths)} widths has stride {stride}, not patch {self.patch}"
+            )
 
     @property
     def grid(self) -> int:
@@ -87,10 +118,21 @@ SIZES = {
 }  # fmt: skip
 
 
+# What `encoder="cnn"` changes in a size: the whole image at twice the tiny ViT's resolution
+# (256 x 128 px, 16 x 8 features); the larger sizes keep their tiles and read them with a CNN of
+# ResNet-like widths.
+CNN_SIZES = {
+    "tiny": {"tile": 128, "cnn_widths": (32, 48)},
+    "small": {"cnn_widths": (64, 128)},
+    "base": {"patch": 16, "tile": 320, "cnn_widths": (128, 256)},
+}
+
+
 def model_config(size: str, **overrides) -> ModelConfig:
     if size not in SIZES:
         raise ValueError(f"unknown model size {size!r} (known: {', '.join(SIZES)})")
-    return replace(SIZES[size], **overrides)
+    cnn = CNN_SIZES[size] if overrides.get("encoder") == "cnn" else {}
+    return replace(SIZES[size], **{**cnn, **overrides})
 
 
 # -- the vision encoder (CLIP's vision tower) ------------------------------------------------------
@@ -143,6 +185,42 @@ class VisionTransformer(nn.Module):
         for block in self.blocks:
             x = block(x)
         return self.ln_post(x[:, 1:]).unflatten(1, (self.grid, self.grid))
+
+
+class ConvBlock(nn.Module):
+    """A ResNet basic block that halves the resolution: two 3x3 convolutions and a strided 1x1
+    shortcut, batch-normalised."""
+
+    def __init__(self, inputs: int, outputs: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(inputs, outputs, 3, stride=2, padding=1, bias=False)
+        self.bn1 = nn.BatchNorm2d(outputs)
+        self.conv2 = nn.Conv2d(outputs, outputs, 3, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm2d(outputs)
+        self.shortcut = nn.Sequential(
+            nn.Conv2d(inputs, outputs, 1, stride=2, bias=False), nn.BatchNorm2d(outputs)
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.bn2(self.conv2(F.relu(self.bn1(self.conv1(x)))))
+        return F.relu(y + self.shortcut(x))
+
+
+class ConvEncoder(nn.Module):
+    """Normalised images (B, 3, H, W) to features (B, H / patch, W / patch, vit_width): a stride-4
+    stem (4x4 patches, as ConvNeXt's: a quarter of a 3x3 stride-2 stem's cost at full resolution),
+    then one stride-2 basic block per further width."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        widths = (*cfg.cnn_widths, cfg.vit_width)
+        self.stem = nn.Sequential(
+            nn.Conv2d(3, widths[0], 4, stride=4, bias=False), nn.BatchNorm2d(widths[0]), nn.ReLU()
+        )
+        self.stages = nn.Sequential(*(ConvBlock(a, b) for a, b in zip(widths[:-1], widths[1:], strict=True)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.stages(self.stem(x)).permute(0, 2, 3, 1)
 
 
 # -- the LLaMA decoder -------------------------------------------------------------------------------
@@ -210,7 +288,8 @@ class CarLLaVA(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        self.vit = VisionTransformer(cfg)
+        self.vit = VisionTransformer(cfg) if cfg.encoder == "vit" else None
+        self.cnn = ConvEncoder(cfg) if cfg.encoder == "cnn" else None
         self.project = nn.Linear(2 * cfg.vit_width, cfg.dim)  # a merged pair of adjacent patch features
         # which view a token came from: current front, previous front (C1T2) or rear (C2T1)
         self.view_embedding = nn.Embedding(2, cfg.dim) if cfg.configuration != "C1T1" else None
@@ -235,11 +314,15 @@ class CarLLaVA(nn.Module):
             x = F.interpolate(image.float() / 255.0, size=size, mode="bilinear", antialias=True)
         x = (x - self.mean) / self.std
         b = x.shape[0]
-        tiled = x.unflatten(3, (tiles, t)).permute(0, 3, 1, 2, 4).reshape(b * tiles, 3, t, t)
-        feats = self.vit(tiled)  # (B·tiles, grid, grid, width)
-        g, w = feats.shape[1], feats.shape[3]
-        wide = feats.view(b, tiles, g, g, w).permute(0, 2, 1, 3, 4).reshape(b, g, tiles * g, w)
-        merged = wide.reshape(b, g, tiles * g // 2, 2 * w)  # horizontally adjacent pairs, concatenated
+        if self.cnn is not None:
+            wide = self.cnn(x.contiguous(memory_format=torch.channels_last))  # (B, grid, tiles·grid, width)
+        else:
+            tiled = x.unflatten(3, (tiles, t)).permute(0, 3, 1, 2, 4).reshape(b * tiles, 3, t, t)
+            feats = self.vit(tiled)  # (B·tiles, grid, grid, width)
+            g, w = feats.shape[1], feats.shape[3]
+            wide = feats.view(b, tiles, g, g, w).permute(0, 2, 1, 3, 4).reshape(b, g, tiles * g, w)
+        g, w = wide.shape[1], wide.shape[3]
+        merged = wide.reshape(b, g, wide.shape[2] // 2, 2 * w)  # horizontally adjacent pairs, concatenated
         return self.project(merged.flatten(1, 2))
 
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -263,12 +346,24 @@ class CarLLaVA(nn.Module):
         out = self.norm(x[:, -(cfg.path_points + cfg.waypoints) :])
         path = self.path_head(out[:, : cfg.path_points]).float().cumsum(dim=1)
         waypoints = self.waypoint_head(out[:, cfg.path_points :]).float().cumsum(dim=1)
+        if cfg.speed_prior:
+            ahead = torch.arange(1, cfg.waypoints + 1, device=waypoints.device) * cfg.waypoint_dt
+            waypoints = waypoints + F.pad((batch["speed"].view(b, 1) * ahead).unsqueeze(-1).float(), (0, 1))
         result = {"path": path, "waypoints": waypoints}
         if "path" in batch and "waypoints" in batch:
-            result["loss_path"] = F.mse_loss(path, batch["path"].float())
-            result["loss_waypoints"] = F.mse_loss(waypoints, batch["waypoints"].float())
+            result["loss_path"] = self._squared_error(path, batch["path"])
+            result["loss_waypoints"] = self._squared_error(waypoints, batch["waypoints"])
             result["loss"] = cfg.path_loss * result["loss_path"] + result["loss_waypoints"]
         return result
+
+    def _squared_error(self, predicted: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
+        """Mean squared error over (B, K, 2) points, point k weighted by 1/k with horizon weighting."""
+        error = (predicted - true.float()).pow(2)
+        if not self.cfg.horizon_weighting:
+            return error.mean()
+        k = predicted.shape[1]
+        weight = 1.0 / torch.arange(1, k + 1, device=error.device, dtype=error.dtype)
+        return (error * (weight * k / weight.sum()).view(1, k, 1)).mean()
 
     def parameter_groups(self, weight_decay: float) -> list[dict]:
         """AdamW groups: weight decay on matrices, none on norms, biases and embeddings of one vector."""
@@ -300,7 +395,11 @@ def build_model(cfg: ModelConfig, seed: int = 0) -> CarLLaVA:
 def describe(cfg: ModelConfig) -> str:
     """One line: the encoder, the tokens the decoder sees per image, the decoder."""
     tokens = cfg.grid**2 * cfg.tiles // 2
-    return (
-        f"ViT {cfg.vit_layers}x{cfg.vit_width} on {cfg.tiles} tiles of {cfg.tile} px (patch {cfg.patch}), "
-        f"{tokens} tokens per front image; LLaMA {cfg.layers}x{cfg.dim}; {cfg.configuration}"
-    )
+    if cfg.encoder == "cnn":
+        widths = "-".join(str(w) for w in (*cfg.cnn_widths, cfg.vit_width))
+        encoder = f"CNN {widths} on {cfg.tiles * cfg.tile}x{cfg.tile} px (stride {cfg.patch})"
+    else:
+        encoder = (
+            f"ViT {cfg.vit_layers}x{cfg.vit_width} on {cfg.tiles} tiles of {cfg.tile} px (patch {cfg.patch})"
+        )
+    return f"{encoder}, {tokens} tokens per front image; LLaMA {cfg.layers}x{cfg.dim}; {cfg.configuration}"

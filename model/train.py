@@ -29,7 +29,7 @@ from torch.utils.data import DataLoader
 
 from buckets.definitions import BucketConfig
 from buckets.index import rebucket
-from buckets.sampler import BucketSampler
+from buckets.sampler import BucketSampler, KeyedDraws
 from datagen.collect import CollectConfig
 from datagen.errors import InputError
 from datagen.shards.labels import WAYPOINT_DT
@@ -60,6 +60,7 @@ class TrainConfig:
     out: Path
     data: Path | None = None  # the DATA root of the index's shard paths (default: the index's folder)
     model: str = "tiny"
+    encoder: str = "vit"  # vit (the paper's, CLIP-shaped) | cnn (a small ResNet: learns faster from scratch)
     configuration: str = "C1T1"
     steps: int | None = None  # total optimiser steps; or
     epochs: float | None = None  # ... this many bucket-sampler epochs (default 10)
@@ -72,12 +73,16 @@ class TrainConfig:
     workers: int = 2  # DataLoader worker processes per rank
     loader_threads: int = 1  # threads decoding each batch in the process that fetches it
     checkpoint_every: int = 500
+    # Minutes of training (wall clock from the first step) after which a copy of the checkpoint is
+    # kept as RUN/checkpoint-<m>min.pt: the points of a learning curve from one run.
+    snapshots: tuple[float, ...] = ()
     val_every: int = 500
     val_fraction: float = 0.1  # share of the routes held out for validation
     val_samples: int = 512
     sampling: str = "buckets"  # or "uniform": every usable frame equally likely (the recipe's baseline)
     buckets: Path | None = None  # other bucket thresholds / weights (TOML); default: the index's own
     path_loss: float = 1.0  # 0: waypoints only (the output ablation)
+    horizon_weighting: bool = True  # each point's squared error weighted by 1/k (model/model.py)
     camera: str = "mixed"  # front | augmented | mixed (see model/dataset.py)
     equalize_night: bool = False
     clip_weights: Path | None = None  # pretrained CLIP vision weights (open_clip or Hugging Face file)
@@ -105,6 +110,10 @@ class TrainConfig:
             raise InputError(f"--val-fraction must lie in [0, 1), got {self.val_fraction}")
         if self.lr <= 0:
             raise InputError(f"--lr must be positive, got {self.lr}")
+        if self.clip_weights is not None and self.encoder != "vit":
+            raise InputError(
+                f"{self.clip_weights}: CLIP weights load into the ViT encoder, not --encoder {self.encoder}"
+            )
 
     def to_dict(self) -> dict:
         return {k: str(v) if isinstance(v, Path) else v for k, v in asdict(self).items()}
@@ -140,7 +149,13 @@ def train(cfg: TrainConfig) -> dict:
         )
     total = cfg.steps if cfg.steps is not None else max(1, round((cfg.epochs or 10) * steps_per_epoch))
 
-    mcfg = model_config(cfg.model, configuration=cfg.configuration, path_loss=cfg.path_loss)
+    mcfg = model_config(
+        cfg.model,
+        encoder=cfg.encoder,
+        configuration=cfg.configuration,
+        path_loss=cfg.path_loss,
+        horizon_weighting=cfg.horizon_weighting,
+    )
     dcfg = DatasetConfig(
         camera=cfg.camera,
         previous_frame=mcfg.configuration == "C1T2",
@@ -172,7 +187,7 @@ def train(cfg: TrainConfig) -> dict:
     loader = DataLoader(
         ShardDataset(table, data, dcfg),
         batch_size=cfg.batch_size,
-        sampler=sampler,
+        sampler=KeyedDraws(sampler),  # (row, draw number): the camera is drawn per draw
         drop_last=True,
         num_workers=cfg.workers,
         collate_fn=collate,
@@ -210,6 +225,8 @@ def train(cfg: TrainConfig) -> dict:
     bar = _progress(cfg, ranks, total, step)
     autocast = torch.autocast(device_type="cuda", dtype=torch.bfloat16, enabled=device.type == "cuda")
     metrics: dict = {}
+    snapshots = sorted(m for m in cfg.snapshots if m > 0)
+    clock = time.perf_counter()
     model.train()
     while step < total:
         sampler_epoch = sampler.epoch
@@ -242,6 +259,7 @@ def train(cfg: TrainConfig) -> dict:
                 "loss_path": losses[1],
                 "loss_waypoints": losses[2],
                 "samples_per_s": per_step / max(now - started, 1e-9),
+                "train_seconds": now - clock,  # of this process (a resumed run counts from its resume)
             }
             started = now
             if val_loader is not None and (step % cfg.val_every == 0 or step == total):
@@ -254,6 +272,9 @@ def train(cfg: TrainConfig) -> dict:
                 bar.set_postfix(loss=f"{metrics['loss']:.3f}", samples_s=f"{metrics['samples_per_s']:.0f}")
             if step % cfg.checkpoint_every == 0 or step == total:
                 _save_checkpoint(path, model, optimizer, sampler, step, mcfg, dcfg, cfg, facts, ranks)
+            while snapshots and now - clock >= 60.0 * snapshots[0]:
+                snapshot = path.with_name(f"checkpoint-{snapshots.pop(0):g}min.pt")
+                _save_checkpoint(snapshot, model, optimizer, sampler, step, mcfg, dcfg, cfg, facts, ranks)
             if step == total:
                 break
         else:
@@ -442,7 +463,8 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[Ca
     try:
         state = torch.load(path, map_location="cpu", weights_only=False)
         known = {f.name for f in fields(ModelConfig)}
-        mcfg = ModelConfig(**{k: v for k, v in state["model_config"].items() if k in known})
+        stored = {"speed_prior": False, **state["model_config"]}  # checkpoints from before the prior
+        mcfg = ModelConfig(**{k: v for k, v in stored.items() if k in known})
     except Exception as exc:  # a file that is not one of our checkpoints
         raise InputError(f"{path}: not a drivebuckets checkpoint ({type(exc).__name__}: {exc})") from None
     model = CarLLaVA(mcfg)

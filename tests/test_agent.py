@@ -71,6 +71,25 @@ def test_early_stop_brakes_for_good_once_far_enough(checkpoint, routes, map_cach
     assert controls and all(c.brake == 1.0 and c.throttle == 0.0 for c in controls)
 
 
+def test_creep_rule_moves_a_model_that_would_stand_for_good(checkpoint, routes, map_cache, monkeypatch):
+    """Here the model's waypoints are taken to ask for 0 m/s: without the rule the car never moves;
+    with it (after 2 s standing) it creeps forward for 1.5 s at a time, and only then."""
+    monkeypatch.setattr(agent_module, "desired_speed", lambda waypoints: 0.0)
+    route = RouteFile.load(routes / "StopSign-train-0000.toml")
+    standing = LearnedAgent(checkpoint)
+    seen = []
+    drive_route(route, standing, map_cache, observer=lambda tick: seen.append(tick.view.ego.speed))
+    assert max(seen) < 0.1 and standing.creeps == 0
+    agent = LearnedAgent(checkpoint, AgentConfig(creep_after_s=2.0, creep_speed=2.0, creep_s=1.5))
+    ticks = []
+    drive_route(
+        route, agent, map_cache, observer=lambda tick: ticks.append((tick.view.time, tick.view.ego.speed))
+    )
+    moving = [t for t, v in ticks if v > 0.1]
+    assert agent.creeps >= 2 and moving and moving[0] >= 2.0  # not before 2 s of standing
+    assert max(v for _, v in ticks) < 2.5  # a creep, not a drive
+
+
 def test_eval_with_a_checkpoint_scores_and_records_the_drives(checkpoint, routes, tmp_path, capsys):
     out = tmp_path / "eval"
     args = [

@@ -39,6 +39,8 @@ def test_demo_runs_traffic_and_writes_only_under_out(tmp_path, monkeypatch):
                 "StopSign,PedestrianCrossing",
                 "--train-steps",
                 "20",
+                "--train-routes",
+                "2",
             ]
         )
         == 0
@@ -58,4 +60,7 @@ def test_demo_runs_traffic_and_writes_only_under_out(tmp_path, monkeypatch):
     assert 0 <= summary["eval_model"]["driving_score"] <= 100
     for name in ("town.png", "buckets.png", "eval.png", "preview.mp4", "model_drive.mp4"):
         assert (out / name).stat().st_size > 0, name
+    # Its own table, in markdown, with the commit and the machine's speed it ran on.
+    table = (out / "demo_table.md").read_text()
+    assert "| expert |" in table and "| model |" in table and "speed probe" in table and "commit" in table
     assert sorted(p.name for p in tmp_path.iterdir()) == ["demo"]

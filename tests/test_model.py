@@ -59,6 +59,55 @@ def test_tiny_model_overfits_one_batch():
     assert loss.item() < first / 10, (first, loss.item())
 
 
+def test_cnn_encoder_gives_the_decoder_a_wider_feature_map_and_learns():
+    """--encoder cnn: the whole image at 256 x 128 through a small ResNet, 16 x 8 features merged to
+    64 tokens (the tiny ViT sees 128 x 64 as 16), and one batch is overfitted like the ViT's."""
+    cfg = model_config("tiny", encoder="cnn")
+    model = build_model(cfg)
+    assert model.vit is None and model.image_tokens(batch()["image"], cfg.tiles).shape == (4, 64, cfg.dim)
+    torch.manual_seed(0)
+    data = batch(8)
+    optimiser = torch.optim.AdamW(model.parameters(), lr=2e-3)
+    first = model(data)["loss"].item()
+    for _ in range(100):
+        loss = model(data)["loss"]
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    assert loss.item() < first / 10, (first, loss.item())
+    with pytest.raises(ValueError, match="stride"):
+        model_config("tiny", encoder="cnn", cnn_widths=(32,))
+    with pytest.raises(ValueError, match="encoder"):
+        model_config("tiny", encoder="resnet")
+
+
+def test_waypoints_start_from_driving_on_at_the_current_speed():
+    """With the speed prior an untrained model already predicts roughly constant speed straight on
+    (its increments start near zero), so a moving car's waypoints run ahead by speed x time."""
+    model = build_model(model_config("tiny")).eval()
+    data = batch()
+    data["speed"] = torch.tensor([0.0, 5.0, 10.0, 15.0])
+    with torch.no_grad():
+        wp = model(data)["waypoints"]
+        plain = build_model(model_config("tiny", speed_prior=False)).eval()(data)["waypoints"]
+    ahead = torch.arange(1, 11) * 0.25
+    for k, v in enumerate((0.0, 5.0, 10.0, 15.0)):
+        assert torch.allclose(wp[k, :, 0] - plain[k, :, 0], v * ahead, atol=1e-4)  # the prior, exactly
+        assert torch.allclose(wp[k, :, 1], plain[k, :, 1])
+
+
+def test_horizon_weighting_weighs_a_near_miss_more_than_a_far_one():
+    """Point k's squared error weighs 1/k: the same 1 m miss costs 10x more at 0.25 s than at 2.5 s."""
+    model = build_model(model_config("tiny"))
+    true = torch.zeros(1, 10, 2)
+    near, far = true.clone(), true.clone()
+    near[0, 0, 0], far[0, 9, 0] = 1.0, 1.0
+    assert model._squared_error(near, true) == pytest.approx(10 * model._squared_error(far, true).item())
+    plain = build_model(model_config("tiny", horizon_weighting=False))
+    assert plain._squared_error(near, true) == pytest.approx(plain._squared_error(far, true).item())
+    assert plain._squared_error(near, true) == pytest.approx(1.0 / 20)  # the mean over 10 x 2 numbers
+
+
 def test_waypoints_only_ablation_ignores_the_path_loss():
     model = build_model(model_config("tiny", path_loss=0.0)).eval()
     out = model(batch())

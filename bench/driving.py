@@ -1,0 +1,49 @@
+"""What the driving benches share: a dataset made through the `drivebuckets` command as a user
+would make it (train and eval routes, the expert's collection, the index), and closed-loop
+evaluation of an agent on the eval routes. Each step is skipped when its output is already there,
+so an interrupted bench rerun with the same --out finishes the rest.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from cli.main import main as drivebuckets
+
+
+def run(command: list[str]) -> None:
+    """One `drivebuckets` command; a failure ends the bench with the command line."""
+    started = time.perf_counter()
+    if drivebuckets(command) != 0:
+        raise SystemExit(f"failed: drivebuckets {' '.join(command)}")
+    print(f"  ({time.perf_counter() - started:.0f} s: drivebuckets {' '.join(command[:2])})", flush=True)
+
+
+def prepare(out: Path, per_scenario: int, eval_per_scenario: int, workers: int) -> tuple[Path, Path]:
+    """(index, eval routes folder) of a dataset of `per_scenario` train routes per scenario type,
+    collected by the expert, and `eval_per_scenario` eval routes per type on the eval maps."""
+    for split, n in (("train", per_scenario), ("eval", eval_per_scenario)):
+        folder = out / "routes" / split
+        if not folder.exists():
+            run(["datagen", "routes", "--out", str(folder), "--per-scenario", str(n), "--split", split])
+    data = out / "data"
+    run(["datagen", "collect", str(out / "routes" / "train"), "--out", str(data), "--workers", str(workers)])
+    if not (data / "index.parquet").exists():
+        run(["buckets", "build", str(data)])
+    return data / "index.parquet", out / "routes" / "eval"
+
+
+def train(index: Path, folder: Path, flags: list[str]) -> None:
+    """A training run into `folder` (resumed where a checkpoint is, skipped when finished)."""
+    if (folder / "train.json").exists():
+        return
+    resume = ["--resume"] if (folder / "checkpoint.pt").exists() else []
+    run(["train", "--index", str(index), "--out", str(folder), *resume, *flags])
+
+
+def evaluate(routes: Path, agent: str, out: Path, workers: int, flags: tuple[str, ...] = ()) -> dict:
+    """The summary of `drivebuckets eval` of `agent` (expert, naive or a checkpoint) on `routes`."""
+    run(["eval", str(routes), "--agent", agent, "--out", str(out), "--workers", str(workers), *flags])
+    return json.loads((out / "summary.json").read_text())
