@@ -15,6 +15,7 @@ from cli.routes import load_routes, route_paths
 from datagen.drive import Agent
 from datagen.errors import InputError
 from datagen.evaluate import RECORDING, evaluate, plot_summaries
+from datagen.rules import scoring_rules
 from datagen.scoring import summarise
 from expert.agents import AGENTS, noisy_expert
 
@@ -34,6 +35,9 @@ COLUMNS = [
 def run(args: argparse.Namespace) -> int:
     if args.workers < 1:
         raise InputError("--workers must be at least 1")
+    rules = scoring_rules(args.scoring)
+    if args.record and rules.name != "lb2":
+        raise InputError("--record drives are scored by lb2 only: leave --scoring out")
     make_agent, name = resolve_agent(args)
     paths = route_paths(args.routes)
     load_routes(paths, args.world)
@@ -41,10 +45,17 @@ def run(args: argparse.Namespace) -> int:
     record = RECORDING if args.record else None
     with tqdm(total=len(paths), desc=f"eval {name}", unit="route", leave=False) as bar:
         scores, errors = evaluate(
-            paths, make_agent, out, workers=args.workers, progress=lambda _: bar.update(), record=record
+            paths,
+            make_agent,
+            out,
+            workers=args.workers,
+            progress=lambda _: bar.update(),
+            record=record,
+            scoring=rules.name,
         )
     summary = summarise(scores)
     summary["agent"] = args.agent
+    summary["scoring"] = rules.name
     summary["errors"] = errors
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     if scores:

@@ -110,6 +110,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="M",
         help="learned agent: stop for good after M metres once driving straight (the paper's trick)",
     )
+    ev.add_argument(
+        "--scoring",
+        default="lb2",
+        metavar="RULES",
+        help="lb2: CARLA Leaderboard 2.0's rules (Bench2Drive's columns from its own cut of the drive);"
+        " strict: as lb2, but a collision ends the route (docs/scoring.md)",
+    )
     ev.set_defaults(run=_eval)
     view = groups.add_parser("view", help="render a shard to a preview video or contact sheet")
     view.add_argument("shard", type=Path, help="a shard (.mcap) written by datagen collect")

@@ -20,6 +20,7 @@ from pathlib import Path
 from datagen.collect import CollectConfig, record_route, shard_path
 from datagen.drive import Agent, drive_route
 from datagen.routes.file import RouteFile
+from datagen.rules import RULES
 from datagen.scoring import Infraction, RouteScore
 
 # What a recorded evaluation drive writes: the front view only (no augmented view to train on).
@@ -33,6 +34,7 @@ class EvalJob:
     map_cache: Path
     make_agent: Callable[[], Agent]
     record: CollectConfig | None = None  # also record the drive as OUT/shards/<scenario>/<id>.mcap
+    scoring: str = "lb2"  # the rules (datagen.rules) to score by; a recorded drive is scored by lb2
 
 
 def result_path(out: Path, route_id: str) -> Path:
@@ -48,7 +50,7 @@ def _run(job: EvalJob) -> tuple[str, dict | None, str]:
     try:
         agent = job.make_agent()
         if job.record is None:
-            score = drive_route(route, agent, job.map_cache, source=str(job.route))
+            score = drive_route(route, agent, job.map_cache, source=str(job.route), rules=RULES[job.scoring])
         else:
             final = shard_path(job.out / "shards", route)
             score, _ = record_route(route, job.route, final, job.map_cache, job.record, agent)
@@ -65,6 +67,8 @@ def _run(job: EvalJob) -> tuple[str, dict | None, str]:
 def load_score(record: dict) -> RouteScore:
     fields = {k: v for k, v in record.items() if k != "success"}
     fields["infractions"] = [Infraction(**i) for i in record["infractions"]]
+    if record.get("infractions_b2d") is not None:
+        fields["infractions_b2d"] = [Infraction(**i) for i in record["infractions_b2d"]]
     return RouteScore(**fields)
 
 
@@ -75,19 +79,23 @@ def evaluate(
     workers: int = 1,
     progress: Callable[[str], None] | None = None,
     record: CollectConfig | None = None,
+    scoring: str = "lb2",
 ) -> tuple[list[RouteScore], dict[str, str]]:
-    """Scores of all `routes` (from earlier runs where OUT already has them) and the errors by route."""
+    """Scores of all `routes` (from earlier runs where OUT already has them, if scored by the same
+    rules) and the errors by route."""
     (out / "routes").mkdir(parents=True, exist_ok=True)
     jobs, scores, errors = [], [], {}
     for path in routes:
         route_id = RouteFile.load(path).id
         done = result_path(out, route_id)
         if done.exists():
-            scores.append(load_score(json.loads(done.read_text())))
-            if progress:
-                progress(route_id)
-            continue
-        jobs.append(EvalJob(path, out, out / "maps", make_agent, record))
+            earlier = load_score(json.loads(done.read_text()))
+            if earlier.scoring == scoring:
+                scores.append(earlier)
+                if progress:
+                    progress(route_id)
+                continue
+        jobs.append(EvalJob(path, out, out / "maps", make_agent, record, scoring))
     for route_id, record, error in _map(jobs, workers):
         if record is None:
             errors[route_id] = error

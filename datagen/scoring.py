@@ -4,11 +4,13 @@ penalty (IS), the driving score DS = RC x IS per route, and the summary over rou
 Penalties per event: collision with a pedestrian x0.5, a vehicle x0.6, static layout x0.65; red
 light x0.7; stop sign x0.8; scenario timeout x0.7; yield to emergency vehicle x0.7; min speed
 x(1 - 0.3 (1 - pct/100)) per checkpoint; outside route lanes x(1 - pct/100) once for the route.
-Route deviation and a blocked agent end the route (they cost route completion, not a factor).
+Route deviation, a blocked agent and the route timeout end the route (they cost route completion,
+not a factor); when they do is datagen.rules and datagen.monitor.
 
-Each route also gets Bench2Drive's driving score, which is the same product without the min-speed
-factor (Bench2Drive drops it: on short scenario routes it mostly measures how long a scenario made
-the ego wait). PDM-Lite's published DS of 97 is on that scale.
+Each route also gets Bench2Drive's scores, from Bench2Drive's own run of the route (the drive cut where
+its 60 s blocked test ends it): its driving score is the same product without the min-speed factor
+(Bench2Drive drops it), its success excuses min-speed infractions only. PDM-Lite's published DS of 97
+is on that scale.
 """
 
 from __future__ import annotations
@@ -37,8 +39,11 @@ EVENT_INFRACTION = {
     EventKind.STOP_SIGN: "stop_infraction",
 }
 COLLISIONS = ("collisions_pedestrian", "collisions_vehicle", "collisions_layout")
-# Infractions that do not stop a route counting as a success (Bench2Drive's rule) or as usable data.
+# Infractions that do not stop a route counting as usable training data (buckets.index.route_usable).
 MINOR = ("min_speed_infraction", "outside_route_lanes")
+# Infractions that do not stop a route counting as a success: Bench2Drive's ability_benchmark.py
+# excuses min-speed infractions only.
+EXCUSED_B2D = ("min_speed_infraction",)
 
 
 @dataclass
@@ -60,10 +65,22 @@ class Infraction:
 
 
 @dataclass
+class RunResult:
+    """How one run of a route ended: what the scores of one scale are worked out from."""
+
+    status: str
+    completion: float  # percent
+    infractions: list[Infraction]
+    duration_s: float
+    driven_m: float
+
+
+@dataclass
 class RouteScore:
     route_id: str
     scenarios: list[str]
-    # Completed, or Failed - Agent collided | Route deviation | Agent got blocked | Route timeout
+    # Completed, or Failed - Route deviation | Agent got blocked | Route timeout (| Agent collided:
+    # the strict rules only)
     status: str
     route_completion: float  # percent
     infraction_penalty: float
@@ -73,15 +90,22 @@ class RouteScore:
     driven_m: float
     duration_s: float
     infractions: list[Infraction] = field(default_factory=list)
-    comfort: float = 1.0  # Bench2Drive: share of 2 s windows within nuPlan's comfort bounds
-    # Bench2Drive: the ego's mean speed over the traffic's around it, percent, averaged over the
-    # min-speed checkpoints that had moving traffic (None where none had)
+    comfort: float = 1.0  # Bench2Drive: share of 2 s chunks within nuPlan's comfort bounds
+    # Bench2Drive: the ego's mean speed over the background traffic's, percent, averaged over its 20
+    # min-speed checkpoints (values over 1000 % dropped; None where none is left)
     efficiency: float | None = None
+    # Bench2Drive's own run (None: the same as the run above, as in results written before these)
+    status_b2d: str | None = None
+    route_completion_b2d: float | None = None
+    infractions_b2d: list[Infraction] | None = None
+    scoring: str = "lb2"  # the rules the run above was scored by (datagen.rules)
 
     @property
     def success(self) -> bool:
-        """Bench2Drive: the route completed with no infraction but the minor ones."""
-        return self.status == "Completed" and all(i.type in MINOR for i in self.infractions)
+        """Bench2Drive: its run completed with no infraction but min-speed ones."""
+        status = self.status if self.status_b2d is None else self.status_b2d
+        infractions = self.infractions if self.infractions_b2d is None else self.infractions_b2d
+        return status == "Completed" and all(i.type in EXCUSED_B2D for i in infractions)
 
     def counts(self) -> Counter:
         return Counter(i.type for i in self.infractions)
@@ -110,10 +134,15 @@ def score_route(
     duration_s: float,
     comfort: float = 1.0,
     efficiency: float | None = None,
+    b2d: RunResult | None = None,
+    scoring: str = "lb2",
 ) -> RouteScore:
+    """A route's scores from its run; `b2d` is Bench2Drive's run where it ended otherwise."""
     penalty = float(np.prod([i.factor for i in infractions]))
-    b2d = float(np.prod([i.factor for i in infractions if i.type != "min_speed_infraction"]))
     completion = float(np.clip(completion, 0.0, 100.0))
+    b2d = b2d or RunResult(status, completion, infractions, duration_s, driven_m)
+    b2d_completion = float(np.clip(b2d.completion, 0.0, 100.0))
+    b2d_penalty = float(np.prod([i.factor for i in b2d.infractions if i.type != "min_speed_infraction"]))
     return RouteScore(
         route_id,
         scenarios,
@@ -121,13 +150,17 @@ def score_route(
         completion,
         penalty,
         max(completion * penalty, 0.0),
-        max(completion * b2d, 0.0),
+        max(b2d_completion * b2d_penalty, 0.0),
         length_m,
         driven_m,
         duration_s,
         infractions,
         comfort,
         efficiency,
+        b2d.status,
+        b2d_completion,
+        b2d.infractions,
+        scoring,
     )
 
 
@@ -163,6 +196,14 @@ def table_row(scores: list[RouteScore]) -> dict:
         "driving_score": float(np.mean([s.driving_score for s in scores])),
         "driving_score_b2d": float(np.mean([s.driving_score_b2d for s in scores])),
         "route_completion": float(np.mean([s.route_completion for s in scores])),
+        "route_completion_b2d": float(
+            np.mean(
+                [
+                    s.route_completion if s.route_completion_b2d is None else s.route_completion_b2d
+                    for s in scores
+                ]
+            )
+        ),
         "infraction_penalty": float(np.mean([s.infraction_penalty for s in scores])),
         "collisions": sum(counts[c] for c in COLLISIONS),
         "red_lights": counts["red_light"],

@@ -168,34 +168,6 @@ def test_leaderboard_scores_from_hand_made_events():
     )
 
 
-def test_min_speed_compares_with_the_traffic_around_the_ego():
-    from datagen.drive import surrounding_traffic_speed
-    from expert.world import EgoState, WorldView
-
-    cars = [("bg.1", 20.0, 0.0, 4.0), ("bg.2", 0.0, -30.0, 6.0), ("bg.far", 400.0, 0.0, 14.0)]
-    cars += [("scn.x", 5.0, 0.0, 0.0)]  # a scenario actor is not traffic
-    n = len(cars)
-    vehicles = Actors(
-        ids=tuple(c[0] for c in cars), kinds=(ActorKind.CAR,) * n,
-        xy=np.array([[c[1], c[2]] for c in cars]), yaw=np.zeros(n), speed=np.array([c[3] for c in cars]),
-        accel=np.zeros(n), length=np.full(n, 4.6), width=np.full(n, 1.9), height=np.full(n, 1.5),
-        braking=np.zeros(n, bool), signals=np.zeros(n, int),
-    )  # fmt: skip
-
-    def view(ego_speed):
-        ego = EgoState(0.0, 0.0, 0.0, ego_speed, 0.0, 0.0, 0.0, 4.6, 1.9, 1.5)
-        return WorldView(0.0, 0, 0.05, ego, vehicles, Actors.empty(), (), {}, None)
-
-    # Within 44 m of a standing ego: bg.1 and bg.2, not the car 400 m away.
-    assert surrounding_traffic_speed(view(0.0)) == pytest.approx(5.0)
-    # The radius grows 1.8 m per m/s of the ego's speed (CARLA's background activity): at 200 m/s
-    # it would take in the far car too.
-    assert surrounding_traffic_speed(view(200.0)) == pytest.approx(8.0)
-    far_ego = EgoState(1e4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4.6, 1.9, 1.5)
-    far = WorldView(0.0, 0, 0.05, far_ego, vehicles, Actors.empty(), (), {}, None)
-    assert surrounding_traffic_speed(far) is None  # no traffic around: the checkpoint does not count
-
-
 def test_polyline_crossing_point():
     from datagen.scenarios.base import polyline_crossing
 

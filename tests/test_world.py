@@ -52,7 +52,10 @@ def test_ego_pose_reaches_sumo_at_the_front_bumper(light_world):
     assert yaw_from_sumo(light_world.sim.vehicle.getAngle(EGO_ID)) == pytest.approx(view.ego.yaw, abs=1e-6)
 
 
-def test_driving_into_a_stopped_vehicle_is_one_collision_at_contact(light_world):
+def test_driving_into_a_stopped_vehicle_is_one_collision_and_stops_the_ego(light_world):
+    """The ego's answer to an impact: it stands where it was before the tick that drove it into the
+    car, and pushing on against it counts no second collision (the same car within 5 s, and within
+    5 m of the first). Before, the ego drove through and out the other side."""
     roadmap = light_world.map
     lane_id = controlled_lane(roadmap, roadmap.lane_signals)
     lane = roadmap.lanes[lane_id]
@@ -62,36 +65,40 @@ def test_driving_into_a_stopped_vehicle_is_one_collision_at_contact(light_world)
     sim.route.add("blocker_route", [lane.road])
     sim.vehicle.add("blocker", "blocker_route", departLane=str(lane.index), departPos="70", departSpeed="0")
     sim.vehicle.setSpeed("blocker", 0.0)
-    expected, hits = None, []
-    for _ in range(200):
+    gaps, speeds = [], []
+    for _ in range(300):
         view = light_world.step(Control(throttle=0.3))
-        hits += [e for e in light_world.events if e.step == view.step]
         if "blocker" not in view.vehicles.ids:
             continue
         b = view.vehicles[view.vehicles.index("blocker")]
         heading = np.array([np.cos(view.ego.yaw), np.sin(view.ego.yaw)])
         rear = np.array([b.x, b.y]) - heading * b.length / 2
         front = np.array([view.ego.x, view.ego.y]) + heading * view.ego.length / 2
-        if expected is None and (rear - front) @ heading <= 0:
-            expected = view.step
-    assert expected is not None
+        gaps.append(float((rear - front) @ heading))
+        speeds.append(view.ego.speed)
     collisions = [e for e in light_world.events if e.kind is EventKind.COLLISION_VEHICLE]
-    assert len(collisions) == 1, light_world.events  # the ego drove on through it: still one event
-    assert collisions[0].other == "blocker" and collisions[0].step == expected
+    assert len(collisions) == 1 and collisions[0].other == "blocker", light_world.events
+    assert min(gaps) > -1.0  # never through it: at most one tick's travel short of touching
+    assert max(speeds[-100:]) < 0.5  # held at it, however hard it pushes
 
 
-def test_driving_off_the_road_is_a_layout_collision(light_world):
+def test_driving_off_the_road_is_no_collision(light_world):
+    """Onto the kerb and the sidewalk: outside route lanes (datagen.monitor), not a layout
+    collision, which is hitting a static object (Leaderboard 2.0). Before, it was x0.65."""
     roadmap = light_world.map
     lane_id = controlled_lane(roadmap, roadmap.lane_signals)
     light_world.reset(ego=start_before_line(roadmap, lane_id, 150.0, speed=6.0), traffic=EMPTY)
     for _ in range(20):
         light_world.step(Control(throttle=0.1))
-    assert light_world.events == []
-    for _ in range(40):  # steer right, onto the sidewalk
-        light_world.step(Control(throttle=0.1, steer=-0.4))
-    assert kinds(light_world.events) == [EventKind.COLLISION_LAYOUT]
-    event = light_world.events[0]
-    assert event.other == "" and "drivable" in event.detail and event.step > 20
+    left_at = None
+    for _ in range(40):  # steer right, onto the sidewalk (and on into the scenery beyond)
+        view = light_world.step(Control(throttle=0.1, steer=-0.4))
+        off = not light_world.monitor.drivable.covers(np.array([[view.ego.x, view.ego.y]]), near=True)
+        left_at = view.step if off and left_at is None else left_at
+    assert left_at is not None
+    # Nothing when it left the road; what it hits beyond is scenery: a layout collision.
+    assert all(e.step > left_at and e.kind is EventKind.COLLISION_LAYOUT for e in light_world.events)
+    assert all(e.other.startswith("scenery.") for e in light_world.events)
 
 
 @pytest.mark.parametrize("state, expect", [("r", [EventKind.RED_LIGHT]), ("G", [])])
@@ -110,8 +117,11 @@ def test_crossing_the_stop_line_on_red_is_reported(light_world, state, expect):
         assert event.other == light_id
         line = roadmap.stop_line(lane_id)
         mid = np.add(line.a, line.b) / 2
-        # Reported on the tick the front bumper crossed: the centre is half a car behind the line.
-        assert np.hypot(event.x - mid[0], event.y - mid[1]) == pytest.approx(view.ego.length / 2, abs=0.6)
+        # Reported on the tick the tail crossed (RunningRedLightTest's tail point, 0.8 of the half
+        # length behind the centre): the centre is that far past the line, give or take a tick's
+        # travel (0.4 m at 8 m/s).
+        past = np.hypot(event.x - mid[0], event.y - mid[1])
+        assert past == pytest.approx(0.8 * view.ego.length / 2, abs=0.45)
 
 
 def _approach_stop(world, lane_id: str, full_stop: bool):

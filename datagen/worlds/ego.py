@@ -79,6 +79,17 @@ class EgoVehicle:
         self.yaw = (self.yaw + self.yaw_rate * dt + math.pi) % (2 * math.pi) - math.pi
         self.speed = new_speed
 
+    def pose(self) -> tuple[float, float, float]:
+        return self.x, self.y, self.yaw
+
+    def halt(self, pose: tuple[float, float, float], speed_before: float, dt: float) -> None:
+        """An impact: the car is put back where it was before the tick that drove it into something
+        solid, standing (CARLA's physics would stop it or throw it back; ours would pass through)."""
+        self.x, self.y, self.yaw = pose
+        self.accel = -speed_before / dt
+        self.speed = 0.0
+        self.yaw_rate = 0.0
+
     def state(self) -> EgoState:
         p = self.params
         return EgoState(

@@ -1,10 +1,18 @@
-"""Our own infraction checks on the ego, because SUMO's miss some (off-network obstacles, anything
-while the ego is off the road) and know nothing of stop signs being obeyed.
+"""Our own infraction checks on the ego, because SUMO's miss some (off-network obstacles, the
+scenery) and know nothing of stop signs being obeyed. Each follows its scenario_runner criterion
+(leaderboard-2.0 branch, atomic_criteria.py):
 
-Each check reports the onset of an event once: a collision when contact with a party begins, a
-layout collision when the ego leaves the drivable area, a red light or a stop sign when the ego's
-front crosses the stop line. The scorer multiplies penalties per event, so counting a long contact
-as many events would be wrong.
+- CollisionTest: every tick the ego touches something is a contact (CARLA's collision sensor fires
+  while bodies touch); a contact counts as a collision unless it is with the party of the last
+  counted one within 5 s, or within 5 m of where the last one happened, or the ego is (nearly)
+  standing. Vehicles (parked scenario cars and their doors too) x0.6, walkers x0.5, static things
+  (scenery footprints, cones, barriers, signs) x0.65. Leaving the road is no collision: it is
+  outside route lanes (datagen.monitor).
+- RunningRedLightTest: the ego's tail crossing a stop line on red.
+- RunningStopTest: crossing a stop sign's line without a full stop in the sign's zone.
+
+`impact` tells the world the ego ran into something solid this tick, so it can stop the car there
+(the physical answer our kinematic world otherwise lacks: without it the ego drives through walls).
 """
 
 from __future__ import annotations
@@ -17,6 +25,7 @@ from enum import Enum
 import cv2
 import numpy as np
 
+from datagen.worlds.scenery import scenery
 from expert.geometry import box_corners, boxes_corners, boxes_overlap, cross2, crosses_left_to_right
 from expert.world import LaneKind, RoadMap, WorldView
 
@@ -24,9 +33,15 @@ from expert.world import LaneKind, RoadMap, WorldView
 class EventKind(str, Enum):
     COLLISION_VEHICLE = "collision_vehicle"
     COLLISION_WALKER = "collision_walker"
-    COLLISION_LAYOUT = "collision_layout"  # a static obstacle, or leaving the drivable area
+    COLLISION_LAYOUT = "collision_layout"  # a static object: scenery, cone, barrier, sign
     RED_LIGHT = "red_light"
     STOP_SIGN = "stop_sign"
+
+
+COLLISIONS = (EventKind.COLLISION_VEHICLE, EventKind.COLLISION_WALKER, EventKind.COLLISION_LAYOUT)
+# Scenario obstacles that are a car (or part of one): a vehicle collision, as a parked car is a
+# vehicle actor in CARLA.
+VEHICLE_OBSTACLES = ("parked_car", "door")
 
 
 @dataclass(frozen=True)
@@ -36,12 +51,16 @@ class Event:
     step: int
     x: float  # ego centre when it happened
     y: float
-    other: str  # the other party's id: actor, obstacle, light, stop sign; "" for leaving the road
+    other: str  # the other party's id: actor, obstacle, scenery footprint, light, stop sign
     detail: str = ""
 
 
 class DrivableArea:
-    """Lanes and junctions rasterised once per map, so an off-road test is a few array lookups."""
+    """Lanes and junctions rasterised once per map, so an off-road test is a few array lookups.
+    `near` is the same grown by OutsideRouteLanesTest's allowance (0.5 m, the kerb): a centre
+    outside it is outside the driving lanes."""
+
+    ALLOWED_OUT = 0.5
 
     def __init__(self, roadmap: RoadMap, resolution: float = 0.2, margin: float = 30.0) -> None:
         xmin, ymin, xmax, ymax = roadmap.bounds
@@ -62,15 +81,20 @@ class DrivableArea:
         for junction in roadmap.junctions.values():
             pts = np.round((junction.polygon - self.origin) * scale).astype(np.int32)
             cv2.fillPoly(self.mask, [pts], 1, lineType=cv2.LINE_8, shift=shift)
+        grow = int(round(self.ALLOWED_OUT / resolution))
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1))
+        self.near = cv2.dilate(self.mask, kernel)
 
-    def covers(self, points: np.ndarray) -> bool:
-        """Whether every world point (N, 2) lies on a lane or in a junction. In plain floats: it is
-        asked of the ego's four corners every tick, where numpy's per-call cost would be most of it."""
+    def covers(self, points: np.ndarray, near: bool = False) -> bool:
+        """Whether every world point (N, 2) lies on a lane or in a junction (`near`: within the
+        allowance of one). In plain floats: it is asked every tick, where numpy's per-call cost
+        would be most of it."""
         (ox, oy), res = self.origin.tolist(), self.resolution
-        h, w = self.mask.shape
+        mask = self.near if near else self.mask
+        h, w = mask.shape
         for x, y in points.tolist():
             i, j = math.floor((x - ox) / res), math.floor((y - oy) / res)
-            if not (0 <= i < w and 0 <= j < h and self.mask[j, i]):
+            if not (0 <= i < w and 0 <= j < h and mask[j, i]):
                 return False
         return True
 
@@ -80,16 +104,59 @@ def drivable_area(roadmap: RoadMap) -> DrivableArea:
     return DrivableArea(roadmap)
 
 
+class CollisionFilter:
+    """CollisionTest's rule for which contacts count (COLLISION_RADIUS, MAX_ID_TIME, EPSILON)."""
+
+    RADIUS_M = 5.0  # two collisions this close count as one
+    SAME_ID_S = 5.0  # two with the same party this soon count as one
+    EPSILON = 0.1  # m/s: a collision of a standing ego is not its fault
+
+    def __init__(self) -> None:
+        self.last_id: str | None = None
+        self.last_time = 0.0
+        self.last_xy: tuple[float, float] | None = None
+
+    def tick(self, time: float, x: float, y: float) -> None:
+        """Forget the last collision's place once the ego is 5 m from it, its party after 5 s."""
+        if self.last_xy is not None and math.dist(self.last_xy, (x, y)) > self.RADIUS_M:
+            self.last_xy = None
+        if self.last_id is not None and time - self.last_time > self.SAME_ID_S:
+            self.last_id = None
+
+    def counts(self, other: str, time: float, x: float, y: float, speed: float, has_id: bool) -> bool:
+        """Whether a contact with `other` now counts, remembering it if it does. Map scenery has no
+        actor id in CARLA (id 0): only the place filter applies to it."""
+        if other == self.last_id:
+            return False
+        if self.last_xy is not None and math.dist(self.last_xy, (x, y)) <= self.RADIUS_M:
+            return False
+        if speed < self.EPSILON:
+            return False
+        self.last_time, self.last_xy = time, (x, y)
+        if has_id:
+            self.last_id = other
+        return True
+
+
 class EventMonitor:
     """Watches one ego over one route; `check` once per tick after the world has moved."""
 
-    OFFROAD_TOLERANCE = 0.3  # metres a footprint corner may stick out before it counts
     FULL_STOP_SPEED = 0.1  # m/s, as CARLA's stop-sign test
-    STOP_ZONE = 8.0  # metres before a stop line in which the full stop must happen
+    # RunningStopTest: the stop must happen while the ego is "affected": its waypoint or one up to
+    # PROXIMITY_THRESHOLD (4 m) ahead inside the sign's trigger volume grown 1.2x, the ego's location
+    # within 4 m of the volume's centre. Our maps have no trigger volumes: one STOP_TRIGGER_M long
+    # on the lane, ending at the stop line, is assumed. So the ego's centre must stop between
+    # 0.3 m past the line and 5.5 m before it.
+    PROXIMITY_M = 4.0
+    STOP_TRIGGER_M = 3.0
+    TAIL = 0.8  # RunningRedLightTest: the tail point is 0.8 of the half length behind the centre
 
     def __init__(self, roadmap: RoadMap) -> None:
         self.roadmap = roadmap
         self.drivable = drivable_area(roadmap)
+        self.scenery = scenery(roadmap)
+        half = self.STOP_TRIGGER_M / 2
+        self.stop_zone = (-(1.2 * half - half), min(half + self.PROXIMITY_M, 2.2 * half + self.PROXIMITY_M))
         lines = [
             (s.lane, s.a, s.b, light.id, False)
             for light in roadmap.traffic_lights.values()
@@ -104,7 +171,7 @@ class EventMonitor:
         self._line_b = np.array([ln[2] for ln in lines]).reshape(-1, 2)
         self._line_owner = [ln[3] for ln in lines]
         self._line_is_sign = np.array([ln[4] for ln in lines], dtype=bool)
-        # A move of the front can cross a line only if it ends within the line's half length plus
+        # A move of a point can cross a line only if it ends within the line's half length plus
         # the move's length of the line's midpoint (+1 m against rounding): lines farther away are
         # not tested.
         self._line_mid = 0.5 * (self._line_a + self._line_b)
@@ -120,13 +187,20 @@ class EventMonitor:
 
     def reset(self) -> None:
         self._contacts: set[str] = set()
-        self._offroad = False
+        self._filter = CollisionFilter()
+        self.impact = False  # the ego ran into something solid on the last checked tick
+        self.solid_contacts: list[str] = []  # the solid things it touched then
         self._stopped_at: set[int] = set()  # stop-sign lines where the ego has made its full stop
-        self._prev_front: np.ndarray | None = None
+        self._prev: tuple[np.ndarray, np.ndarray] | None = None  # the last front and tail points
         self._obstacles: tuple = ((),)  # the obstacles, their corners, centres and radii (see check)
+
+    def forget_contacts(self, ids: set[str]) -> None:
+        """The world moved the ego back out of these (after an impact): they are no longer touched."""
+        self._contacts -= ids
 
     def check(self, view: WorldView, route_roads: tuple[str, ...] = ()) -> list[Event]:
         ego = view.ego
+        self.impact, self.solid_contacts = False, []
         if ego is None:
             return []
         events: list[Event] = []
@@ -134,9 +208,33 @@ class EventMonitor:
         def emit(kind: EventKind, other: str, detail: str = "") -> None:
             events.append(Event(kind, view.time, view.step, ego.x, ego.y, other, detail))
 
+        self._filter.tick(view.time, ego.x, ego.y)
+        contacts = self._touching(view)
+        for other, kind, detail, solid, has_id in contacts:
+            if solid and other not in self._contacts:
+                self.impact = True
+            if self._filter.counts(other, view.time, ego.x, ego.y, ego.speed, has_id):
+                emit(kind, other, detail)
+        self._contacts = {c[0] for c in contacts}
+        self.solid_contacts = [c[0] for c in contacts if c[3]]
+
+        c, s, half = math.cos(ego.yaw), math.sin(ego.yaw), 0.5 * ego.length
+        front = np.array([ego.x + half * c, ego.y + half * s])
+        tail = np.array([ego.x - self.TAIL * half * c, ego.y - self.TAIL * half * s])
+        if len(self._line_lane):
+            self._check_lines(view, front, tail, route_roads, emit)
+        self._prev = (front, tail)
+        return events
+
+    def _touching(self, view: WorldView) -> list[tuple[str, EventKind, str, bool, bool]]:
+        """What the ego's box overlaps now: (id, collision kind, detail, whether it stops the ego,
+        whether it has an actor id). Solid: static things, and vehicles ahead of the ego's centre
+        (one that runs into the ego from behind does not stop it)."""
+        ego = view.ego
         box = box_corners(ego.x, ego.y, ego.yaw, ego.length, ego.width)
         reach = 0.5 * np.hypot(ego.length, ego.width)
-        contacts = set()
+        heading = (math.cos(ego.yaw), math.sin(ego.yaw))
+        out = []
         for actors, kind in (
             (view.vehicles, EventKind.COLLISION_VEHICLE),
             (view.walkers, EventKind.COLLISION_WALKER),
@@ -150,10 +248,9 @@ class EventMonitor:
                 corners = boxes_corners(
                     actors.xy[idx], actors.yaw[idx], actors.length[idx], actors.width[idx]
                 )
-                for i in idx[boxes_overlap(box, corners)]:
-                    contacts.add(actors.ids[i])
-                    if actors.ids[i] not in self._contacts:
-                        emit(kind, actors.ids[i], actors.kinds[i].value)
+                for i in idx[boxes_overlap(box, corners)].tolist():
+                    ahead = kind is EventKind.COLLISION_VEHICLE and float(d[i] @ heading) > 0
+                    out.append((actors.ids[i], kind, actors.kinds[i].value, ahead, True))
         if view.obstacles:
             if self._obstacles[0] != view.obstacles:  # they do not move: their corners once
                 corners = np.stack([o.corners() for o in view.obstacles])
@@ -162,57 +259,57 @@ class EventMonitor:
                 self._obstacles = (view.obstacles, corners, centre, radius)
             _, corners, centre, radius = self._obstacles
             near = (np.hypot(*(centre - (ego.x, ego.y)).T) <= reach + radius).nonzero()[0]
-            for i in near[boxes_overlap(box, corners[near])] if len(near) else ():
-                obstacle = view.obstacles[i]
-                contacts.add(obstacle.id)
-                if obstacle.id not in self._contacts:
-                    emit(EventKind.COLLISION_LAYOUT, obstacle.id, obstacle.kind)
-        self._contacts = contacts
+            for i in near[boxes_overlap(box, corners[near])].tolist() if len(near) else ():
+                o = view.obstacles[i]
+                kind = (
+                    EventKind.COLLISION_VEHICLE if o.kind in VEHICLE_OBSTACLES else EventKind.COLLISION_LAYOUT
+                )
+                out.append((o.id, kind, o.kind, True, True))
+        for k in self.scenery.touching(box, ego.x, ego.y):
+            name = self.scenery.names[k]
+            out.append((name, EventKind.COLLISION_LAYOUT, name.split(".")[1], True, False))
+        return out
 
-        tol = 2 * self.OFFROAD_TOLERANCE
-        inner = box_corners(ego.x, ego.y, ego.yaw, ego.length - tol, ego.width - tol)
-        offroad = not self.drivable.covers(inner)
-        if offroad and not self._offroad:
-            emit(EventKind.COLLISION_LAYOUT, "", "left the drivable area")
-        self._offroad = offroad
-
-        half = 0.5 * ego.length
-        front = np.array([ego.x + half * math.cos(ego.yaw), ego.y + half * math.sin(ego.yaw)])
-        if len(self._line_lane):
-            self._check_lines(view, front, route_roads, emit)
-        self._prev_front = front
-        return events
-
-    def _check_lines(self, view: WorldView, front: np.ndarray, route_roads, emit) -> None:
+    def _check_lines(self, view: WorldView, front: np.ndarray, tail: np.ndarray, route_roads, emit) -> None:
         ego = view.ego
         if ego.speed < self.FULL_STOP_SPEED:
+            centre = np.array([ego.x, ego.y])
             heading = np.array([np.cos(ego.yaw), np.sin(ego.yaw)])
             along = self._line_dir @ heading > 0.3  # driving over the line the way its lane runs
             mid = self._line_mid
-            ahead = np.einsum("kd,kd->k", mid - front, self._line_dir)
-            lateral = np.abs(cross2(self._line_dir, mid - front))
-            zone = self._line_is_sign & along & (ahead >= -0.5) & (ahead <= self.STOP_ZONE) & (lateral < 2.5)
+            ahead = np.einsum("kd,kd->k", mid - centre, self._line_dir)
+            lateral = np.abs(cross2(self._line_dir, mid - centre))
+            near, far = self.stop_zone
+            zone = self._line_is_sign & along & (ahead >= near) & (ahead <= far) & (lateral < 2.5)
             self._stopped_at.update(zone.nonzero()[0].tolist())
-        if self._prev_front is None:
+        if self._prev is None:
             return
-        # Stop lines run from the lane's right edge to its left, so driving on crosses them left to right.
-        move = math.dist(self._prev_front, front)
-        near = (np.hypot(*(self._line_mid - front).T) <= self._line_reach + move).nonzero()[0]
-        if not len(near):
+        # Stop lines run from the lane's right edge to its left, so driving on crosses them left to
+        # right. A stop sign is judged as the front crosses its line, a light as the tail does.
+        for point, prev, signs in ((front, self._prev[0], True), (tail, self._prev[1], False)):
+            move = math.dist(prev, point)
+            near = (
+                (np.hypot(*(self._line_mid - point).T) <= self._line_reach + move)
+                & (self._line_is_sign == signs)
+            ).nonzero()[0]
+            if not len(near):
+                continue
+            crossed = crosses_left_to_right(prev, point, self._line_a[near], self._line_b[near])
+            for k in near[crossed].tolist():
+                self._crossed(k, view, route_roads, emit)
+
+    def _crossed(self, k: int, view: WorldView, route_roads, emit) -> None:
+        lane, owner = self._line_lane[k], self._line_owner[k]
+        if self._line_is_sign[k]:
+            if k not in self._stopped_at:
+                emit(EventKind.STOP_SIGN, owner, lane)
+            self._stopped_at.discard(k)
             return
-        crossed = crosses_left_to_right(self._prev_front, front, self._line_a[near], self._line_b[near])
-        for k in near[crossed].tolist():
-            lane, owner = self._line_lane[k], self._line_owner[k]
-            if self._line_is_sign[k]:
-                if k not in self._stopped_at:
-                    emit(EventKind.STOP_SIGN, owner, lane)
-                self._stopped_at.discard(k)
-            else:
-                road = self.roadmap.lanes[lane].road
-                nxt = route_roads[route_roads.index(road) + 1] if road in route_roads[:-1] else None
-                signal = view.lane_signal(lane, nxt)
-                if signal is not None and signal.value == "r":
-                    emit(EventKind.RED_LIGHT, owner, lane)
+        road = self.roadmap.lanes[lane].road
+        nxt = route_roads[route_roads.index(road) + 1] if road in route_roads[:-1] else None
+        signal = view.lane_signal(lane, nxt)
+        if signal is not None and signal.value == "r":
+            emit(EventKind.RED_LIGHT, owner, lane)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -9,6 +9,7 @@ and lets background traffic see and react to it.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from collections.abc import Callable
 from pathlib import Path
@@ -203,7 +204,9 @@ class SumoWorld:
 
     def step(self, control: Control | None = None) -> WorldView:
         """Advance one tick: the ego by its controls, then SUMO; return the new view."""
+        before = None
         if self.ego is not None:
+            before = (self.ego.pose(), self.ego.speed)
             self.ego.step(control or Control(), self.dt)
             self._push_ego()
         libsumo.simulationStep()
@@ -212,7 +215,25 @@ class SumoWorld:
             self._traffic.refill(self._ego_xy())
         view = self._view()
         self.events.extend(self.monitor.check(view, self.route))
+        if self.monitor.impact and before is not None:
+            view = self._stop_ego(view, *before)
         return view
+
+    def _stop_ego(self, view: WorldView, pose: tuple[float, float, float], speed: float) -> WorldView:
+        """The ego drove into something solid this tick: it stands where it was before the tick (the
+        collision is counted all the same), so no agent gets through walls or cars."""
+        self.ego.halt(pose, speed, self.dt)
+        self._push_ego()
+        self.monitor.forget_contacts(set(self.monitor.solid_contacts))
+        return dataclasses.replace(view, ego=self.ego.state())
+
+    def remove_scenario(self, prefix: str) -> None:
+        """Take a scenario's actors out of the world (its obstacles, its vehicles, its hidden lane
+        blockers): what the official scenarios do when they end or time out, so the route can go on."""
+        self.obstacles = [o for o in self.obstacles if not o.id.startswith(prefix)]
+        for vid in libsumo.vehicle.getIDList():
+            if vid.startswith(prefix) or vid.startswith(f"{HIDDEN_PREFIX}{prefix}"):
+                libsumo.vehicle.remove(vid)
 
     def add_obstacle(self, obstacle: StaticObstacle) -> None:
         self.obstacles.append(obstacle)
