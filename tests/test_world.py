@@ -90,15 +90,18 @@ def test_driving_off_the_road_is_no_collision(light_world):
     light_world.reset(ego=start_before_line(roadmap, lane_id, 150.0, speed=6.0), traffic=EMPTY)
     for _ in range(20):
         light_world.step(Control(throttle=0.1))
-    left_at = None
-    for _ in range(40):  # steer right, onto the sidewalk (and on into the scenery beyond)
+    left_at, inside = None, []
+    for _ in range(60):  # steer right, onto the sidewalk (and on into the scenery beyond)
         view = light_world.step(Control(throttle=0.1, steer=-0.4))
         off = not light_world.monitor.drivable.covers(np.array([[view.ego.x, view.ego.y]]), near=True)
         left_at = view.step if off and left_at is None else left_at
+        inside += light_world.monitor.scenery.touching(view.ego.corners(), view.ego.x, view.ego.y)
     assert left_at is not None
     # Nothing when it left the road; what it hits beyond is scenery: a layout collision.
     assert all(e.step > left_at and e.kind is EventKind.COLLISION_LAYOUT for e in light_world.events)
     assert all(e.other.startswith("scenery.") for e in light_world.events)
+    # Held at what it hit, not through it: the ego's box never ends a tick inside scenery.
+    assert light_world.events and inside == []
 
 
 @pytest.mark.parametrize("state, expect", [("r", [EventKind.RED_LIGHT]), ("G", [])])
@@ -118,10 +121,11 @@ def test_crossing_the_stop_line_on_red_is_reported(light_world, state, expect):
         line = roadmap.stop_line(lane_id)
         mid = np.add(line.a, line.b) / 2
         # Reported on the tick the tail crossed (RunningRedLightTest's tail point, 0.8 of the half
-        # length behind the centre): the centre is that far past the line, give or take a tick's
-        # travel (0.4 m at 8 m/s).
-        past = np.hypot(event.x - mid[0], event.y - mid[1])
-        assert past == pytest.approx(0.8 * view.ego.length / 2, abs=0.45)
+        # length behind the centre): the centre is that far past the line, plus up to a tick's
+        # travel (0.4 m at 8 m/s). Before, the front: the centre half a car short of the line.
+        d = np.array([np.cos(view.ego.yaw), np.sin(view.ego.yaw)])
+        past = float((np.array([event.x, event.y]) - mid) @ d)
+        assert 0.8 * view.ego.length / 2 <= past <= 0.8 * view.ego.length / 2 + 0.45
 
 
 def _approach_stop(world, lane_id: str, full_stop: bool):
@@ -159,10 +163,13 @@ def test_hitting_a_static_obstacle_is_one_layout_collision(light_world):
     (x, y), yaw = point_along(lane.centre, 45.0)
     light_world.add_obstacle(StaticObstacle("cone.0", "cone", float(x), float(y), yaw, 0.4, 0.4, 0.7))
     for _ in range(120):
-        light_world.step(Control(throttle=0.1))
+        view = light_world.step(Control(throttle=0.1))
     assert [(e.kind, e.other, e.detail) for e in light_world.events] == [
         (EventKind.COLLISION_LAYOUT, "cone.0", "cone")
     ]
+    # It stands before the cone, pushing: it does not drive through (45 m less half a car and cone).
+    along = (np.array([view.ego.x, view.ego.y]) - (x, y)) @ (np.cos(yaw), np.sin(yaw))
+    assert -view.ego.length / 2 - 0.2 - 0.5 < along < -view.ego.length / 2 - 0.2 + 0.01
 
 
 def test_background_traffic_and_pedestrians_move_and_lights_cycle(light_world):

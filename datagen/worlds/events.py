@@ -81,9 +81,9 @@ class DrivableArea:
         for junction in roadmap.junctions.values():
             pts = np.round((junction.polygon - self.origin) * scale).astype(np.int32)
             cv2.fillPoly(self.mask, [pts], 1, lineType=cv2.LINE_8, shift=shift)
-        grow = int(round(self.ALLOWED_OUT / resolution))
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1))
-        self.near = cv2.dilate(self.mask, kernel)
+        # Pixel centres within the allowance of a drivable one (distance in pixels to the nearest).
+        distance = cv2.distanceTransform(1 - self.mask, cv2.DIST_L2, 5)
+        self.near = (distance * resolution <= self.ALLOWED_OUT).astype(np.uint8)
 
     def covers(self, points: np.ndarray, near: bool = False) -> bool:
         """Whether every world point (N, 2) lies on a lane or in a junction (`near`: within the
