@@ -237,6 +237,7 @@ def test_the_stop_must_be_made_in_the_signs_zone(stop_world, front_m, expect):
     5.5 m); 5 m before (centre 7.35 m) is not, and crossing after it runs the sign. The old 8 m
     zone took both."""
     from conftest import EMPTY, controlled_lane, start_before_line
+
     from expert.world import Control
 
     roadmap = stop_world.map
