@@ -229,27 +229,3 @@ def test_an_unknown_scoring_is_one_line_and_status_2(tmp_path, capsys):
     assert main(["eval", str(tmp_path), "--out", str(tmp_path / "o"), "--scoring", "bogus"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--scoring" in err and "lb2" in err
-
-
-@pytest.mark.parametrize("front_m, expect", [(1.5, []), (5.0, [EventKind.STOP_SIGN])])
-def test_the_stop_must_be_made_in_the_signs_zone(stop_world, front_m, expect):
-    """A full stop with the front 1.5 m before the line is within the zone (the centre within
-    5.5 m); 5 m before (centre 7.35 m) is not, and crossing after it runs the sign. The old 8 m
-    zone took both."""
-    from conftest import EMPTY, controlled_lane, start_before_line
-
-    from expert.world import Control
-
-    roadmap = stop_world.map
-    lane_id = controlled_lane(roadmap, roadmap.lane_stop_signs)
-    line = roadmap.stop_line(lane_id)
-    mid = np.add(line.a, line.b) / 2
-    view = stop_world.reset(ego=start_before_line(roadmap, lane_id, 30.0, speed=2.0), traffic=EMPTY)
-    held = 0
-    for _ in range(600):
-        heading = np.array([np.cos(view.ego.yaw), np.sin(view.ego.yaw)])
-        front = np.array([view.ego.x, view.ego.y]) + heading * view.ego.length / 2
-        braking = held < 20 and (mid - front) @ heading < front_m + 0.5  # ~0.5 m to stop from 3 m/s
-        held += braking and view.ego.speed == 0.0
-        view = stop_world.step(Control(brake=1.0) if braking else Control(throttle=0.05))
-    assert [e.kind for e in stop_world.events] == expect

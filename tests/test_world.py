@@ -128,31 +128,39 @@ def test_crossing_the_stop_line_on_red_is_reported(light_world, state, expect):
         assert 0.8 * view.ego.length / 2 <= past <= 0.8 * view.ego.length / 2 + 0.45
 
 
-def _approach_stop(world, lane_id: str, full_stop: bool):
+def _approach_stop(world, lane_id: str, stop_front_m: float | None):
+    """Roll up to a stop line at about 3 m/s; with `stop_front_m`, brake to a full stop (held a
+    second) with the front that far before the line, then drive over it."""
     roadmap = world.map
     line = roadmap.stop_line(lane_id)
     mid = np.add(line.a, line.b) / 2
-    view = world.reset(ego=start_before_line(roadmap, lane_id, 40.0, speed=7.0), traffic=EMPTY)
+    view = world.reset(ego=start_before_line(roadmap, lane_id, 30.0, speed=2.0), traffic=EMPTY)
     held = 0
-    for _ in range(300):
+    for _ in range(600):
         heading = np.array([np.cos(view.ego.yaw), np.sin(view.ego.yaw)])
         front = np.array([view.ego.x, view.ego.y]) + heading * view.ego.length / 2
         to_line = (mid - front) @ heading
-        if full_stop and held < 20 and to_line < 6.0:
-            control = FULL_BRAKE
-            held += view.ego.speed == 0.0
-        else:
-            control = Control(throttle=0.2)
-        view = world.step(control)
+        braking = stop_front_m is not None and held < 20 and to_line < stop_front_m + 0.5  # ~0.5 m to stop
+        held += braking and view.ego.speed == 0.0
+        view = world.step(FULL_BRAKE if braking else Control(throttle=0.05))
     return world.events
 
 
 def test_running_a_stop_sign_is_reported_and_a_full_stop_is_not(stop_world):
     roadmap = stop_world.map
     lane_id = controlled_lane(roadmap, roadmap.lane_stop_signs)
-    events = _approach_stop(stop_world, lane_id, full_stop=False)
+    events = _approach_stop(stop_world, lane_id, None)
     assert kinds(events) == [EventKind.STOP_SIGN] and events[0].other == roadmap.lane_stop_signs[lane_id].id
-    assert kinds(_approach_stop(stop_world, lane_id, full_stop=True)) == []
+    assert kinds(_approach_stop(stop_world, lane_id, 1.5)) == []
+
+
+def test_the_stop_must_be_made_in_the_signs_zone(stop_world):
+    """A full stop with the front 5 m before the line (the centre 7.35 m) is outside the sign's zone
+    (the centre within 5.5 m, RunningStopTest's trigger volume and 4 m look-ahead): crossing after it
+    runs the sign. The old zone (the front within 8 m) took it."""
+    roadmap = stop_world.map
+    lane_id = controlled_lane(roadmap, roadmap.lane_stop_signs)
+    assert kinds(_approach_stop(stop_world, lane_id, 5.0)) == [EventKind.STOP_SIGN]
 
 
 def test_hitting_a_static_obstacle_is_one_layout_collision(light_world):
