@@ -515,7 +515,9 @@ class Expert:
             state, since = self.stop_state.get(k, ("approach", 0.0))
             self._queue_at_stop_lines(view, tracks, p.junction)
             if state == "approach":
-                if ego.speed < 0.05 and gap < 6.0:
+                # A stop counts with the front within 3.1 m of the line: the centre within the sign's
+                # zone (datagen.worlds.events, RunningStopTest); farther back, stop again at the line.
+                if ego.speed < 0.05 and gap < 3.1:
                     self.stop_state[k] = ("stopped", view.time)
                     self.stop_queue.setdefault(p.junction, {})["__ego__"] = view.time
                 elif gap < -0.5:
