@@ -138,8 +138,9 @@ class RouteMonitor:
         lateral = abs(self.ep.lateral)
         if self.rules.deviation_safe_m <= lateral:
             self.far_m += progress
-        lane = self.ep.map.lanes[self.ep.route.lane_at(s)]
-        self.timeout_s += progress / max(self.rules.timeout_speed_share * lane.speed_limit, 1e-3)
+        if progress > 0:
+            lane = self.ep.map.lanes[self.ep.route.lane_at(s)]
+            self.timeout_s += progress / max(self.rules.timeout_speed_share * lane.speed_limit, 1e-3)
         traffic = self._traffic_speed(view)
         self.speeds.observe(self.best_s, ego.speed, traffic)
         self.speeds_b2d.observe(self.best_s, ego.speed, traffic)
@@ -195,7 +196,7 @@ class RouteMonitor:
 
     def _outside(self, ego) -> bool:
         """OutsideRouteLanesTest for the ego's centre now."""
-        if not self.drivable.covers(np.array([[ego.x, ego.y]]), near=True):
+        if not self.drivable.covers_point(ego.x, ego.y, near=True):
             return True
         if any(w.running and w.two_ways for w in self.windows):
             return False

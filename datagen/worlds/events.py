@@ -65,6 +65,7 @@ class DrivableArea:
     def __init__(self, roadmap: RoadMap, resolution: float = 0.2, margin: float = 30.0) -> None:
         xmin, ymin, xmax, ymax = roadmap.bounds
         self.origin = np.array([xmin - margin, ymin - margin])
+        self._origin = (float(self.origin[0]), float(self.origin[1]))
         self.resolution = resolution
         w = int(np.ceil((xmax - xmin + 2 * margin) / resolution))
         h = int(np.ceil((ymax - ymin + 2 * margin) / resolution))
@@ -89,14 +90,14 @@ class DrivableArea:
         """Whether every world point (N, 2) lies on a lane or in a junction (`near`: within the
         allowance of one). In plain floats: it is asked every tick, where numpy's per-call cost
         would be most of it."""
-        (ox, oy), res = self.origin.tolist(), self.resolution
+        return all(self.covers_point(x, y, near) for x, y in points.tolist())
+
+    def covers_point(self, x: float, y: float, near: bool = False) -> bool:
+        """`covers` for one point given as floats (the monitor's per-tick test of the ego's centre)."""
+        ox, oy = self._origin
         mask = self.near if near else self.mask
-        h, w = mask.shape
-        for x, y in points.tolist():
-            i, j = math.floor((x - ox) / res), math.floor((y - oy) / res)
-            if not (0 <= i < w and 0 <= j < h and mask[j, i]):
-                return False
-        return True
+        i, j = math.floor((x - ox) / self.resolution), math.floor((y - oy) / self.resolution)
+        return 0 <= i < mask.shape[1] and 0 <= j < mask.shape[0] and bool(mask[j, i])
 
 
 @functools.lru_cache(maxsize=4)
@@ -285,18 +286,18 @@ class EventMonitor:
         if self._prev is None:
             return
         # Stop lines run from the lane's right edge to its left, so driving on crosses them left to
-        # right. A stop sign is judged as the front crosses its line, a light as the tail does.
+        # right. A stop sign is judged as the front crosses its line, a light as the tail does. The
+        # lines either point can reach lie within a car's length more of the front's reach.
+        move = math.dist(self._prev[0], front)
+        near = (np.hypot(*(self._line_mid - front).T) <= self._line_reach + move + ego.length).nonzero()[0]
+        if not len(near):
+            return
         for point, prev, signs in ((front, self._prev[0], True), (tail, self._prev[1], False)):
-            move = math.dist(prev, point)
-            near = (
-                (np.hypot(*(self._line_mid - point).T) <= self._line_reach + move)
-                & (self._line_is_sign == signs)
-            ).nonzero()[0]
-            if not len(near):
-                continue
-            crossed = crosses_left_to_right(prev, point, self._line_a[near], self._line_b[near])
-            for k in near[crossed].tolist():
-                self._crossed(k, view, route_roads, emit)
+            mine = near[self._line_is_sign[near] == signs]
+            if len(mine):
+                crossed = crosses_left_to_right(prev, point, self._line_a[mine], self._line_b[mine])
+                for k in mine[crossed].tolist():
+                    self._crossed(k, view, route_roads, emit)
 
     def _crossed(self, k: int, view: WorldView, route_roads, emit) -> None:
         lane, owner = self._line_lane[k], self._line_owner[k]

@@ -16,24 +16,32 @@ import numpy as np
 from expert.geometry import boxes_overlap
 from expert.world import RoadMap
 
-CELL_M = 16.0
+CELL_M = 4.0
 # A footprint is filed in every cell its bounding circle, grown by this much, touches: more than the
-# ego's half diagonal, so the cell under the ego's centre holds all it can touch.
-EGO_REACH_M = 3.5
+# ego's half diagonal (2.5 m), so the cell under the ego's centre holds all it can touch.
+EGO_REACH_M = 3.0
 
 
 @dataclass(frozen=True)
 class Scenery:
-    """Footprints (N, 4, 2) of solid static things, their names, and the grid cells that list them."""
+    """Footprints (N, 4, 2) of solid static things, their names, bounding circles, and the grid cells
+    that list them."""
 
     corners: np.ndarray
     names: tuple[str, ...]
+    centre: np.ndarray  # (N, 2)
+    reach: np.ndarray  # (N,) bounding radius plus EGO_REACH_M
     cells: dict[tuple[int, int], np.ndarray]
 
     def touching(self, box: np.ndarray, x: float, y: float) -> list[int]:
-        """Indices of the footprints the ego's box (4, 2), centred at (x, y), overlaps."""
+        """Indices of the footprints the ego's box (4, 2), centred at (x, y), overlaps. Most ticks
+        the cell is empty or its footprints are out of reach: the box test runs only near them."""
         near = self.cells.get((math.floor(x / CELL_M), math.floor(y / CELL_M)))
         if near is None:
+            return []
+        d = self.centre[near] - (x, y)
+        near = near[d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= self.reach[near] ** 2]
+        if not len(near):
             return []
         return near[boxes_overlap(box, self.corners[near])].tolist()
 
@@ -64,16 +72,14 @@ def scenery(roadmap: RoadMap) -> Scenery:
         corners.append(np.array(square))
         names.append(f"scenery.{OBJECT_NAMES[kind].replace(' ', '_')}.{row}")
     table = np.array(corners, dtype=float).reshape(-1, 4, 2)
-    return Scenery(table, tuple(names), _grid(table))
+    centre = table.mean(axis=1)
+    reach = np.hypot(*(table - centre[:, None]).transpose(2, 0, 1)).max(axis=1, initial=0.0) + EGO_REACH_M
+    return Scenery(table, tuple(names), centre, reach, _grid(centre, reach))
 
 
-def _grid(corners: np.ndarray) -> dict[tuple[int, int], np.ndarray]:
+def _grid(centre: np.ndarray, reach: np.ndarray) -> dict[tuple[int, int], np.ndarray]:
     cells: dict[tuple[int, int], list[int]] = {}
-    if not len(corners):
-        return {}
-    centre = corners.mean(axis=1)
-    radius = np.hypot(*(corners - centre[:, None]).transpose(2, 0, 1)).max(axis=1) + EGO_REACH_M
-    for k, ((cx, cy), r) in enumerate(zip(centre.tolist(), radius.tolist(), strict=True)):
+    for k, ((cx, cy), r) in enumerate(zip(centre.tolist(), reach.tolist(), strict=True)):
         for i in range(math.floor((cx - r) / CELL_M), math.floor((cx + r) / CELL_M) + 1):
             for j in range(math.floor((cy - r) / CELL_M), math.floor((cy + r) / CELL_M) + 1):
                 cells.setdefault((i, j), []).append(k)
