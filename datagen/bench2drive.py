@@ -12,6 +12,7 @@ copy that slip), and its "yaw acceleration" is, as in that script, the smoothed 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -62,7 +63,7 @@ def _comfortable(rows: np.ndarray) -> bool:
         return True
 
     def smooth(x: np.ndarray, deriv: int = 0) -> np.ndarray:
-        return savgol_filter(x, window, ORDER, deriv=deriv, delta=FRAME_DT)
+        return _savgol(len(x), window, deriv) @ x
 
     lon = smooth(np.einsum("ij,ij->i", accel, forward))
     magnitude = smooth(np.hypot(accel[:, 0], accel[:, 1]))
@@ -75,6 +76,13 @@ def _comfortable(rows: np.ndarray) -> bool:
         "yaw_rate": smooth(yaw_rate),
     }
     return all(bool(np.all((v > BOUNDS[k][0]) & (v < BOUNDS[k][1]))) for k, v in values.items())
+
+
+@functools.lru_cache(maxsize=64)
+def _savgol(n: int, window: int, deriv: int) -> np.ndarray:
+    """Savitzky-Golay smoothing (scipy's, edges fitted: mode 'interp') of n samples as the (n, n)
+    matrix it is: scipy applied to the identity once, so a chunk is smoothed by one product."""
+    return savgol_filter(np.eye(n), window, ORDER, deriv=deriv, delta=FRAME_DT, axis=0)
 
 
 def efficiency(checkpoint_values: list[float]) -> float | None:

@@ -82,9 +82,11 @@ class DrivableArea:
         for junction in roadmap.junctions.values():
             pts = np.round((junction.polygon - self.origin) * scale).astype(np.int32)
             cv2.fillPoly(self.mask, [pts], 1, lineType=cv2.LINE_8, shift=shift)
-        # Pixel centres within the allowance of a drivable one (distance in pixels to the nearest).
-        distance = cv2.distanceTransform(1 - self.mask, cv2.DIST_L2, 5)
-        self.near = (distance * resolution <= self.ALLOWED_OUT).astype(np.uint8)
+        # Pixels within the allowance of a drivable one: the mask dilated by a disc of that radius.
+        g = int(self.ALLOWED_OUT / resolution)
+        yy, xx = np.mgrid[-g : g + 1, -g : g + 1]
+        disc = (np.hypot(yy, xx) * resolution <= self.ALLOWED_OUT + 1e-9).astype(np.uint8)
+        self.near = cv2.dilate(self.mask, disc)
 
     def covers(self, points: np.ndarray, near: bool = False) -> bool:
         """Whether every world point (N, 2) lies on a lane or in a junction (`near`: within the
