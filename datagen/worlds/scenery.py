@@ -72,6 +72,14 @@ def scenery(roadmap: RoadMap) -> Scenery:
         corners.append(np.array(square))
         names.append(f"scenery.{OBJECT_NAMES[kind].replace(' ', '_')}.{row}")
     table = np.array(corners, dtype=float).reshape(-1, 4, 2)
+    # A footprint on a lane or in a junction is a drawing slip (a mast's far pole placed on the
+    # kerb line of the approach extended lands in a wider exit road): not solid, or every agent,
+    # the expert too, would hit poles standing in the road.
+    from datagen.worlds.events import drivable_area
+
+    road = drivable_area(roadmap)
+    keep = [k for k, foot in enumerate(table) if not any(road.covers_point(x, y) for x, y in foot.tolist())]
+    table, names = table[keep], [names[k] for k in keep]
     centre = table.mean(axis=1)
     reach = np.hypot(*(table - centre[:, None]).transpose(2, 0, 1)).max(axis=1, initial=0.0) + EGO_REACH_M
     return Scenery(table, tuple(names), centre, reach, _grid(centre, reach))
