@@ -65,7 +65,10 @@ def _run(job: EvalJob) -> tuple[str, dict | None, str]:
 
 
 def load_score(record: dict) -> RouteScore:
+    """A route's score as `_run` wrote it. One written before the rules were named was scored by the
+    old, unofficial rules: it is marked so, and `evaluate` drives that route again."""
     fields = {k: v for k, v in record.items() if k != "success"}
+    fields.setdefault("scoring", "unofficial")
     fields["infractions"] = [Infraction(**i) for i in record["infractions"]]
     if record.get("infractions_b2d") is not None:
         fields["infractions_b2d"] = [Infraction(**i) for i in record["infractions_b2d"]]

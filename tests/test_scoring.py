@@ -229,3 +229,12 @@ def test_an_unknown_scoring_is_one_line_and_status_2(tmp_path, capsys):
     assert main(["eval", str(tmp_path), "--out", str(tmp_path / "o"), "--scoring", "bogus"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--scoring" in err and "lb2" in err
+
+
+def test_a_result_written_under_the_old_rules_is_driven_again():
+    from datagen.evaluate import load_score
+
+    record = score_route("r", [], "Completed", 100.0, [], 200, 200, 30).to_dict()
+    assert load_score(record).scoring == "lb2"
+    del record["scoring"], record["status_b2d"], record["route_completion_b2d"], record["infractions_b2d"]
+    assert load_score(record).scoring == "unofficial"  # evaluate re-drives what is not scored by --scoring
