@@ -92,6 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", type=Path, required=True)
     ev.add_argument("--workers", type=int, default=1, help="parallel worker processes (one simulation each)")
     ev.add_argument(
+        "--scoring",
+        default="lb2",
+        metavar="RULES",
+        help="lb2: CARLA Leaderboard 2.0's rules (Bench2Drive's columns from its own cut of the drive);"
+        " strict: as lb2, but a collision ends the route (docs/scoring.md)",
+    )
+    ev.add_argument(
         "--observation-noise",
         type=float,
         default=0.0,
@@ -109,13 +116,6 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         metavar="M",
         help="learned agent: stop for good after M metres once driving straight (the paper's trick)",
-    )
-    ev.add_argument(
-        "--scoring",
-        default="lb2",
-        metavar="RULES",
-        help="lb2: CARLA Leaderboard 2.0's rules (Bench2Drive's columns from its own cut of the drive);"
-        " strict: as lb2, but a collision ends the route (docs/scoring.md)",
     )
     ev.set_defaults(run=_eval)
     view = groups.add_parser("view", help="render a shard to a preview video or contact sheet")
