@@ -92,6 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", type=Path, required=True)
     ev.add_argument("--workers", type=int, default=1, help="parallel worker processes (one simulation each)")
     ev.add_argument(
+        "--scoring",
+        default="lb2",
+        metavar="RULES",
+        help="lb2: CARLA Leaderboard 2.0's rules (Bench2Drive's columns from its own cut of the drive);"
+        " strict: as lb2, but a collision ends the route (docs/scoring.md)",
+    )
+    ev.add_argument(
         "--observation-noise",
         type=float,
         default=0.0,
