@@ -29,10 +29,12 @@ test: $(VENV)/.installed-dev
 test-fast: $(VENV)/.installed-dev
 	$(PY) -m pytest -q -m "not slow"
 
-# collect_paired.py compares against another checkout (--peer DIR): run by hand.
+# Run by hand: collect_paired.py compares against another checkout (--peer DIR); learning_curve.py
+# and recipe.py train and drive for an hour and more; driving.py is their shared module.
 bench: $(VENV)/.installed
 	@for f in bench/*.py; do \
-	  case $$f in bench/collect_paired.py) echo "== $$f: needs --peer DIR, skipped"; continue;; esac; \
+	  case $$f in bench/collect_paired.py|bench/learning_curve.py|bench/recipe.py|bench/driving.py) \
+	    echo "== $$f: run by hand, skipped"; continue;; esac; \
 	  echo "== $$f"; $(PY) $$f || exit 1; \
 	done
 

@@ -60,17 +60,16 @@ def main() -> None:
     trained = json.loads((run / "train.json").read_text())
 
     results = {"expert": evaluate(routes, "expert", out / "eval" / "expert", args.workers)}
-    points = []
     for m in minutes:
         checkpoint = run / (f"checkpoint-{m:g}min.pt" if m != minutes[-1] else "checkpoint.pt")
         if not checkpoint.exists():  # the run ended before this point (a slower machine than calibrated)
             print(f"  {checkpoint}: not written, the run ended first", flush=True)
             continue
-        drives = {"model": ()} | ({"model+creep": ("--creep", f"{args.creep:g}")} if args.creep else {})
+        creep = {"model+creep": ("--creep", f"{args.creep:g}")} if args.creep is not None else {}
+        drives = {"model": ()} | creep
         for name, extra in drives.items():
             folder = out / "eval" / f"{name}-{m:g}min"
             results[f"{name} {m:g} min"] = evaluate(routes, str(checkpoint), folder, args.workers, extra)
-        points.append(m)
 
     expert = results["expert"]
     print(f"\n  {args.model} {args.encoder}, {steps} steps ({trained['train_seconds'] / 60:.1f} min), "
@@ -81,11 +80,13 @@ def main() -> None:
     (out / "learning_curve.json").write_text(
         json.dumps({"args": vars(args) | {"out": str(out)}, "steps": steps, "results": results}, indent=1)
     )
-    last = results[f"model {points[-1]:g} min"]["driving_score_b2d"] if points else float("nan")
+    # The last point is the run's end: its calibrated step count, trained for train_seconds.
+    last = results[f"model {minutes[-1]:g} min"]["driving_score_b2d"]
     ratio = last / max(expert["driving_score_b2d"], 1e-9)
     print(
-        f"learning curve: model DS(B2D) {last:.1f} at {points[-1] if points else minutes[-1]:g} min, "
-        f"expert {expert['driving_score_b2d']:.1f}, ratio {ratio:.2f}"
+        f"learning curve: model DS(B2D) {last:.1f} at {minutes[-1]:g} min "
+        f"({trained['train_seconds'] / 60:.1f} trained), expert {expert['driving_score_b2d']:.1f}, "
+        f"ratio {ratio:.2f}"
     )
 
 
@@ -94,7 +95,7 @@ def steps_per_second(run: Path) -> float:
     with open(run / "metrics.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     rates = sorted(float(r["samples_per_s"]) for r in rows[len(rows) // 10 :])
-    batch = 16  # the trainer's default batch: samples_per_s / batch is the step rate
+    batch = json.loads((run / "config.json").read_text())["train"]["batch_size"]
     return rates[len(rates) // 2] / batch
 
 

@@ -103,14 +103,17 @@ def table(results: dict[str, list[dict]], names: list[str], title: str) -> str:
 
 
 def verdict(results: dict[str, list[dict]], ours: str, other: str, key: str = "driving_score_b2d") -> str:
-    """Whether `ours` beats `other` on `key` by more than either arm's spread over seeds."""
+    """Whether `ours` and `other` differ on `key` by more than their spreads over seeds together
+    (the sum of both min-max ranges: with two seeds a gap over the larger range alone appears by
+    chance about one time in five)."""
     a, b = spread(results[ours], key), spread(results[other], key)
-    gap, noise = a[0] - b[0], max(a[2] - a[1], b[2] - b[1])
+    gap, noise = a[0] - b[0], (a[2] - a[1]) + (b[2] - b[1])
+    label = dict(SHOWN).get(key, key)
     if abs(gap) > noise:
         better = ours if gap > 0 else other
-        return f"{better} ahead by {abs(gap):.1f} DS(B2D), more than the spread over seeds ({noise:.1f})"
+        return f"{better} ahead by {abs(gap):.1f} {label}, more than the spread over seeds ({noise:.1f})"
     return (
-        f"{ours} - {other}: {gap:+.1f} DS(B2D), within the spread over seeds ({noise:.1f}): "
+        f"{ours} - {other}: {gap:+.1f} {label}, within the spread over seeds ({noise:.1f}): "
         "the spread hides it"
     )
 

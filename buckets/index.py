@@ -218,6 +218,8 @@ def build_index(
     """Index every shard under `data`, reusing the rows of shards unchanged since `out` was built."""
     report = BuildReport()
     old = pq.read_table(out) if out.exists() else None
+    if old is not None and not set(_columns()) <= set(old.column_names):
+        old = None  # an index of an older version: its rows lack features; every shard is read again
     known: dict[str, str] = {}
     if old is not None and old.schema.metadata and b"shards" in old.schema.metadata:
         known = json.loads(old.schema.metadata[b"shards"])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -78,8 +79,8 @@ def resolve_agent(args: argparse.Namespace) -> tuple[Callable[[], Agent], str]:
     if args.observation_noise > 0 and args.agent != "expert":
         raise InputError("--observation-noise applies to the expert only")
     for flag, value in (("--early-stop", args.early_stop), ("--creep", args.creep)):
-        if value is not None and value < 0:
-            raise InputError(f"{flag} must not be negative")
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            raise InputError(f"{flag} must be a non-negative number, got {value}")
         if value is not None and args.agent in AGENTS:
             raise InputError(f"{flag} applies to a learned agent only")
     if args.agent in AGENTS:

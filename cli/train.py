@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from model.model import CONFIGURATIONS, ENCODERS, SIZES
@@ -75,8 +76,8 @@ def _minutes(text: str) -> tuple[float, ...]:
         minutes = tuple(float(m) for m in text.split(",") if m.strip())
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a list of minutes: {text!r}") from None
-    if any(m <= 0 for m in minutes):
-        raise argparse.ArgumentTypeError(f"minutes must be positive: {text!r}")
+    if any(not math.isfinite(m) or m <= 0 for m in minutes):
+        raise argparse.ArgumentTypeError(f"minutes must be positive numbers: {text!r}")
     return minutes
 
 

@@ -253,7 +253,6 @@ def record_route(
             "package_version": version("drivebuckets"),
             "fps": str(cfg.fps),
             "camera": json.dumps(asdict(cfg.camera)),
-            "augmented_shift": "per frame: camera_shift in /expert/labels" if cfg.augmented else "none",
             "rear": str(cfg.rear),
         },
         image_topics=tuple(cfg.cameras(CameraShift())),

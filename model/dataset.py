@@ -2,9 +2,10 @@
 
 Row i of the index (buckets/index.py) is sample i, so the BucketSampler's indices address the
 Dataset directly. A sample is the front image (or the augmented camera's view, with its labels
-moved into that frame's camera shift), optionally the previous recorded frame (C1T2; seen from the
-same camera, so where the augmented camera's shift changed in between, the frame itself) and the
-rear view (C2T1), and the labels as tensors.
+moved into that frame's camera shift), optionally the previous recorded frame (C1T2; both seen from one
+camera: where the augmented camera's shift changed in between, a mixed draw takes the front pair,
+and `camera="augmented"` the frame itself as at a route's start) and the rear view (C2T1), and the
+labels as tensors.
 
 Readers are opened lazily, once per process and shard, and kept open: the Dataset is pickled to
 DataLoader workers (also with the spawn start method), so `__init__` keeps only plain arrays, and a
@@ -15,6 +16,7 @@ datagen/shards/reader.py) and one JPEG decode.
 
 from __future__ import annotations
 
+import operator
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -202,7 +204,7 @@ class ShardDataset(torch.utils.data.Dataset):
         the camera drawn per draw, so a frame drawn again is seen through the other camera half the
         time (a plain row index draws by the row: the same camera every time)."""
         cfg = self.config
-        i, draw = (i, i) if isinstance(i, int) else (int(i[0]), int(i[1]))
+        i, draw = (int(i[0]), int(i[1])) if isinstance(i, tuple) else (operator.index(i),) * 2
         code, frame = int(self.shard[i]), int(self.frame[i])
         shard = self._shard(code)
         k = shard.position.get(frame)
@@ -213,14 +215,15 @@ class ShardDataset(torch.utils.data.Dataset):
         augmented = shard.augmented and (
             cfg.camera == "augmented" or (cfg.camera == "mixed" and uniform(cfg.seed, draw) < cfg.aug_prob)
         )
+        before = max(k - 1, 0)
+        if cfg.previous_frame and augmented and (shard.shift[before] != shard.shift[k]).any():
+            augmented = cfg.camera == "augmented"  # mixed: the front pair, seen from one camera
+            before = before if not augmented else k  # augmented only: the frame itself, as at a start
         topic = AUGMENTED if augmented else FRONT
         equalize = cfg.equalize_night and bool(self.night[i])
         points = shard.points[int(augmented), k]
         sample = {"image": self._image(shard, code, k, topic, equalize)}
         if cfg.previous_frame:
-            before = max(k - 1, 0)
-            if augmented and (shard.shift[before] != shard.shift[k]).any():
-                before = k  # the camera moved between the two: the frame itself, as at a route's start
             sample["image_prev"] = self._image(shard, code, before, topic, equalize)
         if cfg.rear:
             sample["image_rear"] = self._image(shard, code, k, REAR, equalize)

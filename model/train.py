@@ -35,7 +35,7 @@ from datagen.errors import InputError
 from datagen.shards.labels import WAYPOINT_DT
 from datagen.shards.reader import ShardReader
 from model.dataset import DatasetConfig, ShardDataset, collate, worker_init_fn
-from model.model import CarLLaVA, ModelConfig, build_model, count_parameters, describe, model_config
+from model.model import ENCODERS, CarLLaVA, ModelConfig, build_model, count_parameters, describe, model_config
 
 CHECKPOINT = "checkpoint.pt"
 METRICS = (
@@ -46,6 +46,7 @@ METRICS = (
     "loss_path",
     "loss_waypoints",
     "samples_per_s",
+    "train_seconds",
     "val_loss",
     "val_waypoint_l2_1s",
     "val_waypoint_l2_2s",
@@ -110,6 +111,10 @@ class TrainConfig:
             raise InputError(f"--val-fraction must lie in [0, 1), got {self.val_fraction}")
         if self.lr <= 0:
             raise InputError(f"--lr must be positive, got {self.lr}")
+        if self.encoder not in ENCODERS:
+            raise InputError(f"--encoder must be one of {', '.join(ENCODERS)}, got {self.encoder!r}")
+        if any(not math.isfinite(m) or m <= 0 for m in self.snapshots):
+            raise InputError(f"--snapshots must be positive minutes, got {self.snapshots}")
         if self.clip_weights is not None and self.encoder != "vit":
             raise InputError(
                 f"{self.clip_weights}: CLIP weights load into the ViT encoder, not --encoder {self.encoder}"
@@ -173,10 +178,10 @@ def train(cfg: TrainConfig) -> dict:
     optimizer = torch.optim.AdamW(
         model.parameter_groups(cfg.weight_decay), lr=cfg.lr, betas=(0.9, 0.95), fused=device.type == "cuda"
     )
-    step = 0
+    step, resumed_seconds = 0, 0.0
     path = cfg.out / CHECKPOINT
     if cfg.resume:
-        step = _load_checkpoint(path, model, optimizer, sampler, mcfg)
+        step, resumed_seconds = _load_checkpoint(path, model, optimizer, sampler, mcfg)
     elif path.exists():
         raise InputError(f"{path}: a run is already there (pass --resume to continue it, or another --out)")
     net = model
@@ -225,8 +230,9 @@ def train(cfg: TrainConfig) -> dict:
     bar = _progress(cfg, ranks, total, step)
     autocast = torch.autocast(device_type="cuda", dtype=torch.bfloat16, enabled=device.type == "cuda")
     metrics: dict = {}
-    snapshots = sorted(m for m in cfg.snapshots if m > 0)
-    clock = time.perf_counter()
+    # Training time runs on across a resume (kept in the checkpoint): snapshots already passed stay.
+    snapshots = sorted(m for m in cfg.snapshots if 60.0 * m > resumed_seconds)
+    clock = time.perf_counter() - resumed_seconds
     model.train()
     while step < total:
         sampler_epoch = sampler.epoch
@@ -247,10 +253,13 @@ def train(cfg: TrainConfig) -> dict:
             step += 1
             if rows_log is not None:
                 rows_log.writelines(f"{step} {int(r)}\n" for r in rows)
-            losses = _mean_across_ranks(
-                torch.stack([out["loss"], out["loss_path"], out["loss_waypoints"]]).detach(), ranks
-            )
             now = time.perf_counter()
+            # The clock travels with the losses, so every rank takes the same snapshot decision
+            # (a snapshot's save ends in a barrier all ranks must reach together).
+            elapsed = torch.tensor(now - clock, device=out["loss"].device)
+            losses = _mean_across_ranks(
+                torch.stack([out["loss"], out["loss_path"], out["loss_waypoints"], elapsed]).detach(), ranks
+            )
             metrics = {
                 "step": step,
                 "epoch": sampler_epoch,
@@ -259,7 +268,7 @@ def train(cfg: TrainConfig) -> dict:
                 "loss_path": losses[1],
                 "loss_waypoints": losses[2],
                 "samples_per_s": per_step / max(now - started, 1e-9),
-                "train_seconds": now - clock,  # of this process (a resumed run counts from its resume)
+                "train_seconds": losses[3],  # since the run's first step, a resume's gap left out
             }
             started = now
             if val_loader is not None and (step % cfg.val_every == 0 or step == total):
@@ -271,10 +280,14 @@ def train(cfg: TrainConfig) -> dict:
                 bar.update(1)
                 bar.set_postfix(loss=f"{metrics['loss']:.3f}", samples_s=f"{metrics['samples_per_s']:.0f}")
             if step % cfg.checkpoint_every == 0 or step == total:
-                _save_checkpoint(path, model, optimizer, sampler, step, mcfg, dcfg, cfg, facts, ranks)
-            while snapshots and now - clock >= 60.0 * snapshots[0]:
+                _save_checkpoint(
+                    path, model, optimizer, sampler, (step, losses[3]), mcfg, dcfg, cfg, facts, ranks
+                )
+            while snapshots and losses[3] >= 60.0 * snapshots[0]:
                 snapshot = path.with_name(f"checkpoint-{snapshots.pop(0):g}min.pt")
-                _save_checkpoint(snapshot, model, optimizer, sampler, step, mcfg, dcfg, cfg, facts, ranks)
+                _save_checkpoint(
+                    snapshot, model, optimizer, sampler, (step, losses[3]), mcfg, dcfg, cfg, facts, ranks
+                )
             if step == total:
                 break
         else:
@@ -412,11 +425,13 @@ def _validation_rows(table: pa.Table, in_val: np.ndarray, limit: int) -> list[in
 
 
 def _save_checkpoint(
-    path: Path, model, optimizer, sampler, step, mcfg, dcfg, cfg, data, ranks: Ranks
+    path: Path, model, optimizer, sampler, at: tuple[int, float], mcfg, dcfg, cfg, data, ranks: Ranks
 ) -> None:
+    """RUN/checkpoint.pt (or a snapshot) at `at` = (step, seconds of training so far)."""
     if ranks.main:
         state = {
-            "step": step,
+            "step": at[0],
+            "train_seconds": at[1],
             "model": model.state_dict(),
             "optimizer": optimizer.state_dict(),
             "sampler": sampler.state_dict(),
@@ -437,7 +452,8 @@ def _save_checkpoint(
         dist.barrier()
 
 
-def _load_checkpoint(path: Path, model, optimizer, sampler, mcfg: ModelConfig) -> int:
+def _load_checkpoint(path: Path, model, optimizer, sampler, mcfg: ModelConfig) -> tuple[int, float]:
+    """Restore a run in place; its (step, seconds of training so far)."""
     if not path.is_file():
         raise InputError(f"{path}: no checkpoint to resume from")
     state = torch.load(path, map_location="cpu", weights_only=False)
@@ -452,7 +468,7 @@ def _load_checkpoint(path: Path, model, optimizer, sampler, mcfg: ModelConfig) -
     torch.set_rng_state(state["rng"]["torch"])
     np.random.set_state(state["rng"]["numpy"])
     random.setstate(state["rng"]["python"])
-    return int(state["step"])
+    return int(state["step"]), float(state.get("train_seconds", 0.0))
 
 
 def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[CarLLaVA, dict]:

@@ -111,6 +111,18 @@ def test_eval_with_a_checkpoint_scores_and_records_the_drives(checkpoint, routes
     assert main(["view", str(shard), "--out", str(tmp_path / "drive.png")]) == 0
 
 
+def test_bad_agent_options_are_refused_before_driving(checkpoint, routes, tmp_path, capsys):
+    for flags, problem in (
+        (["--agent", str(checkpoint), "--creep", "-1"], "--creep must be a non-negative number"),
+        (["--agent", str(checkpoint), "--creep", "nan"], "--creep must be a non-negative number"),
+        (["--agent", "expert", "--creep", "5"], "--creep applies to a learned agent only"),
+    ):
+        assert main(["eval", str(routes), "--out", str(tmp_path / "eval"), *flags]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and problem in err[0], err
+    assert not (tmp_path / "eval").exists()
+
+
 def test_a_missing_checkpoint_is_refused_before_driving(routes, tmp_path, capsys):
     out = tmp_path / "eval"
     assert (

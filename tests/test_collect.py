@@ -22,6 +22,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from cli.collect import format_report, per_scenario, throughput
 from cli.main import main
 from datagen.collect import CollectConfig, collect_route, shard_path
+from datagen.errors import InputError
 from datagen.routes.file import RouteFile
 from datagen.shards.reader import ShardReader, is_complete
 
@@ -87,6 +88,26 @@ def test_waypoints_are_the_egos_own_future_in_the_frames_ego_frame(shard):
     assert (
         labels[-1]["time"] <= states[-1]["time"] and max(s["time"] for s in states) - labels[-1]["time"] < 0.3
     )
+
+
+def test_a_frames_image_state_and_labels_are_of_one_tick(shard):
+    """The recorder sees the view the expert planned from, before the step: the first frame is the
+    route's start (time 0, at rest), and every frame's state and labels carry the same time."""
+    with ShardReader(shard["shard"]) as reader:
+        labels, states = reader.labels(), reader.states()
+        image_times = [m.log_time for _, _, m in reader.reader.iter_messages(topics=["/camera/front"])]
+    assert labels[0]["time"] == states[0]["time"] == 0.0
+    assert all(lab["time"] == st["time"] for lab, st in zip(labels, states, strict=False))
+    assert image_times[0] == 0
+    assert all("camera_shift" in lab for lab in labels)  # the shard has the augmented view
+
+
+def test_a_shard_of_another_schema_is_refused_with_one_line(shard, tmp_path, monkeypatch):
+    import datagen.shards.reader as reader_module
+
+    monkeypatch.setattr(reader_module, "SCHEMA_VERSION", 3)
+    with pytest.raises(InputError, match="label schema 2, this version reads 3 .collect the routes again"):
+        ShardReader(shard["shard"])
 
 
 def test_the_same_route_file_gives_the_same_labels(routes, shard, tmp_path):

@@ -176,6 +176,9 @@ def test_previous_augmented_frame_is_seen_from_the_same_camera(index, data):
     inside, boundary = frames.index(SEGMENT_FRAMES + 3), frames.index(SEGMENT_FRAMES)
     assert torch.equal(ds[inside]["image_prev"], ds[frames.index(SEGMENT_FRAMES + 2)]["image"])
     assert torch.equal(ds[boundary]["image_prev"], ds[boundary]["image"])
+    mixed = ShardDataset(table, data, DatasetConfig(previous_frame=True))
+    assert not any(mixed[(boundary, draw)]["augmented"] for draw in range(20))  # the front pair there
+    assert any(mixed[(inside, draw)]["augmented"] for draw in range(20))
 
 
 def test_mixed_draws_are_fixed_by_seed_and_row_and_only_where_a_shard_has_the_view(index, data):

@@ -54,6 +54,8 @@ def test_index_has_a_row_per_frame_with_features_and_buckets(dataset, capsys):
             clean = reader.metadata["result"]["status"] == "Completed"
         share = usable[shard_col == shard].mean()
         assert share > 0.9 if clean else share == 0.0
+        if clean:  # the start from rest is kept: it teaches a model to pull away
+            assert usable[shard_col == shard][0]
     assert "stop_sign" in capsys.readouterr().out
 
 

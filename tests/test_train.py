@@ -12,6 +12,7 @@ import pytest
 
 import model.train as trainer
 from cli.main import main
+from datagen.errors import InputError
 from model.train import (
     TrainConfig,
     held_out_routes,
@@ -75,6 +76,24 @@ def test_an_interrupted_run_resumes_to_the_same_losses(index, tmp_path, monkeypa
     a, b = read_metrics(whole), read_metrics(cut)
     assert [r["step"] for r in b] == [1, 2, 3, 4, 5, 6]
     assert [r["loss"] for r in a] == pytest.approx([r["loss"] for r in b], rel=1e-6)
+
+
+def test_snapshots_keep_the_model_after_minutes_of_training_also_across_a_resume(
+    index, tmp_path, monkeypatch
+):
+    """--snapshots 0.0001 (6 ms): a copy of the checkpoint once that much training time has passed;
+    the training clock is kept in the checkpoint, so a resumed run goes on counting from it."""
+    run = tmp_path / "run"
+    train(config(index, run, steps=3, snapshots=(1e-4,)))
+    snapshot, state = load_model(run / "checkpoint-0.0001min.pt")[1], load_model(run / "checkpoint.pt")[1]
+    assert 1 <= snapshot["step"] <= 3 and 0 < state["train_seconds"]
+    assert snapshot["train_seconds"] >= 60 * 1e-4
+    first = state["train_seconds"]
+    train(config(index, run, steps=6, resume=True))
+    assert load_model(run / "checkpoint.pt")[1]["train_seconds"] > first
+    assert read_metrics(run)[-1]["train_seconds"] > first
+    with pytest.raises(InputError, match="--snapshots"):
+        config(index, tmp_path / "bad", snapshots=(float("nan"),))
 
 
 def test_the_sampler_trains_on_buckets_of_the_training_routes_only(index):
@@ -148,3 +167,10 @@ def test_bad_input_exits_2_with_one_line(index, tmp_path, capsys):
     not_parquet.write_text("hello")
     assert main(["train", "--index", str(not_parquet), "--out", str(tmp_path / "r")]) == 2
     assert "not a Parquet index" in capsys.readouterr().err
+    for flags, problem in (
+        (["--snapshots", "nan"], "minutes must be positive numbers"),
+        (["--encoder", "cnn", "--clip-weights", str(tmp_path / "w.pt")], "CLIP weights load into the ViT"),
+    ):
+        assert main(["train", "--index", str(index), "--out", str(tmp_path / "r"), *flags]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and problem in err[0], err
