@@ -31,7 +31,7 @@ from __future__ import annotations
 import functools
 import math
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -381,7 +381,9 @@ class Renderer:
             img = np.zeros((spec.height, spec.width, 3), np.uint8)
             calls = 0
         else:
-            img = _background(spec, w).copy()
+            # The background depends on the lens and pitch alone: one cache entry for every shift
+            # of the augmented camera (its pose changes every segment of a route).
+            img = _background(replace(spec, x=0.0, y=0.0, yaw=0.0), w).copy()
             calls = self._sun(img, spec, pose, w)
             calls += self._draw_ground(img, shot.polys, shot.layer, shot.depth, spec, w)
             ground_pass = _ground_pass(spec, w)
