@@ -20,6 +20,7 @@ import time
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -141,6 +142,12 @@ def train(cfg: TrainConfig) -> dict:
     device = _device(cfg.device, ranks)
     if device.type == "cpu":
         torch.set_num_threads(cpu_threads(cfg.workers))
+    if cfg.workers > 0:
+        # A forked loader worker that touches OpenCV's thread pool (worker_init_fn sets it to one
+        # thread) waits for ever on the parent's pool threads, which do not exist in the child, once
+        # that pool has run here (the demo renders and writes video before it trains). One thread
+        # here stops the pool before the fork.
+        cv2.setNumThreads(1)
     table = _read_index(cfg.index)
     data = cfg.data or cfg.index.parent
     held_out = held_out_routes(table.column("route_id").to_pylist(), cfg.val_fraction)

@@ -96,6 +96,26 @@ def test_snapshots_keep_the_model_after_minutes_of_training_also_across_a_resume
         config(index, tmp_path / "bad", snapshots=(float("nan"),))
 
 
+def test_training_with_loader_workers_after_opencv_ran_threaded_here(index, tmp_path):
+    """The demo renders and writes video (OpenCV on its thread pool) before it trains: the forked
+    loader worker must not hang on the parent's pool (it did, in worker_init_fn's setNumThreads)."""
+    script = (
+        "import sys, cv2, numpy as np\n"
+        "from pathlib import Path\n"
+        "from model.train import TrainConfig, train\n"
+        "cv2.setNumThreads(2)\n"
+        "img = np.random.randint(0, 255, (1024, 1024, 3), np.uint8)\n"
+        "for _ in range(5): cv2.GaussianBlur(img, (31, 31), 5)\n"
+        "train(TrainConfig(index=Path(sys.argv[1]), out=Path(sys.argv[2]), steps=2, batch_size=4, workers=1,"
+        " warmup=1, val_fraction=0.5, val_samples=8, progress=False))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script, str(index), str(tmp_path / "run")], timeout=120, capture_output=True
+    )
+    assert done.returncode == 0, done.stderr.decode()[-2000:]
+    assert (tmp_path / "run" / "checkpoint.pt").exists()
+
+
 def test_the_sampler_trains_on_buckets_of_the_training_routes_only(index):
     table = pq.read_table(index)
     held = held_out_routes(table.column("route_id").to_pylist(), 0.5)
