@@ -35,12 +35,13 @@ from datagen.shards.view import write_preview
 from datagen.worlds.sumo import SumoWorld
 from datagen.worlds.traffic import TrafficSpec
 from expert.agents import AGENTS
-from model.agent import LearnedAgent
+from model.agent import AgentConfig, LearnedAgent
 from model.train import TrainConfig, train
 
 DEFAULT_MAP = MapSpec(kind="grid", seed=0, size=5, block=150.0, lanes=(1, 2), speeds_kmh=(30.0, 60.0))
 DEFAULT_TRAFFIC = TrafficSpec(vehicles=120, walkers=80)
-TRAIN_ROUTES = 4  # per scenario type: ~13,000 frames, about 75 s of collection on 2 cores
+TRAIN_ROUTES = 4  # per scenario type: ~14,600 frames, about 100 s of collection on 2 cores
+CREEP_S = 20.0  # the creep rule's wait: shorter than most red phases would creep into red lights
 
 
 def run_demo(
@@ -185,13 +186,21 @@ def run_demo(
         "expert": AGENTS["expert"],
         "naive": AGENTS["naive"],
         "model": functools.partial(LearnedAgent, run / "checkpoint.pt"),
+        # The same model with TF++'s creep rule, measured beside it, not instead of it.
+        "model+creep": functools.partial(
+            LearnedAgent, run / "checkpoint.pt", AgentConfig(creep_after_s=CREEP_S)
+        ),
     }
     results = {}
     for name, make_agent in agents.items():
         record = RECORDING if name == "model" else None
-        scores, _ = evaluate(eval_routes, make_agent, out / "eval" / name, workers=workers, record=record)
+        folder = out / "eval" / name.replace("+", "_")
+        scores, _ = evaluate(eval_routes, make_agent, folder, workers=workers, record=record)
         results[name] = summarise(scores)
         summary[f"eval_{name}"] = {k: results[name][k] for k in SHOWN}
+        summary[f"eval_{name}"]["blocked_at_start"] = sum(
+            s.status == "Failed - Agent got blocked" and s.route_completion < 1.0 for s in scores
+        )
     print(agents_table(list(results.items())))
     plot_summaries(results, out / "eval.png")
     model_drive(out)
@@ -231,7 +240,9 @@ def write_table(path: Path, results: dict[str, dict], summary: dict) -> None:
         "",
         f"Trained on {summary['index_usable']} usable frames of {summary['shards']} routes, "
         f"{summary['train_steps']} steps ({train['wall_s']:.0f} s); held-out waypoint error at 1 s "
-        f"{train.get('val_waypoint_l2_1s', float('nan')):.2f} m. {summary['machine']}; "
+        f"{train.get('val_waypoint_l2_1s', float('nan')):.2f} m. Routes blocked at RC 0: "
+        + ", ".join(f"{name} {summary[f'eval_{name}']['blocked_at_start']}" for name in results)
+        + f". model+creep: creeps after {CREEP_S:g} s standing. {summary['machine']}; "
         f"{summary['wall_s']:.0f} s in all.",
         "",
     ]

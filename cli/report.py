@@ -19,8 +19,9 @@ COLUMNS = (
 
 
 def speed_probe(additions: int = 3_000_000) -> float:
-    """Seconds for a plain Python loop of `additions` additions (best of three): ~0.22 s on the
-    2-core machine at its usual speed. Printed beside every timing, so a slow day reads as one."""
+    """Seconds for a plain Python loop of `additions` additions in a function (best of three):
+    ~0.09 s on the 2-core machine at its usual speed (the same loop at module level, as earlier
+    notes timed it, ~0.22 s). Printed beside every timing, so a slow day reads as one."""
     best = float("inf")
     for _ in range(3):
         start, total = time.perf_counter(), 0
@@ -52,7 +53,7 @@ def machine() -> str:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return (
         f"commit {commit()}, {platform.python_implementation()} {platform.python_version()}, "
-        f"{cores} cores, speed probe {speed_probe():.2f} s (3M additions; ~0.22 s on the 2-core machine)"
+        f"{cores} cores, speed probe {speed_probe():.2f} s (3M additions; ~0.09 s on the 2-core machine)"
     )
 
 

@@ -57,6 +57,6 @@ def agents_table(rows: list[tuple[str, dict]]) -> str:
         ("success_rate", "success %"),
         ("collision_free", "no-collision %"),
     ]
-    head = "  agent     " + "".join(f"{title:>16}" for _, title in cols)
-    lines = [head] + ["  " + f"{name:<10}" + "".join(f"{r[k]:>16.1f}" for k, _ in cols) for name, r in rows]
+    head = "  agent       " + "".join(f"{title:>16}" for _, title in cols)
+    lines = [head] + ["  " + f"{name:<12}" + "".join(f"{r[k]:>16.1f}" for k, _ in cols) for name, r in rows]
     return "\n".join(lines)

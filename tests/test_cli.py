@@ -58,6 +58,7 @@ def test_demo_runs_traffic_and_writes_only_under_out(tmp_path, monkeypatch):
     # The tiny model trained and drove the same routes; the pictures and videos are there.
     assert (out / "run" / "checkpoint.pt").exists() and summary["train"]["loss"] > 0
     assert 0 <= summary["eval_model"]["driving_score"] <= 100
+    assert 0 <= summary["eval_model+creep"]["driving_score"] <= 100  # the creep rule, beside it
     for name in ("town.png", "buckets.png", "eval.png", "preview.mp4", "model_drive.mp4"):
         assert (out / name).stat().st_size > 0, name
     # Its own table, in markdown, with the commit and the machine's speed it ran on.
