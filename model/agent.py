@@ -15,7 +15,8 @@ and driving straight); it is off by default. `creep_after_s` is the public TF++/
 creep rule: after that long at a standstill, drive at `creep_speed` for `creep_s` whatever the
 model says, then listen to it again. A camera-only agent has no privileged hazard check to gate it
 (TF++ asks its LiDAR), so the rule can push into whatever keeps the model waiting; off unless
-configured, and measured on its own (bench/learning_curve.py drives with and without it).
+configured, and measured on its own (the demo drives its model with and without it, and
+bench/learning_curve.py does with --creep).
 """
 
 from __future__ import annotations
