@@ -228,6 +228,9 @@ def _demo(args: argparse.Namespace) -> int:
     from cli.demo import run_demo
     from cli.routes import scenario_names
 
+    for flag, value in (("--train-routes", args.train_routes), ("--train-steps", args.train_steps)):
+        if value < 1:
+            raise InputError(f"{flag} must be at least 1, got {value}")
     return run_demo(
         args.out,
         seconds=args.seconds,

@@ -24,6 +24,14 @@ def test_usage_error_is_one_line_and_exit_2(capsys):
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
 
 
+def test_demo_refuses_no_routes_or_steps_with_one_line(tmp_path, capsys):
+    for flag in ("--train-routes", "--train-steps"):
+        assert main(["demo", "--out", str(tmp_path / "demo"), flag, "0"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"{flag} must be at least 1" in err[0]
+    assert not (tmp_path / "demo").exists()
+
+
 def test_demo_runs_traffic_and_writes_only_under_out(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "demo"
