@@ -146,6 +146,7 @@ class LearnedAgent:
             "image": image[None],
             "target_points": torch.as_tensor(targets, dtype=torch.float32)[None],
             "speed": torch.tensor([ego.speed], dtype=torch.float32),
+            "accel": torch.tensor([ego.accel], dtype=torch.float32),
         }
         if cfg.configuration == "C1T2":
             batch["image_prev"] = (self.previous if self.previous is not None else image)[None]

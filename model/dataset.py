@@ -119,6 +119,7 @@ class _Shard:
     # (2, n, 32, 2) float32: the labels' points (POINTS), in the front camera's frame and the augmented one's
     points: np.ndarray
     speed: np.ndarray  # (n,) float32
+    accel: np.ndarray  # (n,) float32, the ego's longitudinal acceleration (m/s²)
     augmented: bool  # whether the shard has /camera/front_aug
     shift: np.ndarray | None  # (n, 2): the augmented camera's lateral and yaw per frame, where it has one
 
@@ -164,6 +165,7 @@ class _Shard:
             log_time=np.round(np.array([lab["time"] for lab in labels]) * 1e9).astype(np.int64),
             points=np.stack([points, moved]).astype(np.float32),
             speed=np.array([lab["speed"] for lab in labels], dtype=np.float32),
+            accel=np.array([lab["accel"] for lab in labels], dtype=np.float32),
             augmented=augmented,
             shift=shift,
         )
@@ -229,6 +231,7 @@ class ShardDataset(torch.utils.data.Dataset):
             sample["image_rear"] = self._image(shard, code, k, REAR, equalize)
         sample.update({name: torch.from_numpy(points[rows].copy()) for name, rows in POINTS.items()})
         sample["speed"] = torch.tensor(shard.speed[k])
+        sample["accel"] = torch.tensor(shard.accel[k])
         sample["augmented"] = torch.tensor(augmented)
         sample["row"] = torch.tensor(i, dtype=torch.int64)
         return sample

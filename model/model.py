@@ -2,7 +2,7 @@
 
     front image ──tiles──> ViT (or one CNN) ──concat, 2:1 merge, project──┐
     (previous frame, rear view: the same ViT + an embedding) ─┤
-    target points, speed ──norm──> MLP ───────────────────────┤──> LLaMA decoder ──> path (20 x 1 m)
+    target points, speed, accel ──norm──> MLP ────────────────┤──> LLaMA decoder ──> path (20 x 1 m)
     20 path queries, 10 waypoint queries ─────────────────────┘                 └──> waypoints (10 x 0.25 s)
 
 Images are split into square tiles ("anyres" without the global low-resolution tile: the wide
@@ -17,6 +17,15 @@ increments are added to driving straight on at the current speed (`speed_prior`)
 otherwise spends its first thousands of steps learning to multiply the speed by time, and still
 misses at 1 s by more than that constant-velocity guess does (1.29 m against 0.78 m on held-out
 routes of the demo's data).
+
+The ego's measured acceleration is a measurement beside the speed (`accel_input`): the speed alone
+says nothing of whether the car is braking for the light or pulling away from it, which is most of
+the error at 1 s (driving on at constant acceleration misses by 0.44 m where constant speed misses
+by 0.77 m on the demo's held-out routes). With it the demo's tiny model's held-out error at 1 s fell
+from 0.85 m to 0.67 m at 2,500 steps. Adding the acceleration to the prior as well (constant
+acceleration, braking to a standstill) did not lower that error further and drove far worse
+closed-loop (DS(B2D) 20.4 against 47.2 on the demo's 16 eval routes, one run each): a prior that
+extrapolates the controller's own acceleration feeds its jerks back into the plan.
 
 The ViT mirrors CLIP's vision tower (pre-norm, a class token, learned positions, a pre- and a
 post-LayerNorm), so pretrained CLIP weights load into it (model/clip.py). With `encoder="cnn"` a
@@ -46,7 +55,7 @@ from datagen.shards.labels import WAYPOINT_DT
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
 CONFIGURATIONS = ("C1T1", "C1T2", "C2T1")  # cameras x time steps: front; front + previous; front + rear
-MEASUREMENTS = 5  # two target points (x, y) and the speed
+MEASUREMENTS = 5  # two target points (x, y) and the speed; the acceleration makes 6 (`accel_input`)
 
 
 ENCODERS = ("vit", "cnn")
@@ -80,6 +89,8 @@ class ModelConfig:
     path_loss: float = 1.0  # weight of the path term; 0 trains on waypoints alone (an ablation)
     # Waypoints as the residual over driving straight on at the current speed (see the docstring)
     speed_prior: bool = True
+    # The ego's measured longitudinal acceleration as a sixth measurement (see the docstring)
+    accel_input: bool = True
     waypoint_dt: float = WAYPOINT_DT
     horizon_weighting: bool = True  # point k's squared error weighs 1/k (see the module docstring)
 
@@ -293,8 +304,9 @@ class CarLLaVA(nn.Module):
         self.project = nn.Linear(2 * cfg.vit_width, cfg.dim)  # a merged pair of adjacent patch features
         # which view a token came from: current front, previous front (C1T2) or rear (C2T1)
         self.view_embedding = nn.Embedding(2, cfg.dim) if cfg.configuration != "C1T1" else None
-        self.measurement_norm = nn.BatchNorm1d(MEASUREMENTS)
-        self.measurement = mlp(MEASUREMENTS, cfg.dim, cfg.dim)
+        measured = MEASUREMENTS + int(cfg.accel_input)
+        self.measurement_norm = nn.BatchNorm1d(measured)
+        self.measurement = mlp(measured, cfg.dim, cfg.dim)
         self.queries = nn.Parameter(torch.randn(cfg.path_points + cfg.waypoints, cfg.dim) * 0.02)
         self.blocks = nn.ModuleList(LlamaBlock(cfg) for _ in range(cfg.layers))
         self.norm = RMSNorm(cfg.dim)
@@ -336,7 +348,10 @@ class CarLLaVA(nn.Module):
             views = self.view_embedding.weight
             tokens = [tokens[0] + views[0], self.image_tokens(batch[key], tiles) + views[1]]
         b = tokens[0].shape[0]
-        measurements = torch.cat([batch["target_points"].flatten(1), batch["speed"].view(b, 1)], dim=1)
+        measured = [batch["target_points"].flatten(1), batch["speed"].view(b, 1)]
+        if cfg.accel_input:
+            measured.append(batch["accel"].view(b, 1))
+        measurements = torch.cat(measured, dim=1)
         tokens.append(self.measurement(self.measurement_norm(measurements.float())).unsqueeze(1))
         tokens.append(self.queries.expand(b, -1, -1))
         x = torch.cat(tokens, dim=1)

@@ -486,7 +486,8 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[Ca
     try:
         state = torch.load(path, map_location="cpu", weights_only=False)
         known = {f.name for f in fields(ModelConfig)}
-        stored = {"speed_prior": False, **state["model_config"]}  # checkpoints from before the prior
+        # checkpoints from before the speed prior and the acceleration input
+        stored = {"speed_prior": False, "accel_input": False, **state["model_config"]}
         mcfg = ModelConfig(**{k: v for k, v in stored.items() if k in known})
     except Exception as exc:  # a file that is not one of our checkpoints
         raise InputError(f"{path}: not a drivebuckets checkpoint ({type(exc).__name__}: {exc})") from None

@@ -116,6 +116,7 @@ def test_sample_shapes_and_dtypes(index, data, config, extra):
         **extra,
         "target_points": (2, 2),
         "speed": (),
+        "accel": (),
         "path": (20, 2),
         "waypoints": (10, 2),
         "augmented": (),
@@ -124,7 +125,7 @@ def test_sample_shapes_and_dtypes(index, data, config, extra):
     assert {k: tuple(v.shape) for k, v in sample.items()} == shapes
     for name in ("image", *extra):
         assert sample[name].dtype == torch.uint8
-    for name in ("target_points", "speed", "path", "waypoints"):
+    for name in ("target_points", "speed", "accel", "path", "waypoints"):
         assert sample[name].dtype == torch.float32
     assert sample["augmented"].dtype == torch.bool and sample["row"].dtype == torch.int64
     assert int(sample["row"]) == len(ds) // 2
@@ -142,6 +143,7 @@ def test_front_sample_is_the_shards_own_frame(index, data):
         for name in ("target_points", "path", "waypoints"):
             assert np.array_equal(sample[name].numpy(), np.array(labels[name], dtype=np.float32))
         assert sample["speed"].item() == pytest.approx(labels["speed"], rel=1e-6)
+        assert sample["accel"].item() == pytest.approx(labels["accel"], rel=1e-6, abs=1e-6)
         assert np.array_equal(sample["image"].numpy(), bgr_to_chw_rgb(jpeg))
 
 

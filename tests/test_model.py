@@ -22,6 +22,7 @@ def batch(n: int = 4, rear: bool = False, seed: int = 0) -> dict[str, torch.Tens
         "image_rear": torch.randint(0, 256, (n, 3, 128, 256), dtype=torch.uint8, generator=g),
         "target_points": torch.randn(n, 2, 2, generator=g) * 20,
         "speed": torch.rand(n, generator=g) * 10,
+        "accel": torch.randn(n, generator=g),
         "path": path,
         "waypoints": path[:, :10] * 0.5,
     }
@@ -84,16 +85,31 @@ def test_cnn_encoder_gives_the_decoder_a_wider_feature_map_and_learns():
 def test_waypoints_start_from_driving_on_at_the_current_speed():
     """With the speed prior an untrained model already predicts roughly constant speed straight on
     (its increments start near zero), so a moving car's waypoints run ahead by speed x time."""
+    torch.manual_seed(0)
     model = build_model(model_config("tiny")).eval()
+    torch.manual_seed(0)
+    plain = build_model(model_config("tiny", speed_prior=False)).eval()
     data = batch()
     data["speed"] = torch.tensor([0.0, 5.0, 10.0, 15.0])
     with torch.no_grad():
-        wp = model(data)["waypoints"]
-        plain = build_model(model_config("tiny", speed_prior=False)).eval()(data)["waypoints"]
+        wp, base = model(data)["waypoints"], plain(data)["waypoints"]
     ahead = torch.arange(1, 11) * 0.25
     for k, v in enumerate((0.0, 5.0, 10.0, 15.0)):
-        assert torch.allclose(wp[k, :, 0] - plain[k, :, 0], v * ahead, atol=1e-4)  # the prior, exactly
-        assert torch.allclose(wp[k, :, 1], plain[k, :, 1])
+        assert torch.allclose(wp[k, :, 0] - base[k, :, 0], v * ahead, atol=1e-4)  # the prior, exactly
+        assert torch.allclose(wp[k, :, 1], base[k, :, 1])
+
+
+def test_the_acceleration_is_an_input_when_configured():
+    """Two cars alike but for their acceleration get different waypoints only with `accel_input`
+    (beyond the prior: the measurement token carries it to the decoder)."""
+    for accel_input in (False, True):
+        model = build_model(model_config("tiny", accel_input=accel_input, speed_prior=False)).eval()
+        data = batch(n=2)
+        data = {k: v[:1].expand(2, *v.shape[1:]) for k, v in data.items()}
+        data["accel"] = torch.tensor([-3.0, 3.0])
+        with torch.no_grad():
+            wp = model(data)["waypoints"]
+        assert torch.allclose(wp[0], wp[1]) != accel_input
 
 
 def test_horizon_weighting_weighs_a_near_miss_more_than_a_far_one():
