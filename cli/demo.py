@@ -176,8 +176,8 @@ def run_demo(
     summary["train"] = {k: v for k, v in trained.items() if k.startswith(("loss", "val_"))}
     summary["train"]["wall_s"] = round(time.perf_counter() - started, 1)
     print(
-        f"  loss {trained.get('loss', float('nan')):.2f}, held-out waypoint error at 1 s "
-        f"{trained.get('val_waypoint_l2_1s', float('nan')):.2f} m ({summary['train']['wall_s']:.0f} s)"
+        f"  loss {trained.get('loss', float('nan')):.2f}, {held_out_error(summary['train'])} "
+        f"({summary['train']['wall_s']:.0f} s)"
     )
 
     print("\nClosed loop on the eval routes (CARLA Leaderboard 2.0 metrics; DS(B2D) without min speed)")
@@ -229,6 +229,16 @@ def model_drive(out: Path) -> None:
     print("  (no model drive lasted long enough to record a frame: no model_drive.mp4)")
 
 
+def held_out_error(train: dict) -> str:
+    """The model's held-out waypoint error at 1 s beside the guesses that need no image."""
+    nan = float("nan")
+    return (
+        f"held-out waypoint error at 1 s {train.get('val_waypoint_l2_1s', nan):.2f} m (driving on at "
+        f"constant speed {train.get('val_constant_speed_l2_1s', nan):.2f} m, at constant acceleration "
+        f"{train.get('val_constant_accel_l2_1s', nan):.2f} m)"
+    )
+
+
 def write_table(path: Path, results: dict[str, dict], summary: dict) -> None:
     """The demo's own table, in markdown, with what it ran on: the README quotes this file."""
     train = summary["train"]
@@ -239,8 +249,8 @@ def write_table(path: Path, results: dict[str, dict], summary: dict) -> None:
         markdown_agents(list(results.items())),
         "",
         f"Trained on {summary['index_usable']} usable frames of {summary['shards']} routes, "
-        f"{summary['train_steps']} steps ({train['wall_s']:.0f} s); held-out waypoint error at 1 s "
-        f"{train.get('val_waypoint_l2_1s', float('nan')):.2f} m. Routes blocked at RC 0: "
+        f"{summary['train_steps']} steps ({train['wall_s']:.0f} s); {held_out_error(train)}. "
+        "Routes blocked at RC 0: "
         + ", ".join(f"{name} {summary[f'eval_{name}']['blocked_at_start']}" for name in results)
         + f". model+creep: creeps after {CREEP_S:g} s standing. {summary['machine']}; "
         f"{summary['wall_s']:.0f} s in all.",

@@ -26,6 +26,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 import torch.distributed as dist
+import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
 from buckets.definitions import BucketConfig
@@ -368,7 +369,9 @@ def _bucket_config(table: pa.Table, override: Path | None) -> BucketConfig:
 @torch.no_grad()
 def validate(model: CarLLaVA, loader: DataLoader, device: torch.device, autocast) -> dict[str, float]:
     """Loss and L2 errors on the held-out frames: waypoints at 1 s and 2 s, and the path at the
-    distances the expert drove in 1 s and 2 s (so the path error is read where the car will be)."""
+    distances the expert drove in 1 s and 2 s (so the path error is read where the car will be).
+    Beside them the waypoint errors of two guesses that need no image, as the floor a model must
+    beat: driving straight on at constant speed, and at the measured constant acceleration."""
     model.eval()
     sums: dict[str, float] = {}
     count = 0
@@ -382,6 +385,10 @@ def validate(model: CarLLaVA, loader: DataLoader, device: torch.device, autocast
         for seconds in (1, 2):
             k = round(seconds / WAYPOINT_DT) - 1
             values[f"val_waypoint_l2_{seconds}s"] = (wp[:, k] - true_wp[:, k]).norm(dim=-1).sum().item()
+            speed, accel = batch["speed"].float(), batch["accel"].float()
+            for name, a in (("speed", torch.zeros_like(accel)), ("accel", accel)):
+                guess = F.pad(straight_on(speed, a, seconds).unsqueeze(-1), (0, 1)) - true_wp[:, k]
+                values[f"val_constant_{name}_l2_{seconds}s"] = guess.norm(dim=-1).sum().item()
             distance = _arc_length(true_wp[:, : k + 1])
             error = _point_at(out["path"], distance) - _point_at(batch["path"].float(), distance)
             values[f"val_path_l2_{seconds}s"] = error.norm(dim=-1).sum().item()
@@ -389,6 +396,12 @@ def validate(model: CarLLaVA, loader: DataLoader, device: torch.device, autocast
             sums[key] = sums.get(key, 0.0) + value
         count += n
     return {k: v / count for k, v in sums.items()}
+
+
+def straight_on(speed: torch.Tensor, accel: torch.Tensor, seconds: float) -> torch.Tensor:
+    """Distance (B,) driven straight on in `seconds` at constant acceleration, braking to a stop."""
+    moving = torch.where(accel < 0, (speed / -accel.clamp(max=-1e-6)).clamp(max=seconds), seconds)
+    return speed * moving + 0.5 * accel * moving * moving
 
 
 def _arc_length(points: torch.Tensor) -> torch.Tensor:

@@ -9,6 +9,7 @@ import sys
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+import torch
 
 import model.train as trainer
 from cli.main import main
@@ -20,6 +21,7 @@ from model.train import (
     load_model,
     make_sampler,
     read_metrics,
+    straight_on,
     train,
 )
 
@@ -51,6 +53,8 @@ def test_train_writes_a_checkpoint_metrics_and_validation(index, tmp_path):
     assert [r["step"] for r in rows] == [1, 2, 3, 4, 5, 6]
     assert {"val_waypoint_l2_1s", "val_waypoint_l2_2s", "val_path_l2_1s", "val_path_l2_2s"} <= set(rows[2])
     assert "val_loss" not in rows[0]  # validation runs every val_every steps
+    for guess in ("speed", "accel"):  # the no-image guesses beside the model, in the run's record
+        assert np.isfinite(metrics[f"val_constant_{guess}_l2_1s"])
     assert list((tmp_path / "run" / "tb").iterdir())  # TensorBoard events
     model, state = load_model(tmp_path / "run" / "checkpoint.pt")
     assert state["step"] == 6 and metrics["step"] == 6 and not model.training
@@ -58,8 +62,6 @@ def test_train_writes_a_checkpoint_metrics_and_validation(index, tmp_path):
 
 def test_a_checkpoint_from_before_the_speed_prior_and_acceleration_input_loads_as_it_was(index, tmp_path):
     """Checkpoints written before those fields existed name neither: they load without them."""
-    import torch
-
     train(config(index, tmp_path / "run", steps=1))
     path = tmp_path / "run" / "checkpoint.pt"
     state = torch.load(path, weights_only=False)
@@ -144,6 +146,13 @@ def test_the_sampler_trains_on_buckets_of_the_training_routes_only(index):
     assert train_rows[drawn].all() and table.column("usable").to_numpy()[drawn].all()
     uniform = make_sampler(table, config(index, None, sampling="uniform"), train_rows, trainer.Ranks())
     assert uniform.names == ["all"]
+
+
+def test_the_guess_without_an_image_drives_on_at_constant_acceleration_and_stops_braking():
+    speed, accel = torch.tensor([5.0, 5.0, 0.0, 4.0]), torch.tensor([0.0, -2.0, 1.0, -2.0])
+    assert straight_on(speed, accel, 1.0).tolist() == pytest.approx([5.0, 4.0, 0.5, 3.0])
+    # braking from 5 m/s at 2 m/s² stands after 2.5 s, at 6.25 m, and stays there
+    assert straight_on(speed, accel, 3.0).tolist() == pytest.approx([15.0, 6.25, 4.5, 4.0])
 
 
 def test_learning_rate_warms_up_then_decays_to_the_floor():
