@@ -72,4 +72,5 @@ def test_demo_runs_traffic_and_writes_only_under_out(tmp_path, monkeypatch):
     # Its own table, in markdown, with the commit and the machine's speed it ran on.
     table = (out / "demo_table.md").read_text()
     assert "| expert |" in table and "| model |" in table and "speed probe" in table and "commit" in table
+    assert "at constant acceleration" in table and "nan" not in table  # the no-image guesses, measured
     assert sorted(p.name for p in tmp_path.iterdir()) == ["demo"]
