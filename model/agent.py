@@ -2,7 +2,7 @@
 
 Every frame of its training data (5 Hz by default) the agent renders the same synthetic camera the
 collector recorded (and JPEG-encodes it at the same quality, so the model sees the artefacts it was
-trained on), feeds the image, the next two route target points and the speed to the model, and
+trained on), feeds the image, the next two route target points, the speed and the acceleration to the model, and
 keeps the predicted path in world coordinates. Every tick (20 Hz) the expert's RouteFollower steers
 along that path, interpolated to 0.1 m, and drives towards the speed the waypoints imply: twice the
 distance between the first and the third waypoint (0.5 s apart), zero under 0.4 m/s (the public
