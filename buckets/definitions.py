@@ -27,6 +27,7 @@ import numpy as np
 
 from datagen.errors import InputError
 from datagen.toml_io import read_toml
+from datagen.validate import increasing, is_number, refuse_unknown_keys
 
 # name -> weight (SimLingo's public weights; treated as shares of an epoch's draws, renormalised)
 DEFAULT_WEIGHTS = {
@@ -85,48 +86,52 @@ class BucketConfig:
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any], source: str) -> BucketConfig:
-        unknown = sorted(set(doc) - {"thresholds", "weights", "epoch_fraction"})
-        if unknown:
-            raise InputError(
-                f"{source}: unknown key {unknown[0]!r} (known: thresholds, weights, epoch_fraction)"
-            )
-        known = {f.name: f for f in fields(Thresholds)}
-        values = {}
-        for key, value in doc.get("thresholds", {}).items():
-            if key not in known:
-                raise InputError(f"{source}: thresholds.{key} is not a threshold (known: {', '.join(known)})")
-            default = getattr(Thresholds(), key)
-            if isinstance(default, tuple):
-                if (
-                    not isinstance(value, list)
-                    or len(value) != len(default)
-                    or not all(_num(v) for v in value)
-                ):
-                    raise InputError(f"{source}: thresholds.{key} must be a list of {len(default)} numbers")
-                value = tuple(float(v) for v in value)
-            elif not _num(value):
-                raise InputError(f"{source}: thresholds.{key} must be a number, got {value!r}")
-            values[key] = value
+        refuse_unknown_keys(doc, ("thresholds", "weights", "epoch_fraction"), source)
+        thresholds = _table(doc, "thresholds", source)
+        refuse_unknown_keys(thresholds, (f.name for f in fields(Thresholds)), source, "thresholds.")
+        values = {key: _threshold(key, value, source) for key, value in thresholds.items()}
         weights = dict(DEFAULT_WEIGHTS)
-        for key, value in doc.get("weights", {}).items():
-            if key not in weights:
-                raise InputError(f"{source}: weights.{key} is not a bucket (known: {', '.join(weights)})")
-            if not _num(value) or value < 0:
+        table = _table(doc, "weights", source)
+        refuse_unknown_keys(table, weights, source, "weights.")
+        for key, value in table.items():
+            if not is_number(value) or value < 0:
                 raise InputError(f"{source}: weights.{key} must be a non-negative number, got {value!r}")
             weights[key] = float(value)
         if sum(weights.values()) <= 0:
             raise InputError(f"{source}: the weights sum to zero")
         fraction = doc.get("epoch_fraction", 650 / 2900)
-        if not _num(fraction) or not 0 < fraction <= 10:
+        if not is_number(fraction) or not 0 < fraction <= 10:
             raise InputError(f"{source}: epoch_fraction must be a number in (0, 10], got {fraction!r}")
-        bins = values.get("accel_bins", Thresholds().accel_bins)
-        if list(bins) != sorted(bins):
-            raise InputError(f"{source}: thresholds.accel_bins must increase")
         return cls(replace(Thresholds(), **values), weights, float(fraction))
 
 
-def _num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+def _table(doc: dict[str, Any], key: str, source: str) -> dict[str, Any]:
+    table = doc.get(key, {})
+    if not isinstance(table, dict):
+        raise InputError(f"{source}: {key} must be a table, got {table!r}")
+    return table
+
+
+def _threshold(key: str, value: Any, source: str) -> float | tuple[float, ...]:
+    """One threshold, checked so that no bucket is silently empty: a range must increase and,
+    except for accelerations, nothing is negative (distances, speeds, offsets, angles); an angle
+    is at most pi."""
+    default = getattr(Thresholds(), key)
+    signed = key == "accel_bins"
+    if isinstance(default, tuple):
+        if not isinstance(value, list) or len(value) != len(default) or not all(map(is_number, value)):
+            raise InputError(
+                f"{source}: thresholds.{key} must be a list of {len(default)} numbers, got {value!r}"
+            )
+        if not increasing(tuple(value)) or (not signed and value[0] < 0):
+            low = "" if signed else "non-negative, "
+            raise InputError(f"{source}: thresholds.{key} must be {low}increasing, got {value!r}")
+        return tuple(float(v) for v in value)
+    high = math.pi if key.endswith("_yaw") else math.inf
+    if not is_number(value) or not 0 <= value <= high:
+        what = "an angle in [0, pi] radians" if key.endswith("_yaw") else "a non-negative number"
+        raise InputError(f"{source}: thresholds.{key} must be {what}, got {value!r}")
+    return float(value)
 
 
 def tag(features: dict[str, np.ndarray], cfg: BucketConfig | None = None) -> dict[str, np.ndarray]:

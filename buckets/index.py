@@ -217,7 +217,7 @@ def build_index(
 ) -> tuple[pa.Table, BuildReport]:
     """Index every shard under `data`, reusing the rows of shards unchanged since `out` was built."""
     report = BuildReport()
-    old = pq.read_table(out) if out.exists() else None
+    old = _previous_index(out)
     if old is not None and not set(_columns()) <= set(old.column_names):
         old = None  # an index of an older version: its rows lack features; every shard is read again
     known: dict[str, str] = {}
@@ -256,10 +256,24 @@ def build_index(
     table = table.replace_schema_metadata(
         {"shards": json.dumps(stamps), "bucket_config": json.dumps(cfg_dict(cfg))}
     )
+    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     pq.write_table(table, tmp)
     os.replace(tmp, out)
     return table, report
+
+
+def _previous_index(out: Path) -> pa.Table | None:
+    """The index already at `out`, whose unchanged shards' rows a rebuild reuses; a file there that
+    is not Parquet is someone's data, not ours to overwrite."""
+    if not out.exists():
+        return None
+    try:
+        return pq.read_table(out)
+    except (pa.ArrowException, OSError):
+        raise InputError(
+            f"{out}: exists and is not a Parquet index (move it away, or name another --out)"
+        ) from None
 
 
 def _columns() -> list[str]:

@@ -79,6 +79,7 @@ def plot_stats(stats: dict, path: Path) -> None:
     ax.set_title(f"{stats['usable']} usable frames, epoch of {stats['epoch_size']} draws")
     ax.legend()
     fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".tmp" + path.suffix)
     fig.savefig(tmp, dpi=110)
     plt.close(fig)

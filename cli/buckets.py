@@ -13,6 +13,7 @@ from buckets.definitions import BucketConfig
 from buckets.index import build_index, rebucket
 from buckets.stats import bucket_stats, format_stats, plot_stats
 from datagen.errors import InputError
+from datagen.validate import output_file
 
 
 def build(args: argparse.Namespace) -> int:
@@ -20,7 +21,7 @@ def build(args: argparse.Namespace) -> int:
     if not data.is_dir():
         raise InputError(f"{data}: no such folder")
     cfg = BucketConfig.load(args.config)
-    out = args.out or data / "index.parquet"
+    out = output_file(args.out or data / "index.parquet", "index.parquet")
     started = time.perf_counter()
     table, report = build_index(data, out, cfg, strict=args.strict)
     wall = time.perf_counter() - started

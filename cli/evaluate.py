@@ -15,7 +15,7 @@ from tqdm import tqdm
 from cli.routes import load_routes, route_paths
 from datagen.drive import Agent
 from datagen.errors import InputError
-from datagen.evaluate import RECORDING, evaluate, plot_summaries
+from datagen.evaluate import RECORDING, drive_routes, finished, plot_summaries
 from datagen.rules import scoring_rules
 from datagen.scoring import summarise
 from expert.agents import AGENTS, noisy_expert
@@ -44,9 +44,10 @@ def run(args: argparse.Namespace) -> int:
     load_routes(paths, args.world)
     out: Path = args.out
     record = RECORDING if args.record else None
-    with tqdm(total=len(paths), desc=f"eval {name}", unit="route", leave=False) as bar:
-        scores, errors = evaluate(
-            paths,
+    earlier, todo = finished(paths, out, rules.name)  # before the bar: a refusal is one line
+    with tqdm(total=len(todo), desc=f"eval {name}", unit="route", leave=False) as bar:
+        driven, errors = drive_routes(
+            todo,
             make_agent,
             out,
             workers=args.workers,
@@ -54,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
             record=record,
             scoring=rules.name,
         )
+    scores = sorted(earlier + driven, key=lambda s: s.route_id)
     summary = summarise(scores)
     summary["agent"] = args.agent
     summary["scoring"] = rules.name

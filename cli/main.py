@@ -12,6 +12,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from datagen.errors import InputError
+from datagen.validate import finite_float, output_file, output_folder
 
 
 class _Parser(argparse.ArgumentParser):
@@ -35,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     dsub.required = True
     dmap = dsub.add_parser("map", help="build a SUMO map from a TOML spec and summarise it")
     dmap.add_argument("spec", type=Path, help="map spec (TOML, keys of datagen.maps.MapSpec)")
-    dmap.add_argument("--out", type=Path, required=True, help="map cache folder to build into")
+    dmap.add_argument("--out", type=output_folder, required=True, help="map cache folder to build into")
     dmap.set_defaults(run=_datagen_map)
     routes = dsub.add_parser(
         "routes",
@@ -45,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     routes.add_argument(
-        "--out", type=Path, required=True, help="folder for the route files (maps under OUT/maps)"
+        "--out", type=output_folder, required=True, help="folder for the route files (maps under OUT/maps)"
     )
     routes.add_argument("--scenarios", default="all", help="all, or a comma-separated list of scenario types")
     routes.add_argument("--per-scenario", type=int, default=1, help="single-scenario routes per type")
@@ -60,7 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     check.set_defaults(run=_datagen_check)
     col = dsub.add_parser("collect", help="drive routes with the expert, one MCAP shard per route")
     col.add_argument("routes", type=Path, nargs="+", help="route files or folders of them")
-    col.add_argument("--out", type=Path, required=True, help="DATA folder: DATA/<scenario>/<route>.mcap")
+    col.add_argument(
+        "--out", type=output_folder, required=True, help="DATA folder: DATA/<scenario>/<route>.mcap"
+    )
     col.add_argument("--workers", type=int, default=1, help="parallel worker processes (one simulation each)")
     col.add_argument("--ray", metavar="ADDRESS", help="run the same per-route task on a Ray cluster")
     col.add_argument("--rear", action="store_true", help="also record the low-resolution rear view")
@@ -73,14 +76,14 @@ def build_parser() -> argparse.ArgumentParser:
     bsub.required = True
     bb = bsub.add_parser("build", help="index the shards of DATA into a Parquet file")
     bb.add_argument("data", type=Path, help="the DATA folder of a collect")
-    bb.add_argument("--out", type=Path, help="index file (default DATA/index.parquet)")
+    bb.add_argument("--out", type=_file("index.parquet"), help="index file (default DATA/index.parquet)")
     bb.add_argument("--config", type=Path, help="bucket thresholds and weights (TOML)")
     bb.add_argument("--strict", action="store_true", help="a truncated or corrupt shard is an error")
     bb.set_defaults(run=_buckets_build)
     bs = bsub.add_parser("stats", help="bucket sizes, shares and a chart")
     bs.add_argument("index", type=Path)
     bs.add_argument("--config", type=Path, help="re-bucket with these thresholds and weights first")
-    bs.add_argument("--plot", type=Path, help="write a bar chart (PNG)")
+    bs.add_argument("--plot", type=_file("stats.png"), help="write a bar chart (PNG)")
     bs.set_defaults(run=_buckets_stats)
 
     tr = groups.add_parser("train", help="train the CarLLaVA-style model on weighted buckets")
@@ -89,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev = groups.add_parser("eval", help="drive routes closed-loop and score them (CARLA Leaderboard 2.0)")
     ev.add_argument("routes", type=Path, nargs="+", help="route files or folders of them")
     ev.add_argument("--agent", default="expert", help="expert, naive, or RUN/checkpoint.pt")
-    ev.add_argument("--out", type=Path, required=True)
+    ev.add_argument("--out", type=output_folder, required=True)
     ev.add_argument("--workers", type=int, default=1, help="parallel worker processes (one simulation each)")
     ev.add_argument(
         "--scoring",
@@ -100,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument(
         "--observation-noise",
-        type=float,
+        type=finite_float,
         default=0.0,
         metavar="M",
         help="the expert sees other actors' positions with this much Gaussian noise (metres)",
@@ -113,13 +116,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument(
         "--early-stop",
-        type=float,
+        type=finite_float,
         metavar="M",
         help="learned agent: stop for good after M metres once driving straight (the paper's trick)",
     )
     ev.add_argument(
         "--creep",
-        type=float,
+        type=finite_float,
         metavar="S",
         help="learned agent: after S seconds at a standstill, creep forward for a moment (TF++'s rule)",
     )
@@ -127,15 +130,18 @@ def build_parser() -> argparse.ArgumentParser:
     view = groups.add_parser("view", help="render a shard to a preview video or contact sheet")
     view.add_argument("shard", type=Path, help="a shard (.mcap) written by datagen collect")
     view.add_argument(
-        "--out", type=Path, required=True, help="preview.mp4 (every frame) or contact.png (12 frames)"
+        "--out",
+        type=_file("preview.mp4"),
+        required=True,
+        help="preview.mp4 (every frame) or contact.png (12 frames)",
     )
     view.add_argument("--every", type=int, default=1, metavar="N", help="video: every Nth recorded frame")
     view.add_argument("--maps", type=Path, help="map cache to build into (default: a temporary folder)")
     view.set_defaults(run=_view)
 
     demo = groups.add_parser("demo", help="the main job on the embedded default, end to end")
-    demo.add_argument("--out", type=Path, default=Path("demo_out"), help="folder for everything it writes")
-    demo.add_argument("--seconds", type=float, default=60.0, help="simulated seconds of traffic")
+    demo.add_argument("--out", type=output_folder, default="demo_out", help="folder for everything it writes")
+    demo.add_argument("--seconds", type=finite_float, default=60.0, help="simulated seconds of traffic")
     demo.add_argument("--scenarios", default="all", help="all, or a comma-separated list of scenario types")
     demo.add_argument("--workers", type=int, default=2, help="parallel worker processes for driving")
     demo.add_argument("--train-steps", type=int, default=2500, help="training steps of the tiny model")
@@ -155,6 +161,15 @@ def _train(args: argparse.Namespace) -> int:
     from cli.train import run
 
     return run(args)
+
+
+def _file(example: str) -> Callable[[str], Path]:
+    """An output file option (--out of buckets build and view, --plot), checked likewise."""
+
+    def check(text: str) -> Path:
+        return output_file(Path(text), example)
+
+    return check
 
 
 def _world_option(parser: argparse.ArgumentParser, help: str, default: str | None = None) -> None:
@@ -249,7 +264,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         run: Callable[[argparse.Namespace], int] = args.run
         return run(args)
     except InputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        # The promise is one line, whatever text a library put into the message.
+        print("error:", " ".join(str(exc).split("\n")), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

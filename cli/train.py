@@ -6,12 +6,15 @@ import argparse
 import math
 from pathlib import Path
 
+from datagen.validate import finite_float, output_folder
 from model.model import CONFIGURATIONS, ENCODERS, SIZES
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--index", type=Path, required=True, help="the Parquet index of `buckets build`")
-    parser.add_argument("--out", type=Path, required=True, help="RUN folder: checkpoint.pt, metrics.csv, tb/")
+    parser.add_argument(
+        "--out", type=output_folder, required=True, help="RUN folder: checkpoint.pt, metrics.csv, tb/"
+    )
     parser.add_argument(
         "--data", type=Path, help="the DATA folder of the shards (default: the index's folder)"
     )
@@ -30,9 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     length = parser.add_mutually_exclusive_group()
     length.add_argument("--steps", type=int, help="optimiser steps in all")
-    length.add_argument("--epochs", type=float, help="bucket-sampler epochs in all (default 10)")
+    length.add_argument("--epochs", type=finite_float, help="bucket-sampler epochs in all (default 10)")
     parser.add_argument("--batch-size", type=int, default=16, help="per rank")
-    parser.add_argument("--lr", type=float, default=3e-4)
+    parser.add_argument("--lr", type=finite_float, default=3e-4)
     parser.add_argument("--warmup", type=int, default=100, help="warm-up steps")
     parser.add_argument("--workers", type=int, default=2, help="DataLoader worker processes per rank")
     parser.add_argument(
@@ -50,12 +53,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="also keep RUN/checkpoint-<M>min.pt after M minutes of training (a learning curve)",
     )
     parser.add_argument("--val-every", type=int, default=500, metavar="N")
-    parser.add_argument("--val-fraction", type=float, default=0.1, help="share of routes held out")
+    parser.add_argument("--val-fraction", type=finite_float, default=0.1, help="share of routes held out")
     parser.add_argument("--sampling", choices=("buckets", "uniform"), default="buckets")
     parser.add_argument("--buckets", type=Path, help="other bucket thresholds and weights (TOML)")
     parser.add_argument("--camera", choices=("front", "augmented", "mixed"), default="mixed")
     parser.add_argument(
-        "--path-loss", type=float, default=1.0, help="weight of the path loss (0: waypoints only)"
+        "--path-loss", type=finite_float, default=1.0, help="weight of the path loss (0: waypoints only)"
     )
     parser.add_argument(
         "--no-horizon-weighting",

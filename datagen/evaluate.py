@@ -19,6 +19,7 @@ from pathlib import Path
 
 from datagen.collect import CollectConfig, record_route, shard_path
 from datagen.drive import Agent, drive_route
+from datagen.errors import InputError, describe_error
 from datagen.routes.file import RouteFile
 from datagen.rules import RULES
 from datagen.scoring import Infraction, RouteScore
@@ -86,28 +87,61 @@ def evaluate(
 ) -> tuple[list[RouteScore], dict[str, str]]:
     """Scores of all `routes` (from earlier runs where OUT already has them, if scored by the same
     rules) and the errors by route."""
-    (out / "routes").mkdir(parents=True, exist_ok=True)
-    jobs, scores, errors = [], [], {}
+    earlier, todo = finished(routes, out, scoring)
+    if progress:
+        for score in earlier:
+            progress(score.route_id)
+    scores, errors = drive_routes(todo, make_agent, out, workers, progress, record, scoring)
+    return sorted(earlier + scores, key=lambda s: s.route_id), errors
+
+
+def finished(routes: list[Path], out: Path, scoring: str) -> tuple[list[RouteScore], list[Path]]:
+    """The scores earlier runs left in OUT under the same rules, and the routes still to drive. A
+    result that does not read is refused here, before anything is driven."""
+    scores, todo = [], []
     for path in routes:
-        route_id = RouteFile.load(path).id
-        done = result_path(out, route_id)
-        if done.exists():
-            earlier = load_score(json.loads(done.read_text()))
-            if earlier.scoring == scoring:
-                scores.append(earlier)
-                if progress:
-                    progress(route_id)
-                continue
-        jobs.append(EvalJob(path, out, out / "maps", make_agent, record, scoring))
-    for route_id, record, error in _map(jobs, workers):
-        if record is None:
+        done = result_path(out, RouteFile.load(path).id)
+        earlier = _earlier_score(done) if done.exists() else None
+        if earlier is not None and earlier.scoring == scoring:
+            scores.append(earlier)
+        else:
+            todo.append(path)
+    return scores, todo
+
+
+def drive_routes(
+    routes: list[Path],
+    make_agent: Callable[[], Agent],
+    out: Path,
+    workers: int = 1,
+    progress: Callable[[str], None] | None = None,
+    record: CollectConfig | None = None,
+    scoring: str = "lb2",
+) -> tuple[list[RouteScore], dict[str, str]]:
+    """Drive every route (each result written to OUT/routes as it comes in): scores and errors."""
+    (out / "routes").mkdir(parents=True, exist_ok=True)
+    jobs = [EvalJob(path, out, out / "maps", make_agent, record, scoring) for path in routes]
+    scores, errors = [], {}
+    for route_id, result, error in _map(jobs, workers):
+        if result is None:
             errors[route_id] = error
         else:
-            scores.append(load_score(record))
+            scores.append(load_score(result))
         if progress:
             progress(route_id)
-    scores.sort(key=lambda s: s.route_id)
     return scores, errors
+
+
+def _earlier_score(path: Path) -> RouteScore:
+    """A result an earlier run left in OUT: one that does not read is refused, not overwritten (it
+    may be the only record of a long drive)."""
+    try:
+        return load_score(json.loads(path.read_text()))
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise InputError(
+            f"{path}: not a route result of `drivebuckets eval` ({describe_error(exc)}; "
+            "delete it to drive the route again)"
+        ) from None
 
 
 def _map(jobs: list[EvalJob], workers: int) -> Iterable[tuple[str, dict | None, str]]:

@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from datagen.errors import InputError
+from datagen.errors import InputError, describe_error
 from model.model import VisionTransformer
 
 
@@ -60,7 +60,7 @@ def _read(path: Path) -> dict[str, torch.Tensor]:
     except ImportError:
         raise InputError(f"{path}: reading .safetensors needs the safetensors package") from None
     except Exception as exc:  # pickle, zip and safetensors errors come in many types
-        raise InputError(f"{path}: not a readable weights file ({type(exc).__name__}: {exc})") from None
+        raise InputError(f"{path}: not a readable weights file ({describe_error(exc)})") from None
     for key in ("state_dict", "model"):  # training checkpoints wrap the weights
         if isinstance(state, dict) and isinstance(state.get(key), dict):
             state = state[key]

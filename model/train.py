@@ -32,13 +32,15 @@ from buckets.definitions import BucketConfig
 from buckets.index import rebucket
 from buckets.sampler import BucketSampler, KeyedDraws
 from datagen.collect import CollectConfig
-from datagen.errors import InputError
+from datagen.errors import InputError, describe_error
 from datagen.shards.labels import WAYPOINT_DT
 from datagen.shards.reader import ShardReader
 from model.dataset import DatasetConfig, ShardDataset, collate, worker_init_fn
 from model.model import ENCODERS, CarLLaVA, ModelConfig, build_model, count_parameters, describe, model_config
 
 CHECKPOINT = "checkpoint.pt"
+# What a run's checkpoint must hold to be resumed (_save_checkpoint writes them all).
+RESUME_KEYS = ("step", "model", "optimizer", "sampler", "rng", "model_config")
 METRICS = (
     "step",
     "epoch",
@@ -463,7 +465,7 @@ def _load_checkpoint(path: Path, model, optimizer, sampler, mcfg: ModelConfig) -
     """Restore a run in place; its (step, seconds of training so far)."""
     if not path.is_file():
         raise InputError(f"{path}: no checkpoint to resume from")
-    state = torch.load(path, map_location="cpu", weights_only=False)
+    state = read_checkpoint(path, RESUME_KEYS)
     if state["model_config"] != mcfg.to_dict():
         raise InputError(f"{path}: the checkpoint's model configuration differs from this run's")
     model.load_state_dict(state["model"])
@@ -478,19 +480,32 @@ def _load_checkpoint(path: Path, model, optimizer, sampler, mcfg: ModelConfig) -
     return int(state["step"]), float(state.get("train_seconds", 0.0))
 
 
+def read_checkpoint(path: Path, keys: tuple[str, ...]) -> dict:
+    """The saved state of a checkpoint, which must hold `keys`: a truncated, corrupt or foreign file
+    is one line naming it, never torch's traceback (what --resume and --agent are given)."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # zip, pickle and torch errors come in many types
+        raise InputError(f"{path}: not a readable checkpoint ({describe_error(exc)})") from None
+    missing = [k for k in keys if not isinstance(state, dict) or k not in state]
+    if missing:
+        raise InputError(f"{path}: not a drivebuckets checkpoint (no {missing[0]!r} in it)")
+    return state
+
+
 def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[CarLLaVA, dict]:
     """A trained model from RUN/checkpoint.pt, in eval mode, and the checkpoint's configurations."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such checkpoint")
+    state = read_checkpoint(path, ("model", "model_config"))
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
         known = {f.name for f in fields(ModelConfig)}
         # checkpoints from before the speed prior and the acceleration input
         stored = {"speed_prior": False, "accel_input": False, **state["model_config"]}
         mcfg = ModelConfig(**{k: v for k, v in stored.items() if k in known})
     except Exception as exc:  # a file that is not one of our checkpoints
-        raise InputError(f"{path}: not a drivebuckets checkpoint ({type(exc).__name__}: {exc})") from None
+        raise InputError(f"{path}: not a drivebuckets checkpoint ({describe_error(exc)})") from None
     model = CarLLaVA(mcfg)
     model.load_state_dict(state["model"])
     return model.to(device).eval(), state

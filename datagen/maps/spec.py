@@ -15,6 +15,7 @@ from typing import Any
 
 from datagen.errors import InputError
 from datagen.toml_io import read_toml
+from datagen.validate import is_integer, is_number, refuse_unknown_keys, suggestion
 
 KINDS = ("grid", "spider", "random", "highway")
 JUNCTION_TYPES = ("traffic_light", "allway_stop", "priority_stop", "priority")
@@ -60,37 +61,33 @@ class MapSpec:
     def _problem(self) -> str | None:
         if self.kind not in KINDS:
             return f"kind must be one of {', '.join(KINDS)}, got {self.kind!r}"
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+        if not is_integer(self.seed) or self.seed < 0:
             return f"seed must be a non-negative integer, got {self.seed!r}"
         lo_size, hi_size = (1, 4) if self.kind == "highway" else (2, 12)
-        if not isinstance(self.size, int) or not lo_size <= self.size <= hi_size:
+        if not is_integer(self.size) or not lo_size <= self.size <= hi_size:
             return (
                 f"size must be an integer in [{lo_size}, {hi_size}] for a {self.kind} map, got {self.size!r}"
             )
         lo_block, hi_block = (800.0, 5000.0) if self.kind == "highway" else (60.0, 500.0)
-        if not _is_number(self.block) or not lo_block <= self.block <= hi_block:
+        if not is_number(self.block) or not lo_block <= self.block <= hi_block:
             return f"block must be a number of metres in [{lo_block:g}, {hi_block:g}], got {self.block!r}"
         lanes = self.lanes
-        if (
-            len(lanes) != 2
-            or not all(isinstance(n, int) and 1 <= n <= 3 for n in lanes)
-            or lanes[0] > lanes[1]
-        ):
+        if len(lanes) != 2 or not all(is_integer(n) and 1 <= n <= 3 for n in lanes) or lanes[0] > lanes[1]:
             return f"lanes must be [min, max] with 1 <= min <= max <= 3, got {list(lanes)!r}"
         lo, hi = HIGHWAY_SPEEDS_KMH if self.kind == "highway" else TOWN_SPEEDS_KMH
         speeds = self.speeds_kmh
         if (
             len(speeds) != 2
-            or not all(_is_number(v) and lo <= v <= hi for v in speeds)
+            or not all(is_number(v) and lo <= v <= hi for v in speeds)
             or speeds[0] > speeds[1]
         ):
             return f"speeds_kmh must be [min, max] within [{lo:g}, {hi:g}] km/h, got {list(speeds)!r}"
-        unknown = set(self.junctions) - set(JUNCTION_TYPES)
+        unknown = sorted(set(self.junctions) - set(JUNCTION_TYPES))
         if unknown:
-            return f"junctions has unknown type {sorted(unknown)[0]!r} (known: {', '.join(JUNCTION_TYPES)})"
+            return f"junctions has unknown type {unknown[0]!r} ({suggestion(unknown[0], JUNCTION_TYPES)})"
         shares = list(self.junctions.values())
-        if not all(_is_number(v) and v >= 0 for v in shares) or sum(shares) <= 0:
-            return "junctions shares must be non-negative numbers with a positive sum"
+        if not all(is_number(v) and v >= 0 for v in shares) or sum(shares) <= 0:
+            return f"junctions shares must be finite non-negative numbers with a positive sum, got {shares!r}"
         return None
 
     @property
@@ -111,10 +108,7 @@ class MapSpec:
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "map spec") -> MapSpec:
         """Build a spec from parsed TOML/JSON; any problem becomes one InputError naming `source`."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise InputError(f"{source}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
+        refuse_unknown_keys(data, (f.name for f in dataclasses.fields(cls)), source)
         values = dict(data)
         for name in ("lanes", "speeds_kmh"):
             if name in values:
@@ -132,7 +126,3 @@ class MapSpec:
     def load(cls, path: str | Path) -> MapSpec:
         data = read_toml(path)
         return cls.from_dict(data.get("map", data), source=str(path))
-
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)

@@ -17,7 +17,7 @@ file is one InputError naming the file and the field.
 
 from __future__ import annotations
 
-import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,12 +29,18 @@ from datagen.errors import InputError
 from datagen.maps.spec import MapSpec
 from datagen.scenarios import SCENARIOS, ScenarioSpec
 from datagen.toml_io import read_toml
+from datagen.validate import is_integer, is_number, refuse_unknown_keys
 from datagen.worlds.highway_scenes import SIM_HZ, TYPES, HighwayScene
 from datagen.worlds.traffic import TrafficSpec
 
 SCHEMA = 1
 SPLITS = ("train", "eval")
 WORLDS = ("sumo", "highway")
+TOP_KEYS = ("schema", "id", "split", "seed", "world", "weather", "length_m", "map", "highway", "ego",
+            "traffic", "scenarios")  # fmt: skip
+EGO_KEYS = ("roads", "start_lane", "start_s", "end_s", "start_speed")
+# The generator's ids, <type>-<split>-<number>: such an id names its split.
+_ID_SPLIT = re.compile(r".+-(?P<split>train|eval)-\d+")
 
 
 @dataclass(frozen=True)
@@ -106,14 +112,17 @@ class RouteFile:
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any], source: str) -> RouteFile:
-        f = _Fields(doc, source)
+        f = _Fields(doc, source, known=TOP_KEYS)
         if f.integer("schema", 1, SCHEMA) != SCHEMA:
             raise InputError(f"{source}: schema must be {SCHEMA}")
-        ego = _Fields(f.table("ego"), source, "ego.")
+        ego = _Fields(f.table("ego"), source, "ego.", EGO_KEYS)
         world = f.choice("world", WORLDS)
+        for key in ("map", "traffic") if world == "highway" else ("highway",):
+            if key in doc:
+                raise InputError(f"{source}: {key} does not apply to a {world} route (remove it)")
         highway = _highway_scene(f, source) if world == "highway" else None
         if highway is None:
-            traffic = _Fields(f.table("traffic"), source, "traffic.")
+            traffic = _Fields(f.table("traffic"), source, "traffic.", ("vehicles", "walkers"))
             traffic_spec = TrafficSpec(
                 vehicles=traffic.integer("vehicles", 0, 1000), walkers=traffic.integer("walkers", 0, 1000)
             )
@@ -121,22 +130,29 @@ class RouteFile:
         scenarios = []
         types = tuple(TYPES) if highway else tuple(SCENARIOS)
         for k, raw in enumerate(f.array_of_tables("scenarios")):
-            sc = _Fields(raw, source, f"scenarios[{k}].")
+            sc = _Fields(raw, source, f"scenarios[{k}].", ("type", "trigger_s", "params"))
             name = sc.choice("type", types)
             params = sc.table("params", required=False)
             for key, value in params.items():
                 if highway or key not in SCENARIOS[name].defaults:
                     raise InputError(f"{source}: scenarios[{k}].params.{key} is not a parameter of {name}")
-                if not _is_number(value) or not math.isfinite(value) or value < 0:
+                if not is_number(value) or value < 0:
                     raise InputError(f"{source}: scenarios[{k}].params.{key} must be a non-negative number")
             scenarios.append(ScenarioSpec(name, sc.number("trigger_s", 0.0, 10_000.0), dict(params)))
         if highway and [s.type for s in scenarios] != [highway.kind.type]:
             raise InputError(
                 f"{source}: scenarios must be one entry of type {highway.kind.type} for {highway.env}"
             )
+        route_id, split = f.string("id"), f.choice("split", SPLITS)
+        named = _ID_SPLIT.fullmatch(route_id)
+        if named and named["split"] != split:
+            raise InputError(
+                f"{source}: split is {split!r} but the id {route_id!r} says {named['split']} "
+                f"(a route belongs to one split: fix the one that is wrong)"
+            )
         return cls(
-            id=f.string("id"),
-            split=f.choice("split", SPLITS),
+            id=route_id,
+            split=split,
             seed=f.integer("seed", 0, 2**31 - 1),  # SUMO takes a C int
             weather=f.choice("weather", WEATHERS),
             world=world,
@@ -155,7 +171,7 @@ class RouteFile:
 
 def _highway_scene(f: _Fields, source: str) -> HighwayScene:
     """The [highway] table: a known environment, made at the project's tick and driven at it."""
-    table = _Fields(f.table("highway"), source, "highway.")
+    table = _Fields(f.table("highway"), source, "highway.", ("env", "config"))
     env = table.choice("env", tuple(k.env for k in TYPES.values()))
     config = table.table("config")
     for key in ("simulation_frequency", "policy_frequency"):
@@ -169,7 +185,11 @@ def _highway_scene(f: _Fields, source: str) -> HighwayScene:
 class _Fields:
     """Typed access to one TOML table; every problem names the file and the dotted field."""
 
-    def __init__(self, table: dict[str, Any], source: str, prefix: str = "") -> None:
+    def __init__(
+        self, table: dict[str, Any], source: str, prefix: str = "", known: tuple[str, ...] = ()
+    ) -> None:
+        """`known`: the table's keys; any other is refused (a typo must not fall back to a default)."""
+        refuse_unknown_keys(table, known, source, prefix)
         self.t, self.source, self.prefix = table, source, prefix
 
     def _get(self, key: str, required: bool = True):
@@ -196,7 +216,7 @@ class _Fields:
 
     def integer(self, key: str, lo: int, hi: int) -> int:
         v = self._get(key)
-        if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+        if not is_integer(v) or not lo <= v <= hi:
             raise self._bad(key, f"an integer in [{lo}, {hi}]")
         return v
 
@@ -204,7 +224,7 @@ class _Fields:
         v = self._get(key, required)
         if v is None:
             return None
-        if not _is_number(v) or not lo <= v <= hi:
+        if not is_number(v) or not lo <= v <= hi:
             raise self._bad(key, f"a number in [{lo:g}, {hi:g}]")
         return float(v)
 
@@ -227,7 +247,3 @@ class _Fields:
         if not isinstance(v, list) or not v or not all(isinstance(x, str) and x for x in v):
             raise self._bad(key, "a non-empty list of road ids")
         return v
-
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
