@@ -220,6 +220,9 @@ def build_index(
     old = _previous_index(out)
     if old is not None and not set(_columns()) <= set(old.column_names):
         old = None  # an index of an older version: its rows lack features; every shard is read again
+    root = _relative_root(data, out)
+    if old is not None and data_root(old, out).resolve() != data.resolve():
+        old = None  # the same index file over another DATA: its shard paths mean other files
     known: dict[str, str] = {}
     if old is not None and old.schema.metadata and b"shards" in old.schema.metadata:
         known = json.loads(old.schema.metadata[b"shards"])
@@ -249,18 +252,54 @@ def build_index(
         tables.append(old.filter(pa.array(keep)).select(_columns()))
     if parts:
         tables.append(index_rows(parts))
+    if not tables and report.skipped:
+        why = next(iter(report.skipped.values()))
+        raise InputError(f"{data}: no readable shard to index ({len(report.skipped)} skipped; {why})")
     if not tables:
         raise InputError(f"{data}: no shards (*.mcap) to index")
     features = pa.concat_tables(tables)
     table = rebucket(features, cfg)
     table = table.replace_schema_metadata(
-        {"shards": json.dumps(stamps), "bucket_config": json.dumps(cfg_dict(cfg))}
+        {"shards": json.dumps(stamps), "bucket_config": json.dumps(cfg_dict(cfg)), "data_root": root}
     )
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     pq.write_table(table, tmp)
     os.replace(tmp, out)
     return table, report
+
+
+def _relative_root(data: Path, out: Path) -> str:
+    """DATA as the index records it: relative to the index's folder, so the pair can be moved or
+    copied together; absolute where no relative path exists (another drive)."""
+    try:
+        return os.path.relpath(data.resolve(), out.parent.resolve())
+    except ValueError:
+        return str(data.resolve())
+
+
+def data_root(table: pa.Table, index: Path) -> Path:
+    """The folder the index's shard paths are relative to. An index from before the root was
+    recorded lies in its DATA folder (the only place it could be written then)."""
+    stored = (table.schema.metadata or {}).get(b"data_root")
+    return index.parent / stored.decode() if stored is not None else index.parent
+
+
+def changed_shards(table: pa.Table, data: Path) -> str | None:
+    """The first problem with the shards an index lists: one missing, or one whose size differs from
+    the size indexed (a copy that was cut short, a file overwritten). Checked before training, so it
+    is not found at the first validation step; mtimes are not compared, since copying a dataset to
+    another machine changes them and nothing else."""
+    stored = (table.schema.metadata or {}).get(b"shards")
+    stamps = json.loads(stored) if stored else dict.fromkeys(pc.unique(table.column("shard")).to_pylist(), "")
+    for rel, stamp in stamps.items():
+        path = data / rel
+        if not path.is_file():
+            return f"{path}: no such shard"
+        size = stamp.partition(":")[0]
+        if size and path.stat().st_size != int(size):
+            return f"{path}: {path.stat().st_size} bytes, {size} when indexed"
+    return None
 
 
 def _previous_index(out: Path) -> pa.Table | None:

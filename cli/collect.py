@@ -47,9 +47,16 @@ def run(args: argparse.Namespace) -> int:
     failed = [r for r in rows if r["status"] == "failed"]
     for row in failed:
         print(f"route {row['id']} failed:\n{row.get('error', '')}")
-    shards = sum(r["status"] != "failed" for r in rows)
-    print(f"\nWrote {shards} shards under {data} and {data / 'collect_report.json'}")
+    print(f"\n{written_line(rows)} under {data}, and {data / 'collect_report.json'}")
     return 1 if failed else 0
+
+
+def written_line(rows: list[dict]) -> str:
+    """What this run did, told apart: a rerun that skipped complete shards did not write them."""
+    collected = sum(r["status"] == "collected" for r in rows)
+    skipped = sum(r["status"] == "skipped" for r in rows)
+    line = f"Wrote {collected} shard{'s' * (collected != 1)}"
+    return line + (f", kept {skipped} already complete" if skipped else "")
 
 
 def per_scenario(rows: list[dict]) -> dict:

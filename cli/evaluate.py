@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -81,7 +80,7 @@ def resolve_agent(args: argparse.Namespace) -> tuple[Callable[[], Agent], str]:
     if args.observation_noise > 0 and args.agent != "expert":
         raise InputError("--observation-noise applies to the expert only")
     for flag, value in (("--early-stop", args.early_stop), ("--creep", args.creep)):
-        if value is not None and not (math.isfinite(value) and value >= 0):
+        if value is not None and value < 0:  # finite: argparse's type saw to that
             raise InputError(f"{flag} must be a non-negative number, got {value}")
         if value is not None and args.agent in AGENTS:
             raise InputError(f"{flag} applies to a learned agent only")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 from collections import defaultdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from tqdm import tqdm
@@ -12,7 +13,7 @@ from tqdm import tqdm
 from cli.summary import table
 from datagen.errors import InputError
 from datagen.routes.file import RouteFile
-from datagen.routes.generate import GenerateConfig, GenerationError, generate_routes
+from datagen.routes.generate import GenerateConfig, GenerationError, iter_routes
 from datagen.scenarios import SCENARIOS
 from datagen.worlds.highway_scenes import KINDS
 
@@ -31,9 +32,35 @@ def scenario_names(arg: str, catalogue=SCENARIOS) -> tuple[str, ...]:
     return names
 
 
+# Route ids number the routes of a type with four digits; a larger count is also hours of work
+# before the first file would be of use.
+MAX_PER_TYPE = 9999
+
+
+@dataclass(frozen=True)
+class Written:
+    """What the summary and routes.json need of a route once its file is written (the routes
+    themselves are not kept: a large set streams through)."""
+
+    id: str
+    scenarios: list[str]
+    length_m: float
+    map: str
+    weather: str
+
+    def entry(self) -> dict:
+        """The route's line in OUT/routes.json."""
+        return {**asdict(self), "file": f"{self.id}.toml", "length_m": round(self.length_m, 1)}
+
+
 def generate(args: argparse.Namespace) -> int:
-    if args.per_scenario < 0 or args.multi < 0 or args.seed < 0:
-        raise InputError("--per-scenario, --multi and --seed must not be negative")
+    for flag, value in (("--per-scenario", args.per_scenario), ("--multi", args.multi)):
+        if not 0 <= value <= MAX_PER_TYPE:
+            raise InputError(
+                f"{flag} must be in [0, {MAX_PER_TYPE}], got {value} (route ids have four digits)"
+            )
+    if args.seed < 0:
+        raise InputError(f"--seed must not be negative, got {args.seed}")
     highway = args.world == "highway"
     if highway and args.multi:
         raise InputError("--multi: highway-env routes hold one scenario each (its environment)")
@@ -42,41 +69,37 @@ def generate(args: argparse.Namespace) -> int:
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     total = len(cfg.scenarios) * cfg.per_scenario + cfg.multi
+    written: list[Written] = []
     with tqdm(total=total, desc="routes", unit="route", leave=False) as bar:
         if highway:
-            from datagen.routes.highway import highway_routes
+            from datagen.routes.highway import iter_highway_routes
 
-            routes = highway_routes(names, cfg.per_scenario, cfg.seed, cfg.split, progress=bar.update)
+            routes = iter_highway_routes(names, cfg.per_scenario, cfg.seed, cfg.split, progress=bar.update)
         else:
-            try:
-                routes = generate_routes(cfg, out / "maps", progress=bar.update)
-            except GenerationError as exc:
-                raise InputError(f"--scenarios: {exc}") from None
-    for route in routes:
-        route.save(out / f"{route.id}.toml")
-    index = [
-        {
-            "id": r.id,
-            "file": f"{r.id}.toml",
-            "scenarios": r.scenario_types,
-            "length_m": round(r.length_m, 1),
-            "map": r.highway.env if r.highway else f"{r.map.kind}-{r.map.seed}",
-            "weather": r.weather,
-        }
-        for r in routes
-    ]
+            routes = iter_routes(cfg, out / "maps", progress=bar.update)
+        try:
+            for route in routes:
+                route.save(out / f"{route.id}.toml")
+                written.append(_written(route))
+        except GenerationError as exc:
+            raise InputError(f"--scenarios: {exc}") from None
     (out / "routes.json").write_text(
-        json.dumps({"split": cfg.split, "seed": cfg.seed, "routes": index}, indent=1)
+        json.dumps({"split": cfg.split, "seed": cfg.seed, "routes": [w.entry() for w in written]}, indent=1)
     )
-    print(summary(routes))
-    print(f"\nWrote {len(routes)} route files to {out}")
+    print(summary(written))
+    print(f"\nWrote {len(written)} route files to {out}")
     return 0
 
 
-def summary(routes: list[RouteFile]) -> str:
+def _written(route: RouteFile) -> Written:
+    place = route.highway.env if route.highway else f"{route.map.kind}-{route.map.seed}"
+    return Written(route.id, route.scenario_types, route.length_m, place, route.weather)
+
+
+def summary(routes: list[Written]) -> str:
     per_type: dict[str, list[float]] = defaultdict(list)
     for route in routes:
-        for t in route.scenario_types:
+        for t in route.scenarios:
             per_type[t].append(route.length_m)
     rows = [
         (name, f"{len(v):3d} routes, mean length {sum(v) / len(v):5.0f} m") for name, v in per_type.items()

@@ -16,7 +16,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--out", type=output_folder, required=True, help="RUN folder: checkpoint.pt, metrics.csv, tb/"
     )
     parser.add_argument(
-        "--data", type=Path, help="the DATA folder of the shards (default: the index's folder)"
+        "--data", type=Path, help="the DATA folder of the shards (default: the one the index records)"
     )
     parser.add_argument("--model", choices=sorted(SIZES), default="tiny")
     parser.add_argument(

@@ -11,6 +11,7 @@ dropped and redone; a route whose worker dies is retried, then reported as faile
 from __future__ import annotations
 
 import json
+import logging
 import math
 import multiprocessing as mp
 import time
@@ -33,7 +34,7 @@ from datagen.camera.augment import SEGMENT_FRAMES, CameraShift, draw_shift
 from datagen.camera.camera import CameraSpec
 from datagen.camera.render import Renderer
 from datagen.drive import Agent, Tick, drive_route
-from datagen.errors import InputError
+from datagen.errors import InputError, describe_error
 from datagen.routes.file import RouteFile
 from datagen.scoring import RouteScore
 from datagen.shards.labels import WAYPOINT_DT, WAYPOINTS, PendingFrame
@@ -299,9 +300,12 @@ def collect_on_ray(
     except ImportError:
         raise InputError("--ray: Ray is not installed (pip install 'drivebuckets[ray]')") from None
     try:
-        ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+        # WARNING: Ray's INFO line on connecting is noise beside the progress bar and the summary.
+        ray.init(
+            address=address, ignore_reinit_error=True, log_to_driver=False, logging_level=logging.WARNING
+        )
     except (ConnectionError, ValueError, RuntimeError) as exc:
-        raise InputError(f"--ray {address}: no Ray cluster there ({exc})") from None
+        raise InputError(f"--ray {address}: no Ray cluster there ({describe_error(exc)})") from None
     task = ray.remote(num_cpus=1, max_retries=RETRIES)(_task)
     cache = data / "maps"
     refs = {task.remote((p, data, cache, cfg)): p for p in routes}

@@ -29,7 +29,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader
 
 from buckets.definitions import BucketConfig
-from buckets.index import rebucket
+from buckets.index import changed_shards, data_root, rebucket
 from buckets.sampler import BucketSampler, KeyedDraws
 from datagen.collect import CollectConfig
 from datagen.errors import InputError, describe_error
@@ -62,7 +62,7 @@ METRICS = (
 class TrainConfig:
     index: Path
     out: Path
-    data: Path | None = None  # the DATA root of the index's shard paths (default: the index's folder)
+    data: Path | None = None  # the DATA root of the index's shard paths (default: the one it records)
     model: str = "tiny"
     encoder: str = "vit"  # vit (the paper's, CLIP-shaped) | cnn (a small ResNet: learns faster from scratch)
     configuration: str = "C1T1"
@@ -151,7 +151,10 @@ def train(cfg: TrainConfig) -> dict:
         # here stops the pool before the fork.
         cv2.setNumThreads(1)
     table = _read_index(cfg.index)
-    data = cfg.data or cfg.index.parent
+    data = cfg.data or data_root(table, cfg.index)
+    problem = changed_shards(table, data)
+    if problem:
+        raise InputError(f"{problem} (rebuild the index: drivebuckets buckets build {data})")
     held_out = held_out_routes(table.column("route_id").to_pylist(), cfg.val_fraction)
     in_val = np.isin(table.column("route_id").to_numpy(zero_copy_only=False), sorted(held_out))
     sampler = make_sampler(table, cfg, ~in_val, ranks)

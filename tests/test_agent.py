@@ -114,7 +114,7 @@ def test_eval_with_a_checkpoint_scores_and_records_the_drives(checkpoint, routes
 def test_bad_agent_options_are_refused_before_driving(checkpoint, routes, tmp_path, capsys):
     for flags, problem in (
         (["--agent", str(checkpoint), "--creep", "-1"], "--creep must be a non-negative number"),
-        (["--agent", str(checkpoint), "--creep", "nan"], "--creep must be a non-negative number"),
+        (["--agent", str(checkpoint), "--creep", "nan"], "--creep: must be a finite number"),
         (["--agent", "expert", "--creep", "5"], "--creep applies to a learned agent only"),
     ):
         assert main(["eval", str(routes), "--out", str(tmp_path / "eval"), *flags]) == 2

@@ -200,3 +200,80 @@ def test_number_options_must_be_finite(value, tmp_path, capsys):
         "--observation-noise",
     )
     refused(capsys, ["train", "--index", route, "--out", tmp_path / "r", f"--lr={value}"], "--lr")
+
+
+def test_routes_per_scenario_is_bounded_before_anything_is_written(tmp_path, capsys):
+    out = tmp_path / "routes"
+    refused(capsys, ["datagen", "routes", "--out", out, "--per-scenario", "1000000000"], "--per-scenario")
+    assert not out.exists()
+
+
+def test_routes_are_written_as_they_are_made(routes, tmp_path, monkeypatch, capsys):
+    """A failure late in a long generation keeps the files made before it."""
+    import cli.routes
+    from datagen.routes.file import RouteFile
+    from datagen.routes.generate import GenerationError
+
+    def one_then_fail(cfg, maps, progress):
+        yield RouteFile.load(routes / HARD_BRAKE)
+        raise GenerationError("no room for StopSign on any map")
+
+    monkeypatch.setattr(cli.routes, "iter_routes", one_then_fail)
+    out = tmp_path / "routes"
+    assert main(["datagen", "routes", "--out", str(out), "--scenarios", "HardBrake,StopSign"]) == 2
+    assert "no room" in capsys.readouterr().err.splitlines()[-1]  # after the progress bar's lines
+    assert (out / HARD_BRAKE).read_text() == (routes / HARD_BRAKE).read_text()
+
+
+def test_a_folder_whose_only_shard_is_corrupt_names_it(tmp_path, capsys):
+    data = tmp_path / "data"
+    (data / "HardBrake").mkdir(parents=True)
+    shard = data / "HardBrake" / "r.mcap"
+    shard.write_bytes(os.urandom(2048))
+    refused(capsys, ["buckets", "build", data], str(shard), "no readable shard")
+    assert not (data / "index.parquet").exists()
+
+
+def test_collect_tells_written_from_kept():
+    from cli.collect import written_line
+
+    rows = [{"status": "collected"}] * 3 + [{"status": "skipped"}, {"status": "failed"}]
+    assert written_line(rows) == "Wrote 3 shards, kept 1 already complete"
+    assert written_line([{"status": "collected"}]) == "Wrote 1 shard"
+
+
+TINY_RUN = ["--steps", "2", "--batch-size", "4", "--workers", "0", "--warmup", "1", "--val-fraction", "0.5"]
+TINY_RUN += ["--val-every", "2", "--checkpoint-every", "2", "--encoder", "cnn"]
+
+
+def test_an_index_written_elsewhere_finds_its_shards_and_trains(train_index, tmp_path, capsys):
+    data = train_index.parent
+    index = tmp_path / "other" / "index.parquet"
+    assert main(["buckets", "build", str(data), "--out", str(index)]) == 0
+    assert main(["train", "--index", str(index), "--out", str(tmp_path / "run"), *TINY_RUN]) == 0
+    assert (tmp_path / "run" / "checkpoint.pt").is_file()
+
+
+def test_an_index_from_before_the_data_root_was_recorded_reads_beside_its_shards(train_index):
+    import pyarrow.parquet as pq
+
+    from buckets.index import data_root
+
+    table = pq.read_table(train_index)
+    metadata = {k: v for k, v in table.schema.metadata.items() if k != b"data_root"}
+    assert data_root(table.replace_schema_metadata(metadata), train_index) == train_index.parent
+    assert data_root(table, train_index).resolve() == train_index.parent.resolve()
+
+
+def test_a_shard_cut_short_after_indexing_is_found_before_training(train_index, tmp_path, capsys):
+    import shutil
+
+    data = tmp_path / "data"
+    shutil.copytree(train_index.parent, data)
+    shard = sorted(data.rglob("*.mcap"))[-1]  # not the first, which training opens at once
+    shard.write_bytes(shard.read_bytes()[: shard.stat().st_size // 2])
+    run = tmp_path / "run"
+    refused(
+        capsys, ["train", "--index", data / "index.parquet", "--out", run, *TINY_RUN], str(shard), "bytes"
+    )
+    assert not run.exists()

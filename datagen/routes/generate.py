@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import random
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,12 +73,17 @@ class GenerateConfig:
 
 def generate_routes(cfg: GenerateConfig, map_cache: Path, progress=None) -> list[RouteFile]:
     """All routes of a configuration, in a stable order: per type then the multi-scenario ones."""
-    routes = []
+    return list(iter_routes(cfg, map_cache, progress))
+
+
+def iter_routes(cfg: GenerateConfig, map_cache: Path, progress=None) -> Iterator[RouteFile]:
+    """The routes of `generate_routes` one at a time, so a large set is written as it is made
+    rather than held in memory until the end."""
     for name in cfg.scenarios:
         for k in range(cfg.per_scenario):
             rid = f"{name}-{cfg.split}-{k:04d}"
-            routes.append(
-                single_route(SCENARIOS[name], rid, route_seed(cfg.split, cfg.seed, rid), cfg.split, map_cache)
+            yield single_route(
+                SCENARIOS[name], rid, route_seed(cfg.split, cfg.seed, rid), cfg.split, map_cache
             )
             if progress:
                 progress()
@@ -89,10 +95,9 @@ def generate_routes(cfg: GenerateConfig, map_cache: Path, progress=None) -> list
         )
         for t in route.scenario_types:
             counts[t] += 1
-        routes.append(route)
+        yield route
         if progress:
             progress()
-    return routes
 
 
 def single_route(cls: type[Scenario], rid: str, seed: int, split: str, map_cache: Path) -> RouteFile:

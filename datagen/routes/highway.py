@@ -11,7 +11,7 @@ and eval differ by seeds and drawn configurations; the roads are the same.
 from __future__ import annotations
 
 import random
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 from datagen.camera.weather import WEATHERS
@@ -116,12 +116,17 @@ def highway_routes(
     names: tuple[str, ...], per_scenario: int, seed: int, split: str, progress=None
 ) -> list[RouteFile]:
     """`per_scenario` routes of each named kind (KINDS), in a stable order."""
-    routes = []
+    return list(iter_highway_routes(names, per_scenario, seed, split, progress))
+
+
+def iter_highway_routes(
+    names: tuple[str, ...], per_scenario: int, seed: int, split: str, progress=None
+) -> Iterator[RouteFile]:
+    """The routes of `highway_routes` one at a time (written as they are made)."""
     for name in names:
         kind = KINDS[name]
         for k in range(per_scenario):
             rid = f"{kind.type}-{split}-{k:04d}"
-            routes.append(highway_route(kind, rid, route_seed(split, seed, rid), split))
+            yield highway_route(kind, rid, route_seed(split, seed, rid), split)
             if progress:
                 progress()
-    return routes
