@@ -27,7 +27,7 @@ import numpy as np
 
 from datagen.errors import InputError
 from datagen.toml_io import read_toml
-from datagen.validate import increasing, is_number, refuse_unknown_keys
+from datagen.validate import increasing, is_number, refuse_unknown_keys, table_at
 
 # name -> weight (SimLingo's public weights; treated as shares of an epoch's draws, renormalised)
 DEFAULT_WEIGHTS = {
@@ -87,11 +87,11 @@ class BucketConfig:
     @classmethod
     def from_dict(cls, doc: dict[str, Any], source: str) -> BucketConfig:
         refuse_unknown_keys(doc, ("thresholds", "weights", "epoch_fraction"), source)
-        thresholds = _table(doc, "thresholds", source)
+        thresholds = table_at(doc, "thresholds", source)
         refuse_unknown_keys(thresholds, (f.name for f in fields(Thresholds)), source, "thresholds.")
         values = {key: _threshold(key, value, source) for key, value in thresholds.items()}
         weights = dict(DEFAULT_WEIGHTS)
-        table = _table(doc, "weights", source)
+        table = table_at(doc, "weights", source)
         refuse_unknown_keys(table, weights, source, "weights.")
         for key, value in table.items():
             if not is_number(value) or value < 0:
@@ -103,13 +103,6 @@ class BucketConfig:
         if not is_number(fraction) or not 0 < fraction <= 10:
             raise InputError(f"{source}: epoch_fraction must be a number in (0, 10], got {fraction!r}")
         return cls(replace(Thresholds(), **values), weights, float(fraction))
-
-
-def _table(doc: dict[str, Any], key: str, source: str) -> dict[str, Any]:
-    table = doc.get(key, {})
-    if not isinstance(table, dict):
-        raise InputError(f"{source}: {key} must be a table, got {table!r}")
-    return table
 
 
 def _threshold(key: str, value: Any, source: str) -> float | tuple[float, ...]:

@@ -46,6 +46,15 @@ def refuse_unknown_keys(table: dict[str, Any], known: Iterable[str], source: str
         raise InputError(f"{source}: unknown key {key!r} ({suggestion(unknown[0], known, prefix)})")
 
 
+def table_at(doc: dict[str, Any], key: str, source: str, default: Any = None) -> dict[str, Any]:
+    """The table `doc[key]` (`default`, or an empty table, where it is absent): a value of another
+    type there is refused here rather than failing as it is walked."""
+    value = doc.get(key, {} if default is None else default)
+    if not isinstance(value, dict):
+        raise InputError(f"{source}: {key} must be a table, got {value!r}")
+    return value
+
+
 def increasing(values: tuple[float, ...]) -> bool:
     """Each value above the one before: a range [lo, hi) written the wrong way round is empty."""
     return all(a < b for a, b in zip(values[:-1], values[1:], strict=True))

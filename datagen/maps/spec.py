@@ -15,7 +15,7 @@ from typing import Any
 
 from datagen.errors import InputError
 from datagen.toml_io import read_toml
-from datagen.validate import is_integer, is_number, refuse_unknown_keys, suggestion
+from datagen.validate import is_integer, is_number, refuse_unknown_keys, suggestion, table_at
 
 KINDS = ("grid", "spider", "random", "highway")
 JUNCTION_TYPES = ("traffic_light", "allway_stop", "priority_stop", "priority")
@@ -125,4 +125,4 @@ class MapSpec:
     @classmethod
     def load(cls, path: str | Path) -> MapSpec:
         data = read_toml(path)
-        return cls.from_dict(data.get("map", data), source=str(path))
+        return cls.from_dict(table_at(data, "map", str(path), default=data), source=str(path))

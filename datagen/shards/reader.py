@@ -28,7 +28,7 @@ from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.summary import Summary
 
-from datagen.errors import InputError
+from datagen.errors import InputError, describe_error
 from datagen.shards.labels import (
     FEATURE_ATTACHMENT,
     SCHEMA_VERSION,
@@ -236,9 +236,8 @@ class ShardReader:
             self.metadata = {m.name: dict(m.metadata) for m in self.reader.iter_metadata()}
         except (McapError, ValueError, EOFError, Exception) as exc:  # a truncated or foreign file
             self.stream.close()
-            raise InputError(
-                f"{self.path}: not a complete drivebuckets shard ({type(exc).__name__}: {exc})"
-            ) from None
+            why = describe_error(exc)
+            raise InputError(f"{self.path}: not a complete drivebuckets shard ({why})") from None
         if self.summary is None or not {"route", "result", "dataset"} <= set(self.metadata):
             self.stream.close()
             raise InputError(f"{self.path}: not a complete drivebuckets shard (no summary or metadata)")
