@@ -57,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     routes.set_defaults(run=_datagen_routes)
     check = dsub.add_parser("check", help="validate route files on their maps and summarise them")
     check.add_argument("routes", type=Path, nargs="+", help="route files or folders of them")
-    check.add_argument("--maps", type=Path, help="map cache (default: maps/ beside the route files)")
+    check.add_argument("--maps", type=output_folder, help="map cache (default: maps/ beside the route files)")
     check.set_defaults(run=_datagen_check)
     col = dsub.add_parser("collect", help="drive routes with the expert, one MCAP shard per route")
     col.add_argument("routes", type=Path, nargs="+", help="route files or folders of them")
@@ -136,7 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="preview.mp4 (every frame) or contact.png (12 frames)",
     )
     view.add_argument("--every", type=int, default=1, metavar="N", help="video: every Nth recorded frame")
-    view.add_argument("--maps", type=Path, help="map cache to build into (default: a temporary folder)")
+    view.add_argument(
+        "--maps", type=output_folder, help="map cache to build into (default: a temporary folder)"
+    )
     view.set_defaults(run=_view)
 
     demo = groups.add_parser("demo", help="the main job on the embedded default, end to end")

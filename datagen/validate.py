@@ -68,7 +68,8 @@ def output_folder(path: str | Path) -> Path:
     for part in (path, *path.parents):
         if part.exists() or part.is_symlink():
             if not part.is_dir():
-                what = "is a file" if part == path else f"lies under the file {part}"
+                kind = "a link to nothing" if not part.exists() else "a file"
+                what = f"is {kind}" if part == path else f"{part} is {kind}"
                 raise InputError(f"{path}: {what}, not a folder (name a folder to write into)")
             break
     return path

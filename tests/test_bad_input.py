@@ -37,7 +37,7 @@ def a_file(tmp_path) -> Path:
 
 
 @pytest.mark.parametrize("under", [False, True], ids=["the-file", "below-the-file"])
-@pytest.mark.parametrize("command", ["collect", "routes", "map", "eval", "train"])
+@pytest.mark.parametrize("command", ["collect", "routes", "map", "eval", "train", "demo", "check"])
 def test_out_naming_an_existing_file_is_refused(
     command, under, routes, train_index, a_file, tmp_path, capsys
 ):
@@ -50,6 +50,8 @@ def test_out_naming_an_existing_file_is_refused(
         "map": ["datagen", "map", spec, "--out", out],
         "eval": ["eval", routes / HARD_BRAKE, "--out", out],
         "train": ["train", "--index", train_index, "--out", out, "--steps", "1", "--workers", "0"],
+        "demo": ["demo", "--out", out],
+        "check": ["datagen", "check", routes / HARD_BRAKE, "--maps", out],
     }[command]
     before = digests(a_file)
     refused(capsys, argv, str(out), "not a folder")
@@ -123,6 +125,14 @@ def test_resume_from_a_broken_checkpoint(train_index, tmp_path, capsys, write, p
     argv = ["train", "--index", train_index, "--out", run, "--resume", "--workers", "0", "--steps", "1"]
     refused(capsys, argv, str(run / "checkpoint.pt"), problem)
     assert digests(run) == before
+
+
+def test_eval_with_a_random_bytes_checkpoint_as_agent(routes, tmp_path, capsys):
+    agent = tmp_path / "checkpoint.pt"
+    agent.write_bytes(os.urandom(4096))
+    argv = ["eval", routes / HARD_BRAKE, "--agent", agent, "--out", tmp_path / "eval"]
+    refused(capsys, argv, str(agent), "not a readable checkpoint")
+    assert not (tmp_path / "eval").exists()
 
 
 def test_clip_weights_of_random_bytes_is_one_line(train_index, tmp_path, capsys):
