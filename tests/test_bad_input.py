@@ -162,6 +162,7 @@ def test_eval_rerun_over_a_corrupt_route_result(routes, tmp_path, capsys):
         (lambda t: t.replace("schema = 1\n", "schema = 1\nwheather = 'clear'\n"), "did you mean 'weather'?"),
         (lambda t: t.replace("vehicles =", "vehicle ="), "did you mean 'traffic.vehicles'?"),
         (lambda t: t.replace("trigger_s =", "trigger =", 1), "did you mean 'scenarios[0].trigger_s'?"),
+        (lambda t: t.replace("decel =", "decell ="), "of HardBrake (did you mean 'decel'?)"),
         (
             lambda t: t.replace('split = "train"', 'split = "eval"'),
             "the id 'HardBrake-train-0000' says train",
@@ -169,7 +170,7 @@ def test_eval_rerun_over_a_corrupt_route_result(routes, tmp_path, capsys):
         (lambda t: t.replace("start_s =", "start_s = nan #"), "ego.start_s must be a number"),
         (lambda t: t.replace("seed = ", "seed = true #", 1), "seed must be an integer"),
     ],
-    ids=["ego-typo", "top-level-typo", "traffic-typo", "scenario-typo", "split-vs-id", "nan", "bool"],
+    ids=["ego", "top-level", "traffic", "scenario", "param", "split-vs-id", "nan", "bool"],
 )
 def test_route_file_mistakes_are_refused_with_a_suggestion(routes, tmp_path, capsys, edit, expected):
     path = tmp_path / HARD_BRAKE

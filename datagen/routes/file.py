@@ -29,7 +29,7 @@ from datagen.errors import InputError
 from datagen.maps.spec import MapSpec
 from datagen.scenarios import SCENARIOS, ScenarioSpec
 from datagen.toml_io import read_toml
-from datagen.validate import is_integer, is_number, refuse_unknown_keys
+from datagen.validate import is_integer, is_number, refuse_unknown_keys, suggestion
 from datagen.worlds.highway_scenes import SIM_HZ, TYPES, HighwayScene
 from datagen.worlds.traffic import TrafficSpec
 
@@ -135,7 +135,10 @@ class RouteFile:
             params = sc.table("params", required=False)
             for key, value in params.items():
                 if highway or key not in SCENARIOS[name].defaults:
-                    raise InputError(f"{source}: scenarios[{k}].params.{key} is not a parameter of {name}")
+                    hint = "it takes none" if highway else suggestion(key, SCENARIOS[name].defaults)
+                    raise InputError(
+                        f"{source}: scenarios[{k}].params.{key} is not a parameter of {name} ({hint})"
+                    )
                 if not is_number(value) or value < 0:
                     raise InputError(f"{source}: scenarios[{k}].params.{key} must be a non-negative number")
             scenarios.append(ScenarioSpec(name, sc.number("trigger_s", 0.0, 10_000.0), dict(params)))
