@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -15,7 +14,7 @@ from tqdm import tqdm
 from cli.routes import load_routes, route_paths
 from datagen.drive import Agent
 from datagen.errors import InputError
-from datagen.evaluate import RECORDING, evaluate, plot_summaries
+from datagen.evaluate import RECORDING, drive_routes, finished, plot_summaries
 from datagen.rules import scoring_rules
 from datagen.scoring import summarise
 from expert.agents import AGENTS, noisy_expert
@@ -44,9 +43,10 @@ def run(args: argparse.Namespace) -> int:
     load_routes(paths, args.world)
     out: Path = args.out
     record = RECORDING if args.record else None
-    with tqdm(total=len(paths), desc=f"eval {name}", unit="route", leave=False) as bar:
-        scores, errors = evaluate(
-            paths,
+    earlier, todo = finished(paths, out, rules.name)  # before the bar: a refusal is one line
+    with tqdm(total=len(todo), desc=f"eval {name}", unit="route", leave=False) as bar:
+        driven, errors = drive_routes(
+            todo,
             make_agent,
             out,
             workers=args.workers,
@@ -54,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
             record=record,
             scoring=rules.name,
         )
+    scores = sorted(earlier + driven, key=lambda s: s.route_id)
     summary = summarise(scores)
     summary["agent"] = args.agent
     summary["scoring"] = rules.name
@@ -79,7 +80,7 @@ def resolve_agent(args: argparse.Namespace) -> tuple[Callable[[], Agent], str]:
     if args.observation_noise > 0 and args.agent != "expert":
         raise InputError("--observation-noise applies to the expert only")
     for flag, value in (("--early-stop", args.early_stop), ("--creep", args.creep)):
-        if value is not None and not (math.isfinite(value) and value >= 0):
+        if value is not None and value < 0:  # finite: argparse's type saw to that
             raise InputError(f"{flag} must be a non-negative number, got {value}")
         if value is not None and args.agent in AGENTS:
             raise InputError(f"{flag} applies to a learned agent only")

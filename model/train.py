@@ -30,16 +30,18 @@ import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
 from buckets.definitions import BucketConfig
-from buckets.index import rebucket
+from buckets.index import changed_shards, data_root, rebucket
 from buckets.sampler import BucketSampler, KeyedDraws
 from datagen.collect import CollectConfig
-from datagen.errors import InputError
+from datagen.errors import InputError, describe_error
 from datagen.shards.labels import WAYPOINT_DT
 from datagen.shards.reader import ShardReader
 from model.dataset import DatasetConfig, ShardDataset, collate, worker_init_fn
 from model.model import ENCODERS, CarLLaVA, ModelConfig, build_model, count_parameters, describe, model_config
 
 CHECKPOINT = "checkpoint.pt"
+# What a run's checkpoint must hold to be resumed (_save_checkpoint writes them all).
+RESUME_KEYS = ("step", "model", "optimizer", "sampler", "rng", "model_config")
 METRICS = (
     "step",
     "epoch",
@@ -61,7 +63,7 @@ METRICS = (
 class TrainConfig:
     index: Path
     out: Path
-    data: Path | None = None  # the DATA root of the index's shard paths (default: the index's folder)
+    data: Path | None = None  # the DATA root of the index's shard paths (default: the one it records)
     model: str = "tiny"
     encoder: str = "vit"  # vit (the paper's, CLIP-shaped) | cnn (a small ResNet: learns faster from scratch)
     configuration: str = "C1T1"
@@ -150,7 +152,10 @@ def train(cfg: TrainConfig) -> dict:
         # here stops the pool before the fork.
         cv2.setNumThreads(1)
     table = _read_index(cfg.index)
-    data = cfg.data or cfg.index.parent
+    data = cfg.data or data_root(table, cfg.index)
+    problem = changed_shards(table, data)
+    if problem:
+        raise InputError(f"{problem} (rebuild the index: drivebuckets buckets build {data})")
     held_out = held_out_routes(table.column("route_id").to_pylist(), cfg.val_fraction)
     in_val = np.isin(table.column("route_id").to_numpy(zero_copy_only=False), sorted(held_out))
     sampler = make_sampler(table, cfg, ~in_val, ranks)
@@ -476,7 +481,7 @@ def _load_checkpoint(path: Path, model, optimizer, sampler, mcfg: ModelConfig) -
     """Restore a run in place; its (step, seconds of training so far)."""
     if not path.is_file():
         raise InputError(f"{path}: no checkpoint to resume from")
-    state = torch.load(path, map_location="cpu", weights_only=False)
+    state = read_checkpoint(path, RESUME_KEYS)
     if state["model_config"] != mcfg.to_dict():
         raise InputError(f"{path}: the checkpoint's model configuration differs from this run's")
     model.load_state_dict(state["model"])
@@ -491,19 +496,32 @@ def _load_checkpoint(path: Path, model, optimizer, sampler, mcfg: ModelConfig) -
     return int(state["step"]), float(state.get("train_seconds", 0.0))
 
 
+def read_checkpoint(path: Path, keys: tuple[str, ...]) -> dict:
+    """The saved state of a checkpoint, which must hold `keys`: a truncated, corrupt or foreign file
+    is one line naming it, never torch's traceback (what --resume and --agent are given)."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # zip, pickle and torch errors come in many types
+        raise InputError(f"{path}: not a readable checkpoint ({describe_error(exc)})") from None
+    missing = [k for k in keys if not isinstance(state, dict) or k not in state]
+    if missing:
+        raise InputError(f"{path}: not a drivebuckets checkpoint (no {missing[0]!r} in it)")
+    return state
+
+
 def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[CarLLaVA, dict]:
     """A trained model from RUN/checkpoint.pt, in eval mode, and the checkpoint's configurations."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such checkpoint")
+    state = read_checkpoint(path, ("model", "model_config"))
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
         known = {f.name for f in fields(ModelConfig)}
         # checkpoints from before the speed prior and the acceleration input
         stored = {"speed_prior": False, "accel_input": False, **state["model_config"]}
         mcfg = ModelConfig(**{k: v for k, v in stored.items() if k in known})
     except Exception as exc:  # a file that is not one of our checkpoints
-        raise InputError(f"{path}: not a drivebuckets checkpoint ({type(exc).__name__}: {exc})") from None
+        raise InputError(f"{path}: not a drivebuckets checkpoint ({describe_error(exc)})") from None
     model = CarLLaVA(mcfg)
     model.load_state_dict(state["model"])
     return model.to(device).eval(), state
