@@ -27,6 +27,7 @@ import numpy as np
 
 from datagen.errors import InputError
 from datagen.toml_io import read_toml
+from expert.geometry import wrap_angle
 
 # name -> weight (SimLingo's public weights; treated as shares of an epoch's draws, renormalised)
 DEFAULT_WEIGHTS = {
@@ -138,7 +139,7 @@ def tag(features: dict[str, np.ndarray], cfg: BucketConfig | None = None) -> dic
     lateral = np.abs(np.asarray(features["lateral"], dtype=float))
     kind = np.asarray(features["leading_type"])
     distance = np.asarray(features["leading_distance"], dtype=float)
-    yaw = np.abs((np.asarray(features["leading_yaw"], dtype=float) + np.pi) % (2 * np.pi) - np.pi)
+    yaw = np.abs(wrap_angle(np.asarray(features["leading_yaw"], dtype=float)))
     vehicle = kind == "vehicle"
     oncoming = vehicle & (yaw >= np.pi - t.oncoming_yaw)
     b = t.accel_bins

@@ -32,6 +32,7 @@ from datagen.scoring import MINOR
 from datagen.shards.labels import decode_features
 from datagen.shards.reader import ShardReader, index_records
 from datagen.toml_io import parse_toml
+from expert.timebase import RECORD_HZ
 
 GLITCH_DISTANCE = 10.0
 # What the bucket rules read (buckets/definitions.py), and every feature the index keeps.
@@ -68,7 +69,7 @@ def smoothed_accel(series: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarr
         return []
     lengths = np.array([len(v) for _, v in series])
     n, m = len(series), int(lengths.max()) if len(series) else 0
-    dt = np.full((m, n), 0.2)
+    dt = np.full((m, n), 1.0 / RECORD_HZ)  # one-frame routes and the padding
     z = np.zeros((m, n))
     for j, (t, v) in enumerate(series):
         z[: len(v), j] = v

@@ -40,6 +40,7 @@ from datagen.shards.labels import WAYPOINT_DT, WAYPOINTS, PendingFrame
 from datagen.shards.reader import ShardReader, is_complete
 from datagen.shards.writer import ShardWriter, partial_path
 from expert.agents import ExpertAgent
+from expert.timebase import RECORD_HZ
 from expert.world import WorldView
 
 RETRIES = 2
@@ -47,7 +48,7 @@ RETRIES = 2
 
 @dataclass(frozen=True)
 class CollectConfig:
-    fps: float = 5.0
+    fps: float = RECORD_HZ
     camera: CameraSpec = field(default_factory=CameraSpec)  # 512x256, 110°, at (-1.5, 0, 2.0)
     augmented: bool = True  # a second front view from a shifted, turned camera (TF++/CarLLaVA)
     rear: bool = False  # a low-resolution rear view (the C2T1 configuration)

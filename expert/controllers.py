@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from expert.geometry import wrap_angle
+from expert.timebase import SIM_DT
 from expert.world import Control, EgoState
 
 
@@ -21,7 +23,7 @@ class PID:
     """PID with an integral and derivative over a short window of past errors (as carla_garage),
     which bounds wind-up without a separate clamp."""
 
-    def __init__(self, kp: float, ki: float, kd: float, dt: float = 0.05, window: int = 20) -> None:
+    def __init__(self, kp: float, ki: float, kd: float, dt: float = SIM_DT, window: int = 20) -> None:
         self.kp, self.ki, self.kd, self.dt = kp, ki, kd, dt
         self.errors: deque[float] = deque(maxlen=window)
 
@@ -51,7 +53,7 @@ class LateralParams:
 
 
 class LateralController:
-    def __init__(self, params: LateralParams | None = None, dt: float = 0.05) -> None:
+    def __init__(self, params: LateralParams | None = None, dt: float = SIM_DT) -> None:
         self.params = params or LateralParams()
         p = self.params
         self.pid = PID(p.kp, p.ki, p.kd, dt=dt, window=10)
@@ -65,7 +67,7 @@ class LateralController:
         ahead of the ego)."""
         target = _point_ahead(path, np.array([ego.x, ego.y]), self.lookahead(ego.speed))
         bearing = math.atan2(target[1] - ego.y, target[0] - ego.x)
-        error = (bearing - ego.yaw + math.pi) % (2 * math.pi) - math.pi
+        error = wrap_angle(bearing - ego.yaw)
         return min(max(float(self.pid.step(error)), -1.0), 1.0)
 
 
@@ -81,7 +83,7 @@ class LongitudinalParams:
 
 
 class LongitudinalController:
-    def __init__(self, params: LongitudinalParams | None = None, dt: float = 0.05) -> None:
+    def __init__(self, params: LongitudinalParams | None = None, dt: float = SIM_DT) -> None:
         self.params = params or LongitudinalParams()
         p = self.params
         self.pid = PID(p.kp, p.ki, p.kd, dt=dt, window=20)
@@ -103,7 +105,7 @@ class LongitudinalController:
 class RouteFollower:
     """Lateral plus longitudinal control along a path at a target speed: the pair both drivers use."""
 
-    def __init__(self, dt: float = 0.05) -> None:
+    def __init__(self, dt: float = SIM_DT) -> None:
         self.lateral = LateralController(dt=dt)
         self.longitudinal = LongitudinalController(dt=dt)
 

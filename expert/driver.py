@@ -17,10 +17,11 @@ import numpy as np
 from expert import commentary
 from expert.controllers import RouteFollower
 from expert.forecast import MIN_WALKER_SPEED, Tracker, forecast_vehicles, forecast_walkers
-from expert.geometry import boxes_corners, pairwise_overlap
+from expert.geometry import boxes_corners, pairwise_overlap, world_to_frame, wrap_angle
 from expert.idm import comfortable_decel, idm_target_speed
 from expert.plan import Hazards, LeadingObject, Plan
 from expert.route import Command, JunctionPassage, Route, junction_passages, route_crossings
+from expert.timebase import SIM_DT
 from expert.world import ActorKind, Control, RoadMap, Signal, WorldView
 
 DENSE = 0.1  # metres between points of the internal path
@@ -91,7 +92,9 @@ _PRIORITY = {"red_light": 0, "stop_sign": 1, "walker": 2, "vehicle": 3, "obstacl
 class Expert:
     """Drives one route. `step(view)` once per tick returns (controls, plan)."""
 
-    def __init__(self, route: Route, roadmap: RoadMap, config: ExpertConfig | None = None, dt: float = 0.05):
+    def __init__(
+        self, route: Route, roadmap: RoadMap, config: ExpertConfig | None = None, dt: float = SIM_DT
+    ):
         self.route, self.map, self.dt = route, roadmap, dt
         self.cfg = config or ExpertConfig()
         self.rng = np.random.default_rng(self.cfg.seed)
@@ -305,7 +308,7 @@ class Expert:
         k = d.argmin(axis=1)
         close = d[np.arange(len(idx)), k] < cfg.leading_lateral
         heading = self.dyaw[self._index(s + arc[k])]
-        rel = (view.vehicles.yaw[idx] - heading + np.pi) % (2 * np.pi) - np.pi
+        rel = wrap_angle(view.vehicles.yaw[idx] - heading)
         ok = close & (np.abs(rel) < cfg.leading_heading) & (arc[k] > 0.5)
         if not ok.any():
             return None
@@ -378,7 +381,7 @@ class Expert:
         out = []
         for j in (first >= 0).nonzero()[0]:
             i = idx[j]
-            rel = float((view.vehicles.yaw[i] - ego.yaw + np.pi) % (2 * np.pi) - np.pi)
+            rel = float(wrap_angle(view.vehicles.yaw[i] - ego.yaw))
             gap = travelled[first[j]] - 1.0
             out.append(
                 _Candidate(
@@ -623,7 +626,7 @@ class Expert:
             conflicts = self._priority_traffic(view, tracks, p)
             if conflicts:
                 i = conflicts[0]
-                rel = float((view.vehicles.yaw[i] - view.ego.yaw + np.pi) % (2 * np.pi) - np.pi)
+                rel = float(wrap_angle(view.vehicles.yaw[i] - view.ego.yaw))
                 return [
                     _Candidate(
                         "red_light",
@@ -730,7 +733,7 @@ class Expert:
         along = np.array([p[0] for p in proj])
         lateral = np.array([p[1] for p in proj])
         in_lane = np.abs(lateral - sw.shift) < 2.2
-        rel = (view.vehicles.yaw - self.dyaw[self._index(along)] + np.pi) % (2 * np.pi) - np.pi
+        rel = wrap_angle(view.vehicles.yaw - self.dyaw[self._index(along)])
         oncoming = np.abs(rel) > math.pi / 2
         # Time to be back in lane 10 m past the site, accelerating at 2.5 m/s² to the passing speed.
         v_pass, accel = self.cfg.two_way_pass_speed, 2.5
@@ -878,9 +881,7 @@ class Expert:
         cum = np.concatenate([[0.0], np.cumsum(seg)])
         q = np.arange(20.0)
         pts = np.stack([np.interp(q, cum, line[:, 0]), np.interp(q, cum, line[:, 1])], axis=1)
-        c, sn = math.cos(ego.yaw), math.sin(ego.yaw)
-        rel = pts - (ego.x, ego.y)
-        return np.stack([rel[:, 0] * c + rel[:, 1] * sn, -rel[:, 0] * sn + rel[:, 1] * c], axis=1)
+        return world_to_frame(pts, ego.x, ego.y, ego.yaw)
 
 
 def _conflict_boxes(ego, length, width, pad_width: float, growth: float, t):

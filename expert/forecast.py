@@ -19,6 +19,7 @@ import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 
+from expert.geometry import wrap_angle
 from expert.world import Actors
 
 MIN_WALKER_SPEED = 0.5
@@ -91,7 +92,7 @@ class Tracker:
         pos = pos + innov * self.k_pos[0, 0]
         vel = p_vel + innov * self.k_pos[2, 0]
         yaw_pred = p_yaw + p_rate * dt
-        yaw_innov = (yaw - yaw_pred + np.pi) % (2 * np.pi) - np.pi
+        yaw_innov = wrap_angle(yaw - yaw_pred)
         new_yaw = yaw_pred + yaw_innov * self.k_yaw[0, 0]
         new_rate = p_rate + yaw_innov * self.k_yaw[1, 0]
         if fresh is not None:

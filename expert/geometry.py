@@ -105,6 +105,22 @@ def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+def world_to_frame(points, x: float, y: float, yaw: float) -> np.ndarray:
+    """World points (N, 2) in the frame of a pose at (x, y, yaw): x forward, y left (REP-103). With
+    the ego's pose this is the ego frame every label, the expert's path and the headlights use."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    rel = np.asarray(points, dtype=float) - (x, y)
+    return np.stack([rel[:, 0] * c + rel[:, 1] * s, -rel[:, 0] * s + rel[:, 1] * c], axis=1)
+
+
+def frame_to_world(points, x: float, y: float, yaw: float) -> np.ndarray:
+    """The inverse of `world_to_frame`: points (N, 2) of the frame of a pose at (x, y, yaw) in the
+    world frame."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    return np.stack([x + p[:, 0] * c - p[:, 1] * s, y + p[:, 0] * s + p[:, 1] * c], axis=1)
+
+
 def point_along(points: np.ndarray, s: float) -> tuple[np.ndarray, float]:
     """The point at arc length `s` along a polyline (clamped to its ends) and the heading there."""
     seg = np.diff(points, axis=0)

@@ -9,6 +9,7 @@ from cli.main import main
 from datagen.maps import MapSpec, build_map
 from datagen.worlds.sumo import EgoStart, SumoWorld
 from datagen.worlds.traffic import TrafficSpec
+from expert.geometry import wrap_angle
 from expert.world import LaneKind, RoadMap
 
 EMPTY = TrafficSpec(vehicles=0, walkers=0)
@@ -54,7 +55,7 @@ def straight_on(roadmap: RoadMap, lane_id: str) -> tuple[str, ...]:
     best = None
     for via in lane.successors:
         for nxt in roadmap.lanes[via].successors:
-            turn = abs((_heading(roadmap.lanes[nxt].centre) - heading + np.pi) % (2 * np.pi) - np.pi)
+            turn = abs(wrap_angle(_heading(roadmap.lanes[nxt].centre) - heading))
             if best is None or turn < best[0]:
                 best = (turn, roadmap.lanes[nxt].road)
     return (lane.road, best[1]) if best else (lane.road,)

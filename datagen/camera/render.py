@@ -69,6 +69,7 @@ from datagen.camera.scene import (
     static_scene,
 )
 from datagen.camera.weather import Weather
+from expert.geometry import world_to_frame
 from expert.world import ActorKind, RoadMap, Signal, WorldView
 
 GROUND_BASE = {
@@ -817,8 +818,7 @@ def _face_colours(
     if w.night:
         ego = view.ego
         fx, fy = math.cos(ego.yaw), math.sin(ego.yaw)
-        rel = centres[item, :2] - (ego.x, ego.y)
-        local = np.column_stack([rel[:, 0] * fx + rel[:, 1] * fy, rel[:, 1] * fx - rel[:, 0] * fy])
+        local = world_to_frame(centres[item, :2], ego.x, ego.y, ego.yaw)
         toward = np.where(two_sided, 0.7, np.maximum(-(n[:, 0] * fx + n[:, 1] * fy), 0.0))
         shade = shade + 0.85 * headlight(local) * (0.3 + 0.7 * toward)
     col = rows[:, 15:18] * (np.asarray(w.tint) * shade[:, None])

@@ -27,6 +27,7 @@ from pathlib import Path
 from datagen.maps.highway import write_highway_plain
 from datagen.maps.spec import MapSpec
 from datagen.sumo_env import run_tool, sumo_version
+from expert.geometry import wrap_angle
 
 NET_FILE = "map.net.xml"
 SPEC_FILE = "spec.json"
@@ -231,7 +232,7 @@ def _streets(edges: list[ET.Element], pos: dict[str, tuple[float, float]]) -> li
             for j in outgoing.get(node, []):
                 if edges[j].get("to") == edges[i].get("from"):
                     continue  # the reverse edge: a U-turn, not a continuation
-                turn = abs((heading(j) - heading(i) + math.pi) % (2 * math.pi) - math.pi)
+                turn = abs(wrap_angle(heading(j) - heading(i)))
                 if math.degrees(turn) <= STRAIGHT_DEG:
                     pairs.append((turn, i, j))
         used_in, used_out = set(), set()

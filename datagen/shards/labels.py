@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from expert.geometry import frame_to_world, world_to_frame
 from expert.plan import Plan
 from expert.world import Control, EgoState
 
@@ -129,17 +130,12 @@ def features(labels: dict) -> dict:
 
 def to_ego(points: np.ndarray, ego: EgoState) -> np.ndarray:
     """World points (N, 2) in the ego frame of `ego`."""
-    c, s = math.cos(ego.yaw), math.sin(ego.yaw)
-    rel = np.asarray(points, dtype=float) - (ego.x, ego.y)
-    return np.stack([rel[:, 0] * c + rel[:, 1] * s, -rel[:, 0] * s + rel[:, 1] * c], axis=1)
+    return world_to_frame(points, ego.x, ego.y, ego.yaw)
 
 
-def from_ego(points, x: float, y: float, yaw: float) -> np.ndarray:
-    """Points (N, 2) in the ego frame of an ego at (x, y, yaw) back in the world frame (the inverse
-    of `to_ego`); the pose as numbers, so a recorded `/ego/state` works as well as an EgoState."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    p = np.asarray(points, dtype=float).reshape(-1, 2)
-    return np.stack([x + p[:, 0] * c - p[:, 1] * s, y + p[:, 0] * s + p[:, 1] * c], axis=1)
+# Points of an ego frame back in the world, the pose as numbers (a recorded `/ego/state` works as
+# well as an EgoState): the labels' name for it.
+from_ego = frame_to_world
 
 
 def _r(points: np.ndarray) -> list[list[float]]:

@@ -26,10 +26,11 @@ from datagen.episode import route_map
 from datagen.errors import InputError
 from datagen.routes.file import RouteFile
 from datagen.routes.plan import plan_route
-from datagen.shards.labels import from_ego
 from datagen.shards.reader import ShardReader
 from datagen.toml_io import parse_toml
 from datagen.worlds.ego import VehicleParams
+from expert.geometry import frame_to_world
+from expert.timebase import RECORD_HZ
 from expert.world import ActorKind, Actors, EgoState, RoadMap, StaticObstacle, WorldView
 
 SUFFIXES = (".mp4", ".png")
@@ -170,8 +171,10 @@ def _topdown(scene: _Scene, frame: _Frame, dt: float, width: int, height: int) -
         pixels_per_metre=ppm,
         window=max(width, height) / ppm,
         route=scene.route,
-        path=from_ego(lab["path"], st["x"], st["y"], st["yaw"]) if lab.get("path") else None,
-        waypoints=from_ego(lab["waypoints"], st["x"], st["y"], st["yaw"]) if lab.get("waypoints") else None,
+        path=frame_to_world(lab["path"], st["x"], st["y"], st["yaw"]) if lab.get("path") else None,
+        waypoints=frame_to_world(lab["waypoints"], st["x"], st["y"], st["yaw"])
+        if lab.get("waypoints")
+        else None,
     )
     # A square centred on the ego: keep the middle `height` x `width` of it.
     h, w = img.shape[:2]
@@ -210,7 +213,7 @@ def _compose(reader: ShardReader, scene: _Scene, frame: _Frame, dt: float) -> np
 
 
 def _fps(reader: ShardReader) -> float:
-    return float(reader.metadata["dataset"].get("fps", 5.0))
+    return float(reader.metadata["dataset"].get("fps", RECORD_HZ))
 
 
 def _indices(count: int, every: int) -> list[int]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from expert.geometry import wrap_angle
 from expert.world import Control, EgoState
 
 
@@ -76,7 +77,7 @@ class EgoVehicle:
         mid_heading = heading + self.yaw_rate * dt / 2
         self.x += distance * math.cos(mid_heading)
         self.y += distance * math.sin(mid_heading)
-        self.yaw = (self.yaw + self.yaw_rate * dt + math.pi) % (2 * math.pi) - math.pi
+        self.yaw = wrap_angle(self.yaw + self.yaw_rate * dt)
         self.speed = new_speed
 
     def pose(self) -> tuple[float, float, float]:

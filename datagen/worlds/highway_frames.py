@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from expert.geometry import wrap_angle
+
 
 def mirror_xy(points):
     """highway-env (x, y) <-> world (x, y), for one point (2,) or many (N, 2)."""
@@ -23,4 +25,4 @@ def mirror_xy(points):
 def mirror_yaw(heading):
     """highway-env heading <-> world yaw, wrapped to [-pi, pi). Floats or arrays; also for steering
     angles (a left turn is a negative highway-env steering angle)."""
-    return (-np.asarray(heading, dtype=float) + np.pi) % (2 * np.pi) - np.pi
+    return wrap_angle(-np.asarray(heading, dtype=float))

@@ -31,6 +31,7 @@ from datagen.worlds.sumo_frames import (
 )
 from datagen.worlds.traffic import Traffic, TrafficSpec
 from expert.geometry import point_along
+from expert.timebase import SIM_DT
 from expert.world import ActorKind, Actors, Control, StaticObstacle, WorldView
 
 EGO_ID = "ego"
@@ -79,7 +80,7 @@ def _points(get: Callable[[str], tuple[float, float]], ids: tuple[str, ...]) -> 
 class SumoWorld:
     """A SUMO world on one map. `reset` per route, then `step(control)` per 0.05 s tick."""
 
-    def __init__(self, built: BuiltMap, *, dt: float = 0.05, vehicle: VehicleParams | None = None) -> None:
+    def __init__(self, built: BuiltMap, *, dt: float = SIM_DT, vehicle: VehicleParams | None = None) -> None:
         self.built = built
         self.dt = dt
         self.vehicle_params = vehicle or VehicleParams()

@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from expert.geometry import wrap_angle
+
 
 def yaw_from_sumo(angle_deg):
     """SUMO compass degrees -> yaw in radians in [-pi, pi). Works on floats and arrays."""
-    return (np.radians(90.0 - np.asarray(angle_deg, dtype=float)) + np.pi) % (2 * np.pi) - np.pi
+    return wrap_angle(np.radians(90.0 - np.asarray(angle_deg, dtype=float)))
 
 
 def sumo_angle(yaw) -> float:
