@@ -20,6 +20,7 @@ from expert.forecast import MIN_WALKER_SPEED, Tracker, forecast_vehicles, foreca
 from expert.geometry import boxes_corners, pairwise_overlap, world_to_frame, wrap_angle
 from expert.idm import comfortable_decel, idm_target_speed
 from expert.plan import Hazards, LeadingObject, Plan
+from expert.roadgraph import approaches
 from expert.route import Command, JunctionPassage, Route, junction_passages, route_crossings
 from expert.timebase import SIM_DT
 from expert.world import ActorKind, Control, RoadMap, Signal, WorldView
@@ -101,7 +102,7 @@ class Expert:
         self._densify()
         self.passages = junction_passages(route, roadmap)
         self.crossings = [(cs, roadmap.lanes[lane]) for cs, lane in route_crossings(route, roadmap)]
-        self._approaches = {p.junction: _approaches(roadmap, p.junction) for p in self.passages}
+        self._approaches = {p.junction: approaches(roadmap, p.junction) for p in self.passages}
         self.follower = RouteFollower(dt)
         noise = max(self.cfg.observation_noise, 0.05)
         self.vehicle_tracker = Tracker(
@@ -549,10 +550,10 @@ class Expert:
         """Remember when other vehicles came to a halt at this junction's stop lines (all-way order)."""
         queue = self.stop_queue.setdefault(junction, {})
         present = set()
-        for end, heading, _ in self._approaches[junction].values():
-            rel = tracks.xy - end
-            along = rel @ heading
-            lateral = np.abs(rel[:, 0] * heading[1] - rel[:, 1] * heading[0])
+        for a in self._approaches[junction].values():
+            rel = tracks.xy - a.end
+            along = rel @ a.heading
+            lateral = np.abs(rel[:, 0] * a.heading[1] - rel[:, 1] * a.heading[0])
             waiting = (along > -9.0) & (along < 1.0) & (lateral < 4.0) & (tracks.speed < 0.5)
             for i in waiting.nonzero()[0]:
                 vid = view.vehicles.ids[i]
@@ -588,7 +589,7 @@ class Expert:
         t_clear = max(distance / max(v, 4.0), math.sqrt(2 * distance / 2.5)) + margin
         out = []
         signals = self.map.lane_signals
-        for road, (end, heading, priority) in self._approaches[p.junction].items():
+        for road, a in self._approaches[p.junction].items():
             if road == ego_road:
                 continue
             if p.entry_lane in signals:  # at a light: only approaches that have green now
@@ -598,12 +599,12 @@ class Expert:
                     for ln in lanes
                 ):
                     continue
-            elif not priority:
+            elif not a.priority:
                 continue
-            rel = tracks.xy - end
-            along = rel @ heading  # negative: before the stop line
-            lateral = np.abs(rel[:, 0] * heading[1] - rel[:, 1] * heading[0])
-            facing = (tracks.velocity @ heading) > 0.5
+            rel = tracks.xy - a.end
+            along = rel @ a.heading  # negative: before the stop line
+            lateral = np.abs(rel[:, 0] * a.heading[1] - rel[:, 1] * a.heading[0])
+            facing = (tracks.velocity @ a.heading) > 0.5
             coming = (along < 2.0) & (along > -70.0) & (lateral < 5.0) & facing
             t_arrive = -along / np.maximum(tracks.speed, 0.1)
             out += (coming & (t_arrive < t_clear)).nonzero()[0].tolist()
@@ -897,25 +898,3 @@ def _conflict_boxes(ego, length, width, pad_width: float, growth: float, t):
 def _smoothstep(x):
     x = np.clip(x, 0.0, 1.0)
     return x * x * (3 - 2 * x)
-
-
-def _approaches(roadmap: RoadMap, junction: str) -> dict[str, tuple[np.ndarray, np.ndarray, bool]]:
-    """Per road entering `junction`: its stop-line point, heading there, and whether it has priority
-    (any of its movements does not give way)."""
-    out = {}
-    for lane in roadmap.lanes.values():
-        if lane.junction is not None or lane.kind.value != "driving":
-            continue
-        vias = [roadmap.lanes[v] for v in lane.successors if roadmap.lanes[v].junction == junction]
-        if not vias:
-            continue
-        end = lane.centre[-1]
-        d = end - lane.centre[-2]
-        heading = d / max(np.hypot(*d), 1e-9)
-        priority = any(not v.must_yield for v in vias)
-        if lane.road in out:
-            old = out[lane.road]
-            out[lane.road] = (old[0], old[1], old[2] or priority)
-        else:
-            out[lane.road] = (end, heading, priority)
-    return out

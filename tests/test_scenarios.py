@@ -11,12 +11,11 @@ import pytest
 
 from datagen.episode import Episode
 from datagen.routes.generate import route_seed, single_route
-from datagen.routes.plan import connections, next_roads
 from datagen.scenarios import SCENARIOS
 from datagen.scenarios.actors import add_vehicle
-from datagen.scenarios.base import incoming_roads, lane_position
 from datagen.worlds.events import EventKind
 from expert.controllers import RouteFollower
+from expert.roadgraph import approaches, connections, lane_position, next_roads
 from expert.route import junction_passages
 from expert.world import Control, Signal
 
@@ -269,7 +268,7 @@ def test_highway_merge_meets_mainline_traffic(routes):
     merge = ep.route.point_at(passage.s_in)
     for view in drive(ep, 14.0):
         if ego_front_s(ep, view) >= passage.s_in:
-            mainline = set(incoming_roads(ep.map, passage.junction)) - {ep.map.lanes[passage.entry_lane].road}
+            mainline = set(approaches(ep.map, passage.junction)) - {ep.map.lanes[passage.entry_lane].road}
             assert mainline
             gaps = [
                 np.hypot(*(xy - merge))

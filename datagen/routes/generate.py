@@ -18,10 +18,10 @@ from datagen.errors import InputError
 from datagen.maps import MapSpec, build_map
 from datagen.maps.roadmap import load_roadmap
 from datagen.routes.file import RouteFile
-from datagen.routes.plan import connections, next_roads, plan_route
+from datagen.routes.plan import plan_route
 from datagen.scenarios import SCENARIOS, Scenario, ScenarioSpec
-from datagen.scenarios.base import lane_position, reverse_road, road_lanes
 from datagen.worlds.traffic import TrafficSpec
+from expert.roadgraph import connections, lane_position, next_roads, reverse_road, road_lanes
 from expert.route import Route
 from expert.world import RoadMap
 

@@ -13,11 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from datagen.errors import InputError
-from expert.geometry import wrap_angle
+from expert.roadgraph import connections, road_lanes, turn_of
 from expert.route import ROUTE_SPACING, Command, Route
-from expert.world import LaneKind, RoadMap
+from expert.world import RoadMap
 
-TURN_DEG = 30.0  # heading change through a junction beyond which it is a turn
 LANE_CHANGE_LENGTH = 30.0  # metres over which a route lane change is blended
 LANE_CHANGE_END_GAP = 10.0  # the change completes this far before the lane's end
 TARGET_SPACING = 200.0  # Leaderboard 2.0: target points at most this far apart
@@ -44,7 +43,7 @@ def plan_route(
     """
     if start_lane not in roadmap.lanes or roadmap.lanes[start_lane].road != roads[0]:
         raise InputError(f"{source}: start lane {start_lane!r} is not a lane of the first road {roads[0]!r}")
-    unknown = [r for r in roads if not _lanes_of(roadmap, r)]
+    unknown = [r for r in roads if not road_lanes(roadmap, r)]
     if unknown:
         raise InputError(f"{source}: road {unknown[0]!r} is not a driving road of map {roadmap.name}")
     pieces: list[_Piece] = []
@@ -63,54 +62,9 @@ def plan_route(
     return _assemble(roadmap, pieces, start_s, end_s, source)
 
 
-def _lanes_of(roadmap: RoadMap, road: str) -> list[str]:
-    return [ln.id for ln in roadmap.lanes.values() if ln.road == road and ln.kind is LaneKind.DRIVING]
-
-
-def next_roads(roadmap: RoadMap, road: str) -> dict[str, Command]:
-    """Roads reachable from `road` through the junction at its end -> the turn that takes."""
-    out = {}
-    for lane_id in _lanes_of(roadmap, road):
-        for first in roadmap.lanes[lane_id].successors:
-            lane = roadmap.lanes[first]
-            while lane.junction is not None and lane.successors:
-                lane = roadmap.lanes[lane.successors[0]]
-            if lane.junction is None and lane.kind is LaneKind.DRIVING and lane.road not in out:
-                out[lane.road] = turn_of(roadmap, lane_id, lane.id)
-    return out
-
-
-def connections(roadmap: RoadMap, road: str, nxt: str) -> dict[str, tuple[tuple[str, ...], str]]:
-    """Lanes of `road` that lead onto `nxt`: lane -> (junction lanes passed, lane reached)."""
-    options = {}
-    for lane_id in sorted(_lanes_of(roadmap, road), key=lambda lid: roadmap.lanes[lid].index):
-        for first in roadmap.lanes[lane_id].successors:
-            chain, lane = [], roadmap.lanes[first]
-            while lane.junction is not None and lane.kind is LaneKind.DRIVING:
-                chain.append(lane.id)
-                if not lane.successors:
-                    break
-                lane = roadmap.lanes[lane.successors[0]]
-            if lane.road == nxt and lane.kind is LaneKind.DRIVING and lane_id not in options:
-                options[lane_id] = (tuple(chain), lane.id)
-    return options
-
-
 def _nearest_lane(roadmap: RoadMap, current: str, options: dict) -> str:
     index = roadmap.lanes[current].index
     return min(options, key=lambda lid: (abs(roadmap.lanes[lid].index - index), roadmap.lanes[lid].index))
-
-
-def turn_of(roadmap: RoadMap, from_lane: str, to_lane: str) -> Command:
-    a, b = roadmap.lanes[from_lane].centre, roadmap.lanes[to_lane].centre
-    h_in = np.arctan2(*(a[-1] - a[-2])[::-1])
-    h_out = np.arctan2(*(b[1] - b[0])[::-1])
-    delta = np.degrees(wrap_angle(h_out - h_in))
-    if delta > TURN_DEG:
-        return Command.LEFT
-    if delta < -TURN_DEG:
-        return Command.RIGHT
-    return Command.STRAIGHT
 
 
 def _along_road(roadmap: RoadMap, current: str, target: str) -> list[_Piece]:

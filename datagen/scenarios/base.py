@@ -16,11 +16,10 @@ from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
-from datagen.routes.plan import connections, next_roads
 from datagen.scenarios.actors import IGNORE_RULES, add_vehicle
-from expert.geometry import point_along
+from expert.roadgraph import approaches, connections, next_roads
 from expert.route import Command, JunctionPassage, Route
-from expert.world import LaneKind, RoadMap, WorldView
+from expert.world import RoadMap, WorldView
 
 if TYPE_CHECKING:
     from datagen.worlds.sumo import SumoWorld
@@ -228,22 +227,6 @@ def through(roadmap: RoadMap, road: str) -> list[str] | None:
     return [road, order[0]] if order else None
 
 
-def reverse_road(roadmap: RoadMap, road: str) -> str | None:
-    """The road running the other way between the same junctions (two-way streets), if any."""
-    lanes = [ln for ln in roadmap.lanes.values() if ln.road == road and ln.kind is LaneKind.DRIVING]
-    if not lanes:
-        return None
-    start, end = lanes[0].centre[0], lanes[0].centre[-1]
-    best, best_d = None, 15.0
-    for other in roadmap.lanes.values():
-        if other.road == road or other.junction or other.kind is not LaneKind.DRIVING:
-            continue
-        d = np.hypot(*(other.centre[0] - end)) + np.hypot(*(other.centre[-1] - start))
-        if d < best_d:
-            best, best_d = other.road, d
-    return best
-
-
 @dataclass(frozen=True)
 class Movement:
     """A way through a junction that crosses the ego's route there, or merges into it."""
@@ -264,7 +247,7 @@ def crossing_movements(roadmap: RoadMap, route: Route, passage: JunctionPassage)
         return []
     ego_road = roadmap.lanes[passage.entry_lane].road
     out = []
-    for road in sorted(incoming_roads(roadmap, passage.junction)):
+    for road in sorted(approaches(roadmap, passage.junction)):
         if road == ego_road:
             continue
         turns = next_roads(roadmap, road)
@@ -308,41 +291,3 @@ def polyline_crossing(a: np.ndarray, b: np.ndarray) -> tuple[float, float] | Non
     i, j = np.argwhere(hit)[0]  # the first segment of a (rows in order), then the first of b
     len_a, len_b = np.hypot(*r.T), np.hypot(*u.T)
     return float(len_a[:i].sum() + t[i, j] * len_a[i]), float(len_b[:j].sum() + w[i, j] * len_b[j])
-
-
-def road_lanes(roadmap: RoadMap, road: str) -> list[str]:
-    """Driving lanes of a road, right-most first."""
-    lanes = [ln for ln in roadmap.lanes.values() if ln.road == road and ln.kind is LaneKind.DRIVING]
-    return [ln.id for ln in sorted(lanes, key=lambda ln: ln.index)]
-
-
-def incoming_roads(roadmap: RoadMap, junction: str) -> dict[str, np.ndarray]:
-    """Roads entering `junction` -> unit heading at their end."""
-    out = {}
-    for lane in roadmap.lanes.values():
-        if lane.junction is not None or lane.kind is not LaneKind.DRIVING or lane.road in out:
-            continue
-        if any(roadmap.lanes[s].junction == junction for s in lane.successors):
-            d = lane.centre[-1] - lane.centre[-2]
-            out[lane.road] = d / max(np.hypot(*d), 1e-9)
-    return out
-
-
-def pose_on_lane(
-    roadmap: RoadMap, lane_id: str, s: float, lateral: float = 0.0
-) -> tuple[float, float, float]:
-    """World (x, y, yaw) at `s` metres along a lane, shifted `lateral` metres to its left."""
-    (x, y), yaw = point_along(roadmap.lanes[lane_id].centre, s)
-    return float(x - lateral * np.sin(yaw)), float(y + lateral * np.cos(yaw)), yaw
-
-
-def lane_position(roadmap: RoadMap, lane_id: str, xy) -> float:
-    """Arc length along a lane of the point nearest to xy."""
-    line = roadmap.lanes[lane_id].centre
-    seg = np.diff(line, axis=0)
-    lengths = np.hypot(*seg.T)
-    rel = np.asarray(xy) - line[:-1]
-    t = np.clip(np.einsum("kd,kd->k", rel, seg) / np.maximum(lengths**2, 1e-9), 0.0, 1.0)
-    d = np.hypot(*(line[:-1] + t[:, None] * seg - xy).T)
-    k = int(np.argmin(d))
-    return float(lengths[:k].sum() + t[k] * lengths[k])

@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-from datagen.routes.plan import turn_of
 from datagen.scenarios.actors import IGNORE_RULES
 from datagen.scenarios.base import (
     Movement,
     Scenario,
     crossing_movements,
-    incoming_roads,
     straight_on,
 )
+from expert.roadgraph import approaches, turn_of
 from expert.route import Command, JunctionPassage, Route, junction_passages
 from expert.world import RoadMap, TrafficLight, WorldView
 
@@ -22,7 +21,7 @@ def _passage(route: Route, roadmap: RoadMap, trigger_s: float) -> JunctionPassag
 def _approaches(roadmap: RoadMap, passage: JunctionPassage) -> tuple[str | None, list[str]]:
     """(the opposite approach road, the crossing approach roads) of the junction the ego enters."""
     ego_road = roadmap.lanes[passage.entry_lane].road
-    roads = incoming_roads(roadmap, passage.junction)
+    roads = {road: a.heading for road, a in approaches(roadmap, passage.junction).items()}
     heading = roads.pop(ego_road)
     opposite, crossing = None, []
     for road, h in roads.items():

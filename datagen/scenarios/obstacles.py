@@ -12,10 +12,10 @@ import math
 
 import numpy as np
 
-from datagen.routes.plan import next_roads
 from datagen.scenarios.actors import add_vehicle, block_lane
-from datagen.scenarios.base import Scenario, lane_position, reverse_road, road_lanes, stretch_intervals
+from datagen.scenarios.base import Scenario, stretch_intervals
 from datagen.worlds.traffic import BACKGROUND_PREFIX
+from expert.roadgraph import lane_position, next_roads, reverse_road, road_lanes
 from expert.route import Command, Route
 from expert.world import RoadMap, StaticObstacle, WorldView
 

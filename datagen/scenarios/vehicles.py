@@ -8,11 +8,9 @@ import numpy as np
 from datagen.scenarios.actors import IGNORE_RULES, add_vehicle, block_lane, free_slot
 from datagen.scenarios.base import (
     Scenario,
-    incoming_roads,
-    lane_position,
-    pose_on_lane,
     stretch_intervals,
 )
+from expert.roadgraph import approaches, lane_position, pose_on_lane
 from expert.route import Route, junction_passages
 from expert.world import RoadMap, StaticObstacle, WorldView
 
@@ -167,7 +165,7 @@ class HighwayMerge(Scenario):
     def setup(self) -> None:
         passage = min(junction_passages(self.route, self.map), key=lambda p: abs(p.s_in - self.trigger_s))
         ramp = self.map.lanes[passage.entry_lane].road
-        self.mainline = [r for r in incoming_roads(self.map, passage.junction) if r != ramp]
+        self.mainline = [r for r in approaches(self.map, passage.junction) if r != ramp]
         self.merge_s = passage.s_in
         self.spawned = False
 
