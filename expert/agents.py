@@ -7,7 +7,8 @@ scenarios demand (an expert that scored like it would be testing nothing).
 
 from __future__ import annotations
 
-from expert.driver import Expert, ExpertConfig
+from expert.config import ExpertConfig, PerceptionConfig
+from expert.driver import Expert
 from expert.plan import Plan
 from expert.world import Control, WorldView
 
@@ -37,23 +38,11 @@ class ExpertAgent:
 
 
 class _NaiveExpert(Expert):
-    def _vehicle_hazards(self, view, tracks, lead):
+    def _proposals(self, view, vehicles, walkers, lead):
         return []
 
-    def _walker_hazards(self, view, tracks):
-        return []
-
-    def _signals(self, view):
-        return []
-
-    def _stop_signs(self, view, tracks):
-        return []
-
-    def _yield(self, view, tracks):
-        return []
-
-    def _update_swerve(self, view, tracks):
-        self.swerve = None
+    def _update_swerve(self, view, vehicles):
+        pass
 
 
 def naive_agent() -> ExpertAgent:
@@ -63,7 +52,9 @@ def naive_agent() -> ExpertAgent:
 def noisy_expert(noise: float) -> ExpertAgent:
     """The expert seeing other actors' positions with Gaussian noise of `noise` metres (and headings
     with noise / 10 radians): its trackers must carry it."""
-    return ExpertAgent(ExpertConfig(observation_noise=noise, yaw_noise=noise / 10.0))
+    return ExpertAgent(
+        ExpertConfig(perception=PerceptionConfig(observation_noise=noise, yaw_noise=noise / 10.0))
+    )
 
 
 AGENTS = {"expert": ExpertAgent, "naive": naive_agent}

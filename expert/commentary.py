@@ -6,7 +6,7 @@ the stopped car 12 m ahead."), so a model can be asked to explain what it does.
 
 from __future__ import annotations
 
-from expert.plan import LeadingObject
+from expert.plan import LeadingObject, LeadingType, Source
 from expert.route import Command
 
 _TURNS = {
@@ -64,21 +64,21 @@ def speed_action(speed: float, target: float) -> str:
 
 def reason(leading: LeadingObject, kind: str, limit_reason: str, cleared_stop: bool) -> str:
     t = leading.type
-    if t == "vehicle":
+    if t is LeadingType.VEHICLE:
         noun = kind or "car"
         state = "stopped " if leading.speed < 0.5 else ""
-        if leading.id.startswith("yield:"):
+        if leading.source is Source.PRIORITY:
             return f"to give way to the {noun} with priority"
-        if leading.id.startswith("hazard:"):
+        if leading.source is Source.FORECAST:
             return f"to avoid the {noun} crossing your path"
         return f"to stay behind the {state}{noun} {leading.distance:.0f} m ahead"
-    if t == "walker":
+    if t is LeadingType.WALKER:
         return "due to the pedestrian crossing your path"
-    if t == "red_light":
+    if t is LeadingType.RED_LIGHT:
         return "due to the red traffic light" if kind != "yellow" else "due to the yellow traffic light"
-    if t == "stop_sign":
+    if t is LeadingType.STOP_SIGN:
         return "for the stop sign"
-    if t == "obstacle":
+    if t is LeadingType.OBSTACLE:
         return f"due to the {kind or 'obstacle'} ahead"
     if cleared_stop:
         return "since you cleared the stop sign"

@@ -57,6 +57,12 @@ class Tracks:
         """Speeds (N,), worked out on first use (a tick reads them in several tests)."""
         return np.hypot(self.velocity[:, 0], self.velocity[:, 1])
 
+    def near(self, x: float, y: float, radius: float) -> np.ndarray:
+        """Rows of the tracks within `radius` of (x, y)."""
+        if len(self.ids) == 0:
+            return np.zeros(0, dtype=int)
+        return (np.hypot(*(self.xy - np.array([x, y])).T) < radius).nonzero()[0]
+
 
 class Tracker:
     """Steady-state Kalman filters for one class of actors (vehicles or walkers)."""

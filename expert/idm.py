@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from expert.plan import LeadingType
+
 DELTA = 4.0  # acceleration exponent
 MAX_ACCEL = 3.0  # m/s², a comfortable acceleration (the car can do 3.5)
 COMFORT_DECEL_FAST = 3.72  # m/s² above 6.02 m/s (PDM-Lite)
@@ -27,11 +29,11 @@ class Gap:
 
 
 GAPS = {
-    "vehicle": Gap(4.0, 0.25),
-    "walker": Gap(4.0, 0.1),
-    "red_light": Gap(3.5, 0.1),
-    "stop_sign": Gap(2.0, 0.1),
-    "obstacle": Gap(2.0, 0.1),
+    LeadingType.VEHICLE: Gap(4.0, 0.25),
+    LeadingType.WALKER: Gap(4.0, 0.1),
+    LeadingType.RED_LIGHT: Gap(3.5, 0.1),
+    LeadingType.STOP_SIGN: Gap(2.0, 0.1),
+    LeadingType.OBSTACLE: Gap(2.0, 0.1),
 }
 
 
@@ -52,7 +54,9 @@ def idm_acceleration(
     return MAX_ACCEL * (free - (s_star / max(gap, 0.01)) ** 2)
 
 
-def idm_target_speed(speed: float, desired: float, gap: float | None, lead_speed: float, kind: str) -> float:
+def idm_target_speed(
+    speed: float, desired: float, gap: float | None, lead_speed: float, kind: LeadingType
+) -> float:
     """The speed to aim for now: the IDM acceleration applied over HORIZON, within [0, desired]."""
     g = GAPS[kind]
     if gap is not None and gap <= g.s0 * 0.5:

@@ -3,10 +3,30 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import Enum
 
 import numpy as np
 
 from expert.route import Command
+
+
+class LeadingType(str, Enum):
+    """What kind of object lowers the target speed (the labels' `leading.type`)."""
+
+    NONE = "none"
+    VEHICLE = "vehicle"
+    WALKER = "walker"
+    RED_LIGHT = "red_light"
+    STOP_SIGN = "stop_sign"
+    OBSTACLE = "obstacle"
+
+
+class Source(Enum):
+    """Why an object lowers the target speed."""
+
+    AHEAD = "ahead"  # it is in the ego's way along its path (a car ahead, a stop line, a walker on it)
+    FORECAST = "forecast"  # its forecast meets the ego's
+    PRIORITY = "priority"  # it has right of way at the junction the ego enters
 
 
 @dataclass(frozen=True)
@@ -14,11 +34,12 @@ class LeadingObject:
     """The object that lowered the target speed most. `relative_yaw` is its heading minus the ego's
     (for lights and signs, 0); distance is bumper to object along the path, metres."""
 
-    type: str = "none"
+    type: LeadingType = LeadingType.NONE
     id: str = ""
     distance: float = 0.0
     relative_yaw: float = 0.0
     speed: float = 0.0
+    source: Source | None = None  # None while nothing leads
 
 
 @dataclass(frozen=True)
@@ -50,4 +71,4 @@ class Plan:
     next_command: Command
     commentary: str
     route_s: float
-    candidates: dict[str, float] = field(default_factory=dict)  # kind -> target speed it asked for
+    candidates: dict[LeadingType, float] = field(default_factory=dict)  # type -> speed it asked for

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from expert.geometry import frame_to_world, world_to_frame
-from expert.plan import Plan
+from expert.plan import LeadingObject, LeadingType, Plan, Source
 from expert.world import Control, EgoState
 
 if TYPE_CHECKING:
@@ -138,6 +138,16 @@ def to_ego(points: np.ndarray, ego: EgoState) -> np.ndarray:
 from_ego = frame_to_world
 
 
+# The labels name a vehicle that leads for its forecast or its right of way by a prefix of its id.
+_ID_PREFIX = {Source.FORECAST: "hazard:", Source.PRIORITY: "yield:"}
+
+
+def _leading_id(leading: LeadingObject) -> str:
+    if leading.type is LeadingType.VEHICLE:
+        return _ID_PREFIX.get(leading.source, "") + leading.id
+    return leading.id
+
+
 def _r(points: np.ndarray) -> list[list[float]]:
     return np.round(np.asarray(points, dtype=float), 4).tolist()
 
@@ -202,8 +212,8 @@ class PendingFrame:
             "throttle": c.throttle,
             "brake": c.brake,
             "leading": {
-                "type": p.leading.type,
-                "id": p.leading.id,
+                "type": p.leading.type.value,
+                "id": _leading_id(p.leading),
                 "distance": round(p.leading.distance, 3),
                 "relative_yaw": round(p.leading.relative_yaw, 4),
                 "speed": round(p.leading.speed, 3),
