@@ -2,18 +2,12 @@
 thresholds and weights, readable from and overridable by a TOML file, and the vectorised rules
 that tag frames from their features.
 
-Features are columns (numpy arrays, one row per frame) that the index stores, so re-bucketing with
-other thresholds needs the index alone:
-  accel            m/s², the ego's acceleration, smoothed, at the true frame interval
-  speed            m/s
-  target_speed     m/s, the expert's
-  lateral          m, |lateral offset| of the last waypoint (2.5 s ahead): how much the ego steers
-  travel           m, distance to the last waypoint: how far the ego gets in the next 2.5 s
-  leading_type     str, the expert's leading object (vehicle, walker, red_light, stop_sign, obstacle, none)
-  leading_distance m
-  leading_yaw      rad, its heading relative to the ego's
-  changed_route    bool, the expert is swerving
-  usable           bool, the route and glitch filters
+The rules read the columns TAG_INPUTS names (numpy arrays, one row per frame) that the index
+stores, so re-bucketing with other thresholds needs the index alone: a frame's features
+(`datagen.shards.labels.FrameFeatures`), and two the index adds, `accel` (m/s², the ego's
+acceleration, smoothed, at the true frame interval) and `usable` (the route and glitch filters).
+A vehicle leading the ego is oncoming, crossing or leading by the expert's own `RelationRule`, with
+the thresholds given here.
 """
 
 from __future__ import annotations
@@ -28,6 +22,13 @@ import numpy as np
 from datagen.errors import InputError
 from datagen.toml_io import read_toml
 from expert.geometry import wrap_angle
+from expert.relation import RelationRule
+
+TAG_INPUTS = ("speed", "target_speed", "accel", "lateral", "travel", "leading_type", "leading_distance",
+              "leading_yaw", "changed_route", "usable")  # fmt: skip
+# An epoch draws this share of the usable frames: SimLingo's 650 of every 2900.
+EPOCH_FRACTION = 650 / 2900
+_RELATION = RelationRule()
 
 # name -> weight (SimLingo's public weights; treated as shares of an epoch's draws, renormalised)
 DEFAULT_WEIGHTS = {
@@ -61,16 +62,20 @@ class Thresholds:
     start_travel: float = 0.5
     steer_slight: tuple[float, float] = (0.1, 2.0)  # |lateral| in [0.1, 2) m
     steer_strong: float = 2.0  # |lateral| >= 2 m
-    oncoming_yaw: float = 0.6  # relative yaw within pi +- this
-    crossing_yaw: float = 0.5  # |relative yaw| above this (and not oncoming)
-    leading_distance: float = 30.0  # a leading vehicle within this many metres
+    oncoming_yaw: float = _RELATION.oncoming_yaw  # relative yaw within pi +- this
+    crossing_yaw: float = _RELATION.crossing_yaw  # |relative yaw| above this (and not oncoming)
+    leading_distance: float = _RELATION.leading_distance  # a leading vehicle within this many metres
+
+    @property
+    def relation(self) -> RelationRule:
+        return RelationRule(self.oncoming_yaw, self.crossing_yaw, self.leading_distance)
 
 
 @dataclass(frozen=True)
 class BucketConfig:
     thresholds: Thresholds = field(default_factory=Thresholds)
     weights: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
-    epoch_fraction: float = 650 / 2900  # an epoch draws this share of the usable frames
+    epoch_fraction: float = EPOCH_FRACTION
 
     @property
     def names(self) -> list[str]:
@@ -117,7 +122,7 @@ class BucketConfig:
             weights[key] = float(value)
         if sum(weights.values()) <= 0:
             raise InputError(f"{source}: the weights sum to zero")
-        fraction = doc.get("epoch_fraction", 650 / 2900)
+        fraction = doc.get("epoch_fraction", EPOCH_FRACTION)
         if not _num(fraction) or not 0 < fraction <= 10:
             raise InputError(f"{source}: epoch_fraction must be a number in (0, 10], got {fraction!r}")
         bins = values.get("accel_bins", Thresholds().accel_bins)
@@ -134,6 +139,7 @@ def tag(features: dict[str, np.ndarray], cfg: BucketConfig | None = None) -> dic
     """Bucket membership, one boolean column per bucket, for every frame (unusable frames in none)."""
     cfg = cfg or BucketConfig()
     t = cfg.thresholds
+    rule = t.relation
     usable = np.asarray(features["usable"], dtype=bool)
     accel = np.asarray(features["accel"], dtype=float)
     lateral = np.abs(np.asarray(features["lateral"], dtype=float))
@@ -141,7 +147,6 @@ def tag(features: dict[str, np.ndarray], cfg: BucketConfig | None = None) -> dic
     distance = np.asarray(features["leading_distance"], dtype=float)
     yaw = np.abs(wrap_angle(np.asarray(features["leading_yaw"], dtype=float)))
     vehicle = kind == "vehicle"
-    oncoming = vehicle & (yaw >= np.pi - t.oncoming_yaw)
     b = t.accel_bins
     out = {
         "accel_strong_brake": (accel >= b[0]) & (accel < b[1]),
@@ -155,9 +160,9 @@ def tag(features: dict[str, np.ndarray], cfg: BucketConfig | None = None) -> dic
         ),
         "steer_slight": (lateral >= t.steer_slight[0]) & (lateral < t.steer_slight[1]),
         "steer_strong": lateral >= t.steer_strong,
-        "vehicle_oncoming": oncoming,
-        "vehicle_crossing": vehicle & ~oncoming & (yaw > t.crossing_yaw),
-        "vehicle_leading": vehicle & (yaw <= t.crossing_yaw) & (distance <= t.leading_distance),
+        "vehicle_oncoming": vehicle & rule.oncoming(yaw),
+        "vehicle_crossing": vehicle & rule.crossing(yaw),
+        "vehicle_leading": vehicle & rule.leading(yaw, distance),
         "stop_sign": kind == "stop_sign",
         "red_light": kind == "red_light",
         "walker": kind == "walker",

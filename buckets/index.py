@@ -25,23 +25,21 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from buckets.definitions import BucketConfig, tag
+from buckets.definitions import TAG_INPUTS, BucketConfig, tag
 from datagen.errors import InputError
 from datagen.routes.file import RouteFile
 from datagen.scoring import MINOR
-from datagen.shards.labels import decode_features
+from datagen.shards.labels import FRAME_FEATURES, decode_features
 from datagen.shards.reader import ShardReader, index_records
 from datagen.toml_io import parse_toml
 from expert.timebase import RECORD_HZ
 
 GLITCH_DISTANCE = 10.0
-# What the bucket rules read (buckets/definitions.py), and every feature the index keeps.
-TAG_INPUTS = ("speed", "target_speed", "accel", "lateral", "travel", "leading_type", "leading_distance",
-              "leading_yaw", "changed_route", "usable")  # fmt: skip
+# Every feature the index keeps: what the bucket rules read, and the command.
 FEATURES = (*TAG_INPUTS, "command")
-# The index's columns that come from a shard's feature attachment as they are.
-_ATTACHED = ("frame", "speed", "target_speed", "lateral", "travel", "leading_type", "leading_distance",
-             "leading_yaw", "changed_route", "command")  # fmt: skip
+# The index's columns that come from a shard's feature attachment as they are (its time becomes
+# log_time_ns; leading_id is read by the glitch filter only).
+_ATTACHED = tuple(f for f in FRAME_FEATURES if f not in ("time", "leading_id"))
 
 
 @dataclass

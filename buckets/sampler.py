@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from torch.utils.data import Sampler, get_worker_info
 
-EPOCH_FRACTION = 650 / 2900
+from buckets.definitions import EPOCH_FRACTION
 
 
 class BucketSampler(Sampler[int]):

@@ -9,7 +9,7 @@ check it.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -108,24 +108,46 @@ def decode_features(data: bytes):
     return pa.ipc.open_stream(data).read_all()
 
 
+@dataclass(frozen=True)
+class FrameFeatures:
+    """The features of one frame, in the attachment's column order."""
+
+    frame: int
+    time: float
+    speed: float  # m/s
+    target_speed: float  # m/s, the expert's
+    lateral: float  # m, |lateral offset| of the last waypoint (2.5 s ahead): how much the ego steers
+    travel: float  # m, distance to the last waypoint: a standing frame with travel ahead is a start
+    leading_type: str  # the expert's leading object (vehicle, walker, red_light, stop_sign, obstacle, none)
+    leading_id: str
+    leading_distance: float  # m
+    leading_yaw: float  # rad, its heading relative to the ego's
+    changed_route: bool  # the expert is swerving
+    command: str
+
+
+FRAME_FEATURES = tuple(f.name for f in fields(FrameFeatures))
+
+
 def features(labels: dict) -> dict:
-    """The index's features of one frame's labels."""
+    """The features of one frame's labels, by name."""
     lead = labels["leading"]
-    return {
-        "frame": labels["frame"],
-        "time": labels["time"],
-        "speed": labels["speed"],
-        "target_speed": labels["target_speed"],
-        "lateral": abs(labels["waypoints"][-1][1]),
-        # how far the ego gets in the next 2.5 s: a standing frame with travel ahead is a start
-        "travel": math.hypot(*labels["waypoints"][-1]),
-        "leading_type": lead["type"],
-        "leading_id": lead["id"],
-        "leading_distance": lead["distance"],
-        "leading_yaw": lead["relative_yaw"],
-        "changed_route": labels["changed_route"],
-        "command": labels["command"],
-    }
+    return asdict(
+        FrameFeatures(
+            frame=labels["frame"],
+            time=labels["time"],
+            speed=labels["speed"],
+            target_speed=labels["target_speed"],
+            lateral=abs(labels["waypoints"][-1][1]),
+            travel=math.hypot(*labels["waypoints"][-1]),
+            leading_type=lead["type"],
+            leading_id=lead["id"],
+            leading_distance=lead["distance"],
+            leading_yaw=lead["relative_yaw"],
+            changed_route=labels["changed_route"],
+            command=labels["command"],
+        )
+    )
 
 
 def to_ego(points: np.ndarray, ego: EgoState) -> np.ndarray:
