@@ -30,6 +30,9 @@ from expert.swerve import SwervePlanner
 from expert.timebase import SIM_DT
 from expert.world import Control, RoadMap, WorldView
 
+PATH_STEP = 0.5  # metres between the path points handed to the controllers and looked at for curves
+UPCOMING = 30.0  # `next_command`: the next command within this many metres
+
 
 class Expert:
     """Drives one route. `step(view)` once per tick returns (controls, plan)."""
@@ -57,7 +60,7 @@ class Expert:
         self.ego_s = 0.0
         self.waiting_since: float | None = None  # standing still since (for the gap margins)
         self.stuck = 0  # ticks standing for a forecast conflict
-        self.push_on_until = -1.0
+        self.push_on_until = -math.inf
         self._tick: tuple | None = None  # what the last drive() decided, for plan()
 
     # -- the tick ------------------------------------------------------------------------------
@@ -88,7 +91,9 @@ class Expert:
             self.waiting_since = view.time if self.waiting_since is None else self.waiting_since
         else:
             self.waiting_since = None
-        ahead = self.path_at(np.arange(s, min(s + self.cfg.control_path, self.route.length) + 1e-9, 0.5))
+        ahead = self.path_at(
+            np.arange(s, min(s + self.cfg.control_path, self.route.length) + 1e-9, PATH_STEP)
+        )
         control = self.follower.control(ego, ahead, decision.target)
         self._tick = (view, desired, candidates, decision, limit_reason)
         return control
@@ -159,7 +164,7 @@ class Expert:
             if p.s_in - cfg.junction_distance < s < p.s_out and desired > cfg.junction_speed:
                 desired, reason = cfg.junction_speed, "for the junction ahead"
         look = min(cfg.max_curve_lookahead, speed**2 / (2 * cfg.curve_decel) + cfg.curve_lookahead)
-        j = path.index(np.arange(s, min(s + look, self.route.length), 0.5))
+        j = path.index(np.arange(s, min(s + look, self.route.length), PATH_STEP))
         allowed = np.sqrt(path.v_curve[j] ** 2 + 2 * cfg.curve_decel * np.maximum(path.s[j] - s, 0.0))
         if len(allowed) and allowed.min() < desired:
             desired, reason = float(allowed.min()), "to take the curve ahead"
@@ -219,7 +224,9 @@ class Expert:
         sentence = commentary.sentence(
             commentary.route_action(command, upcoming, swerve_name, waiting, emergency is not None),
             commentary.speed_action(ego.speed, target),
-            commentary.reason(leading, kind, limit_reason if target >= desired - 0.5 else "", cleared),
+            commentary.reason(
+                leading, kind, limit_reason if target >= desired - cfg.reason_margin else "", cleared
+            ),
         )
         changed = shifted and bool(
             np.any(np.abs(sw.offset(np.array([s, s + 10.0, s + 20.0]))) > cfg.changed_route)
@@ -261,9 +268,9 @@ class Expert:
         )
 
     def _upcoming_command(self, s: float) -> Command | None:
-        """The next command other than follow-lane within 30 m (what a driver is about to do)."""
+        """The next command other than follow-lane within UPCOMING metres (what a driver is about to do)."""
         i0 = self.route.index_at(s)
-        i1 = self.route.index_at(s + 30.0)
+        i1 = self.route.index_at(s + UPCOMING)
         for c in self.route.commands[i0 : i1 + 1]:
             if c is not Command.FOLLOW_LANE:
                 return c
