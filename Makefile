@@ -27,7 +27,7 @@ test: $(VENV)/.installed-dev
 	$(PY) -m pytest -q
 
 test-fast: $(VENV)/.installed-dev
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -m "not slow and not e2e"
 
 # Run by hand: collect_paired.py compares against another checkout (--peer DIR); learning_curve.py
 # and recipe.py train and drive for an hour and more; driving.py is their shared module.

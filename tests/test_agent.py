@@ -49,6 +49,7 @@ def test_desired_speed_and_path_densifying_by_hand():
     assert len(dense) == 20 and np.allclose(np.hypot(*np.diff(dense, axis=0).T), 0.1)
 
 
+@pytest.mark.e2e
 def test_a_checkpoint_drives_a_route_to_an_ending(checkpoint, routes, map_cache):
     route = RouteFile.load(routes / "StopSign-train-0000.toml")
     agent = LearnedAgent(checkpoint)
@@ -57,6 +58,7 @@ def test_a_checkpoint_drives_a_route_to_an_ending(checkpoint, routes, map_cache)
     assert agent.plan.path.shape == (20, 2) and np.isfinite(agent.plan.path).all()
 
 
+@pytest.mark.e2e
 def test_early_stop_brakes_for_good_once_far_enough(checkpoint, routes, map_cache, monkeypatch):
     """Whatever the model says: here its waypoints are taken to ask for 8 m/s, so without the early
     stop the car drives off, and with it (after 0 m, at any steering) it never moves."""
@@ -71,6 +73,7 @@ def test_early_stop_brakes_for_good_once_far_enough(checkpoint, routes, map_cach
     assert controls and all(c.brake == 1.0 and c.throttle == 0.0 for c in controls)
 
 
+@pytest.mark.e2e
 def test_creep_rule_moves_a_model_that_would_stand_for_good(checkpoint, routes, map_cache, monkeypatch):
     """Here the model's waypoints are taken to ask for 0 m/s: without the rule the car never moves;
     with it (after 2 s standing) it creeps forward for 1.5 s at a time, and only then."""
@@ -90,6 +93,7 @@ def test_creep_rule_moves_a_model_that_would_stand_for_good(checkpoint, routes, 
     assert max(v for _, v in ticks) < 2.5  # a creep, not a drive
 
 
+@pytest.mark.e2e
 def test_eval_with_a_checkpoint_scores_and_records_the_drives(checkpoint, routes, tmp_path, capsys):
     out = tmp_path / "eval"
     args = [
@@ -111,6 +115,7 @@ def test_eval_with_a_checkpoint_scores_and_records_the_drives(checkpoint, routes
     assert main(["view", str(shard), "--out", str(tmp_path / "drive.png")]) == 0
 
 
+@pytest.mark.e2e
 def test_bad_agent_options_are_refused_before_driving(checkpoint, routes, tmp_path, capsys):
     for flags, problem in (
         (["--agent", str(checkpoint), "--creep", "-1"], "--creep must be a non-negative number"),
@@ -123,6 +128,7 @@ def test_bad_agent_options_are_refused_before_driving(checkpoint, routes, tmp_pa
     assert not (tmp_path / "eval").exists()
 
 
+@pytest.mark.e2e
 def test_a_missing_checkpoint_is_refused_before_driving(routes, tmp_path, capsys):
     out = tmp_path / "eval"
     assert (

@@ -156,6 +156,7 @@ def test_buildings_hide_only_what_lies_wholly_behind_them():
 # --- what the renderer draws ---------------------------------------------------------------------------
 
 
+@pytest.mark.e2e
 def test_a_car_is_drawn_where_it_projects_and_hides_what_is_behind_it(roadmap, renderer, lane):
     pose = pose_on(lane, 40.0)
     red, blue = paint_id(RED), paint_id(BLUE)
@@ -175,6 +176,7 @@ def test_a_car_is_drawn_where_it_projects_and_hides_what_is_behind_it(roadmap, r
     assert b > r + 40  # without the red car in front, that pixel shows the blue one
 
 
+@pytest.mark.e2e
 def test_a_wall_through_the_near_plane_is_clipped_not_dropped_or_flipped(roadmap, renderer, lane):
     pose = pose_on(lane, 60.0)
     x, y = ahead(pose, 0.0, 2.4)  # a 40 m wall beside the ego, from 20 m behind to 20 m ahead
@@ -188,6 +190,7 @@ def test_a_wall_through_the_near_plane_is_clipped_not_dropped_or_flipped(roadmap
     assert cols.max() < spec.cx  # ...and nothing of it lands right of the centre
 
 
+@pytest.mark.e2e
 def test_a_signal_shows_its_state_in_the_lit_lamp_at_30_m(roadmap, renderer, lane):
     spec = FRONT_CAMERA
     pose = pose_on(lane, lane.length - 30.0 - spec.x)  # the camera 30 m before the stop line
@@ -212,6 +215,7 @@ def test_a_signal_shows_its_state_in_the_lit_lamp_at_30_m(roadmap, renderer, lan
     assert strongest(green, 1) > 100 and strongest(green, 2) < 60
 
 
+@pytest.mark.e2e
 def test_night_is_darker_than_day_and_every_weather_renders(roadmap, renderer, lane):
     view = make_view(roadmap, pose_on(lane, 40.0), [(paint_id(RED), *ahead(pose_on(lane, 40.0), 15.0), 0.0)])
     luma = {}
@@ -224,6 +228,7 @@ def test_night_is_darker_than_day_and_every_weather_renders(roadmap, renderer, l
     assert len({round(v) for v in luma.values()}) == len(WEATHERS)  # each weather looks different
 
 
+@pytest.mark.e2e
 def test_a_path_moved_into_the_augmented_frame_lies_on_the_drawn_road(roadmap, renderer, lane):
     pose = pose_on(lane, 60.0)
     view = make_view(roadmap, pose)
@@ -251,6 +256,7 @@ def test_the_shift_is_drawn_per_seed_within_bounds():
     assert max(abs(s.lateral) for s in shifts) > 1.3  # the whole range is used
 
 
+@pytest.mark.e2e
 def test_the_rear_view_sees_behind_and_the_front_view_does_not(roadmap, renderer, lane):
     pose = pose_on(lane, 60.0)
     behind = paint_id(RED)
@@ -265,6 +271,7 @@ def test_the_rear_view_sees_behind_and_the_front_view_does_not(roadmap, renderer
     assert "vehicle" not in renderer.stats.objects
 
 
+@pytest.mark.e2e
 def test_the_cameras_of_a_frame_rendered_together_look_as_rendered_alone(roadmap, renderer, lane):
     """`render_views` shares the frame's face table between its cameras; each image must still be
     that camera's own: its own culling, billboards turned to it, and a truck crossing between the
@@ -289,6 +296,7 @@ def test_the_cameras_of_a_frame_rendered_together_look_as_rendered_alone(roadmap
     assert first.get("vehicle") == 2
 
 
+@pytest.mark.e2e
 def test_cameras_that_see_nothing_draw_the_bare_sky_and_ground(roadmap, renderer):
     """Far off the map, a frame's cameras have no face to draw (every table empty, for one lens and
     for two): each image is its bare background (in clear weather; at night with the headlights'
@@ -304,6 +312,7 @@ def test_cameras_that_see_nothing_draw_the_bare_sky_and_ground(roadmap, renderer
         assert renderer.stats.faces == 0
 
 
+@pytest.mark.e2e
 def test_a_frame_drawn_from_the_items_near_it_looks_as_drawn_from_the_whole_map(roadmap, lane, monkeypatch):
     """A frame draws from the static items near its cameras (the first camera's grid cell widened by
     the far plane); leaving out the rest of the map must change no pixel. Frames along a lane,
@@ -331,6 +340,7 @@ def test_a_frame_drawn_from_the_items_near_it_looks_as_drawn_from_the_whole_map(
     assert list(whole._locals) == [None]
 
 
+@pytest.mark.e2e
 def test_the_items_near_a_cell_hold_every_item_a_camera_near_it_can_keep(roadmap):
     """The cull of a camera up to LOCAL_SPREAD from the first camera (which lies in the cell) keeps
     nothing outside the cell's local scene: cameras anywhere on the map, looking every way, the
@@ -354,6 +364,7 @@ def test_the_items_near_a_cell_hold_every_item_a_camera_near_it_can_keep(roadmap
                 assert (float(c[0]), float(c[1]), float(r)) in near
 
 
+@pytest.mark.e2e
 def test_frames_are_deterministic_and_colours_stable_per_actor(roadmap, renderer, lane):
     pose = pose_on(lane, 40.0)
     cars = [("a", *ahead(pose, 10.0), pose[2]), ("b", *ahead(pose, 20.0, 3.5), pose[2])]
@@ -363,6 +374,7 @@ def test_frames_are_deterministic_and_colours_stable_per_actor(roadmap, renderer
     assert actor_colour("a") == actor_colour("a") and len({actor_colour(f"v{i}") for i in range(50)}) > 5
 
 
+@pytest.mark.e2e
 def test_larger_images_and_other_mounts_render(roadmap, renderer, lane):
     view = make_view(roadmap, pose_on(lane, 40.0))
     big = renderer.render(view, "clear", CameraSpec(1024, 512))
@@ -372,6 +384,7 @@ def test_larger_images_and_other_mounts_render(roadmap, renderer, lane):
     assert low.astype(int)[:20].mean() != pytest.approx(sky, abs=1.0)  # looking down: less sky on top
 
 
+@pytest.mark.e2e
 def test_scenery_is_the_same_every_time_and_stands_off_the_paved_area(roadmap, renderer):
     again = build_static_scene(roadmap)
     scene = renderer.scene
@@ -394,6 +407,7 @@ def test_scenery_is_the_same_every_time_and_stands_off_the_paved_area(roadmap, r
 # --- the debug views ----------------------------------------------------------------------------------
 
 
+@pytest.mark.e2e
 def test_topdown_crops_around_the_ego_and_draws_the_path(roadmap, lane):
     pose = pose_on(lane, 40.0)
     view = make_view(roadmap, pose)

@@ -32,6 +32,7 @@ def test_demo_refuses_no_routes_or_steps_with_one_line(tmp_path, capsys):
     assert not (tmp_path / "demo").exists()
 
 
+@pytest.mark.e2e
 def test_demo_runs_traffic_and_writes_only_under_out(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "demo"

@@ -36,6 +36,7 @@ def shard(routes, tmp_path_factory):
     return row
 
 
+@pytest.mark.e2e
 def test_shard_decodes_in_a_plain_mcap_reader_with_every_topic(shard):
     seen: dict[str, int] = {}
     with open(shard["shard"], "rb") as f:
@@ -53,6 +54,7 @@ def test_shard_decodes_in_a_plain_mcap_reader_with_every_topic(shard):
     assert frames > 50 and seen["/camera/front"] == seen["/expert/labels"] == seen["/ego/state"] == frames
 
 
+@pytest.mark.e2e
 def test_images_and_small_messages_sit_in_their_own_chunks(shard):
     with open(shard["shard"], "rb") as f:
         summary = make_reader(f).get_summary()
@@ -66,6 +68,7 @@ def test_images_and_small_messages_sit_in_their_own_chunks(shard):
             assert index.compression == "zstd"
 
 
+@pytest.mark.e2e
 def test_waypoints_are_the_egos_own_future_in_the_frames_ego_frame(shard):
     with ShardReader(shard["shard"]) as reader:
         labels, states = reader.labels(), reader.states()
@@ -90,6 +93,7 @@ def test_waypoints_are_the_egos_own_future_in_the_frames_ego_frame(shard):
     )
 
 
+@pytest.mark.e2e
 def test_a_frames_image_state_and_labels_are_of_one_tick(shard):
     """The recorder sees the view the expert planned from, before the step: the first frame is the
     route's start (time 0, at rest), and every frame's state and labels carry the same time."""
@@ -102,6 +106,7 @@ def test_a_frames_image_state_and_labels_are_of_one_tick(shard):
     assert all("camera_shift" in lab for lab in labels)  # the shard has the augmented view
 
 
+@pytest.mark.e2e
 def test_a_shard_of_another_schema_is_refused_with_one_line(shard, tmp_path, monkeypatch):
     import datagen.shards.reader as reader_module
 
@@ -110,6 +115,7 @@ def test_a_shard_of_another_schema_is_refused_with_one_line(shard, tmp_path, mon
         ShardReader(shard["shard"])
 
 
+@pytest.mark.e2e
 def test_the_same_route_file_gives_the_same_labels(routes, shard, tmp_path):
     again = collect_route(routes / "HardBrake-train-0000.toml", tmp_path, tmp_path / "maps", CollectConfig())
     with ShardReader(shard["shard"]) as a, ShardReader(again["shard"]) as b:
@@ -118,6 +124,7 @@ def test_the_same_route_file_gives_the_same_labels(routes, shard, tmp_path):
         assert a.image(int(round(first * 1e9))) == b.image(int(round(first * 1e9)))
 
 
+@pytest.mark.e2e
 def test_a_killed_collect_reruns_to_complete_shards(routes, tmp_path):
     data = tmp_path / "data"
     cmd = [sys.executable, "-m", "cli", "datagen", "collect", str(routes), "--out", str(data)]
@@ -168,6 +175,7 @@ def test_a_bad_route_file_exits_2_with_one_line(tmp_path, capsys):
     assert len(err) == 1 and str(bad) in err[0]
 
 
+@pytest.mark.e2e
 def test_truncated_shard_is_not_complete(shard, tmp_path):
     from pathlib import Path
 
@@ -178,6 +186,7 @@ def test_truncated_shard_is_not_complete(shard, tmp_path):
     assert np.frombuffer(data[:8], dtype=np.uint8)[0] == 0x89  # MCAP magic
 
 
+@pytest.mark.e2e
 def test_collect_on_a_ray_cluster_started_here(routes, tmp_path, monkeypatch):
     ray = pytest.importorskip("ray")  # the dev extras install it; users get it with drivebuckets[ray]
     ray_cli = os.path.join(os.path.dirname(sys.executable), "ray")

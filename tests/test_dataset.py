@@ -33,6 +33,8 @@ from model.dataset import (
     worker_init_fn,
 )
 
+pytestmark = pytest.mark.e2e  # every test here drives SUMO, collects or trains
+
 IMAGES = (FRONT, AUGMENTED, REAR)
 
 

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from cli.main import main
 
 
+@pytest.mark.e2e
 def test_eval_writes_results_and_a_rerun_drives_only_what_is_missing(tmp_path, capsys):
     routes = tmp_path / "routes"
     assert (

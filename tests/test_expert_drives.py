@@ -13,6 +13,8 @@ from expert.agents import ExpertAgent, naive_agent, noisy_expert
 from expert.route import junction_passages
 from expert.world import Signal
 
+pytestmark = pytest.mark.e2e  # every test here drives SUMO, collects or trains
+
 
 @pytest.fixture(scope="module")
 def cache(tmp_path_factory):

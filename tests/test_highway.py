@@ -42,6 +42,7 @@ def shard(routes, tmp_path_factory):
     return collect_route(routes / "HighwayEnvMerge-train-0000.toml", data, data / "maps", CollectConfig())
 
 
+@pytest.mark.e2e
 def test_route_files_carry_the_environment_and_its_configuration(routes):
     route = RouteFile.load(routes / "HighwayEnvIntersection-train-0000.toml")
     assert route.world == "highway" and route.map is None
@@ -51,12 +52,14 @@ def test_route_files_carry_the_environment_and_its_configuration(routes):
     assert route.scenario_types == ["HighwayEnvIntersection"] and route.roads[0] == "o0>ir0"
 
 
+@pytest.mark.e2e
 def test_a_route_file_round_trips(routes, tmp_path):
     route = RouteFile.load(routes / "HighwayEnvMerge-train-0000.toml")
     route.save(tmp_path / "again.toml")
     assert RouteFile.load(tmp_path / "again.toml") == route
 
 
+@pytest.mark.e2e
 def test_a_bad_highway_configuration_is_one_line_and_exit_2(routes, tmp_path, capsys):
     text = (routes / "HighwayEnvMerge-train-0000.toml").read_text()
     bad = tmp_path / "bad.toml"
@@ -66,6 +69,7 @@ def test_a_bad_highway_configuration_is_one_line_and_exit_2(routes, tmp_path, ca
     assert len(err) == 1 and "simulation_frequency" in err[0] and str(bad) in err[0]
 
 
+@pytest.mark.e2e
 def test_world_mismatch_is_one_line_and_exit_2(routes, tmp_path, capsys):
     route = routes / "HighwayEnvMerge-train-0000.toml"
     for cmd in (["datagen", "collect"], ["eval"]):
@@ -74,6 +78,7 @@ def test_world_mismatch_is_one_line_and_exit_2(routes, tmp_path, capsys):
         assert len(err) == 1 and "--world sumo" in err[0] and str(route) in err[0]
 
 
+@pytest.mark.e2e
 def test_labels_record_the_highway_scene(shard):
     from datagen.shards.reader import ShardReader
 
@@ -83,6 +88,7 @@ def test_labels_record_the_highway_scene(shard):
     assert all(lab["speed"] >= 0.0 for lab in labels) and max(lab["speed"] for lab in labels) > 15.0
 
 
+@pytest.mark.e2e
 def test_eval_scores_a_highway_route(routes, tmp_path):
     out = tmp_path / "eval"
     assert (
@@ -116,6 +122,7 @@ def test_sumo_only_use_does_not_import_highway_env():
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
+@pytest.mark.e2e
 @pytest.mark.slow
 def test_the_expert_drives_merge_and_intersection_without_collision_on_most_seeds(tmp_path):
     """Six eval seeds each of highway-env's merge and intersection, driven by the expert: at least 5 of
@@ -131,6 +138,7 @@ def test_the_expert_drives_merge_and_intersection_without_collision_on_most_seed
         assert free >= 5, f"{name}: {free} of 6 collision-free"
 
 
+@pytest.mark.e2e
 def test_index_view_and_training_take_highway_data_unchanged(shard, tmp_path):
     """The rest of the pipeline does not care which simulator made a shard."""
     from pathlib import Path

@@ -33,6 +33,7 @@ def dataset(tmp_path_factory):
     return root, data, paths
 
 
+@pytest.mark.e2e
 def test_index_has_a_row_per_frame_with_features_and_buckets(dataset, capsys):
     _, data, _ = dataset
     assert main(["buckets", "build", str(data)]) == 0
@@ -59,6 +60,7 @@ def test_index_has_a_row_per_frame_with_features_and_buckets(dataset, capsys):
     assert "stop_sign" in capsys.readouterr().out
 
 
+@pytest.mark.e2e
 def test_rebuild_reads_only_new_shards_and_skips_a_truncated_one(dataset, capsys):
     root, data, paths = dataset
     assert main(["buckets", "build", str(data)]) == 0
@@ -81,6 +83,7 @@ def test_rebuild_reads_only_new_shards_and_skips_a_truncated_one(dataset, capsys
     broken.unlink()
 
 
+@pytest.mark.e2e
 def test_fast_shard_records_match_the_shard_reader_and_leave_broken_files_to_it(dataset, tmp_path):
     """The build's fast path (index_records) reads what ShardReader reads, and turns down any file
     that is not a whole shard, so that ShardReader goes on reporting those as before."""
@@ -101,6 +104,7 @@ def test_fast_shard_records_match_the_shard_reader_and_leave_broken_files_to_it(
     assert index_records(tmp_path / "missing.mcap") is None
 
 
+@pytest.mark.e2e
 def test_rebucketing_needs_the_index_alone(dataset, tmp_path, capsys):
     _, data, _ = dataset
     assert main(["buckets", "build", str(data)]) == 0

@@ -45,6 +45,7 @@ def test_the_second_view_changes_the_prediction():
     assert not torch.allclose(model(a)["waypoints"], model(b)["waypoints"])
 
 
+@pytest.mark.e2e  # trains
 def test_tiny_model_overfits_one_batch():
     torch.manual_seed(0)
     model = build_model(model_config("tiny"))
@@ -60,6 +61,7 @@ def test_tiny_model_overfits_one_batch():
     assert loss.item() < first / 10, (first, loss.item())
 
 
+@pytest.mark.e2e  # trains
 def test_cnn_encoder_gives_the_decoder_a_wider_feature_map_and_learns():
     """--encoder cnn: the whole image at 256 x 128 through a small ResNet, 16 x 8 features merged to
     64 tokens (the tiny ViT sees 128 x 64 as 16), and one batch is overfitted like the ViT's."""

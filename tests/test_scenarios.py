@@ -62,6 +62,7 @@ def test_catalogue_has_the_sixteen_types():
     assert all(cls.summary and cls.worlds for cls in SCENARIOS.values())
 
 
+@pytest.mark.e2e
 def test_light_turns_red_as_the_ego_arrives(routes):
     cache, made = routes
     ep = Episode(made["SignalizedJunctionStraight"], cache)
@@ -76,6 +77,7 @@ def test_light_turns_red_as_the_ego_arrives(routes):
     pytest.fail("the ego never reached the light")
 
 
+@pytest.mark.e2e
 def test_left_turn_on_green_meets_oncoming_traffic(routes):
     cache, made = routes
     ep = Episode(made["SignalizedJunctionLeftTurn"], cache)
@@ -95,6 +97,7 @@ def hit_by_scenario_car(ep: Episode) -> bool:
     return any(e.kind is EventKind.COLLISION_VEHICLE and e.other.startswith("scn.") for e in ep.world.events)
 
 
+@pytest.mark.e2e
 def test_priority_traffic_arrives_at_the_unsignalised_junction(routes):
     cache, made = routes
     ep = Episode(made["NonSignalizedJunction"], cache)
@@ -108,6 +111,7 @@ def test_priority_traffic_arrives_at_the_unsignalised_junction(routes):
     assert hit_by_scenario_car(ep)
 
 
+@pytest.mark.e2e
 def test_opposite_vehicle_runs_its_red_light(routes):
     cache, made = routes
     ep = Episode(made["OppositeVehicleTakingPriority"], cache)
@@ -126,6 +130,7 @@ def test_opposite_vehicle_runs_its_red_light(routes):
     pytest.fail("no vehicle ran the light into the ego's path")
 
 
+@pytest.mark.e2e
 def test_stop_sign_junction_gets_other_traffic(routes):
     cache, made = routes
     ep = Episode(made["StopSign"], cache)
@@ -141,6 +146,7 @@ def test_stop_sign_junction_gets_other_traffic(routes):
     assert closest < 30.0
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("name", ["PedestrianCrossing", "DynamicObjectCrossing"])
 def test_walker_enters_the_egos_lane_ahead_of_it(routes, name):
     cache, made = routes
@@ -161,6 +167,7 @@ def test_walker_enters_the_egos_lane_ahead_of_it(routes, name):
     pytest.fail("no scenario walker entered the ego's lane before the ego got there")
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("name", ["ParkedObstacle", "Accident", "ConstructionObstacle"])
 def test_obstacles_block_the_egos_lane(routes, name):
     cache, made = routes
@@ -183,6 +190,7 @@ def test_obstacles_block_the_egos_lane(routes, name):
         assert oncoming
 
 
+@pytest.mark.e2e
 def test_background_car_queued_behind_a_blocked_lane_is_sent_round(tmp_path):
     """A background car whose route turns off from the lane a parked car blocks would stay queued
     behind it for good (SUMO keeps it in its strategic lane), and the ego behind it: the scenario
@@ -213,6 +221,7 @@ def test_background_car_queued_behind_a_blocked_lane_is_sent_round(tmp_path):
     assert seen and passed
 
 
+@pytest.mark.e2e
 def test_door_opens_into_the_lane_as_the_ego_comes_near(routes):
     cache, made = routes
     ep = Episode(made["VehicleOpensDoor"], cache)
@@ -228,6 +237,7 @@ def test_door_opens_into_the_lane_as_the_ego_comes_near(routes):
     pytest.fail("the door never opened")
 
 
+@pytest.mark.e2e
 def test_leading_vehicle_brakes_hard_and_stops(routes):
     cache, made = routes
     ep = Episode(made["HardBrake"], cache)
@@ -245,6 +255,7 @@ def test_leading_vehicle_brakes_hard_and_stops(routes):
     assert min(decels) <= -5.0 and stopped_ahead
 
 
+@pytest.mark.e2e
 def test_parking_exit_starts_between_parked_cars(routes):
     cache, made = routes
     ep = Episode(made["ParkingExit"], cache)
@@ -260,6 +271,7 @@ def test_parking_exit_starts_between_parked_cars(routes):
     assert lane.right is None and lane.left is not None
 
 
+@pytest.mark.e2e
 def test_highway_merge_meets_mainline_traffic(routes):
     cache, made = routes
     ep = Episode(made["HighwayMerge"], cache)
@@ -280,6 +292,7 @@ def test_highway_merge_meets_mainline_traffic(routes):
     pytest.fail("the ego never reached the merge")
 
 
+@pytest.mark.e2e
 def test_cut_in_vehicle_ends_up_close_ahead_in_the_egos_lane(routes):
     cache, made = routes
     ep = Episode(made["HighwayCutIn"], cache)
@@ -293,6 +306,7 @@ def test_cut_in_vehicle_ends_up_close_ahead_in_the_egos_lane(routes):
     pytest.fail("the cut-in vehicle never got into the ego's lane close ahead")
 
 
+@pytest.mark.e2e
 def test_emergency_vehicle_closes_in_from_behind(routes):
     cache, made = routes
     ep = Episode(made["YieldToEmergencyVehicle"], cache)
@@ -309,6 +323,7 @@ def test_emergency_vehicle_closes_in_from_behind(routes):
     assert len(gaps) >= 100 and gaps[0] > 30.0 and gaps[-1] < gaps[0] - 20.0 and gaps[-1] > 0
 
 
+@pytest.mark.e2e
 def test_same_route_file_gives_the_same_actor_trajectories(routes):
     cache, made = routes
     runs = []

@@ -45,6 +45,7 @@ def config(index, out, **kw) -> TrainConfig:
     return TrainConfig(index=index, out=out, **(base | kw))
 
 
+@pytest.mark.e2e
 def test_train_writes_a_checkpoint_metrics_and_validation(index, tmp_path):
     metrics = train(config(index, tmp_path / "run"))
     rows = read_metrics(tmp_path / "run")
@@ -56,6 +57,7 @@ def test_train_writes_a_checkpoint_metrics_and_validation(index, tmp_path):
     assert state["step"] == 6 and metrics["step"] == 6 and not model.training
 
 
+@pytest.mark.e2e
 def test_a_checkpoint_from_before_the_speed_prior_and_acceleration_input_loads_as_it_was(index, tmp_path):
     """Checkpoints written before those fields existed name neither: they load without them."""
     import torch
@@ -74,6 +76,7 @@ def test_a_checkpoint_from_before_the_speed_prior_and_acceleration_input_loads_a
     assert not model.cfg.speed_prior and not model.cfg.accel_input
 
 
+@pytest.mark.e2e
 def test_an_interrupted_run_resumes_to_the_same_losses(index, tmp_path, monkeypatch):
     whole = tmp_path / "whole"
     train(config(index, whole, workers=1))
@@ -96,6 +99,7 @@ def test_an_interrupted_run_resumes_to_the_same_losses(index, tmp_path, monkeypa
     assert [r["loss"] for r in a] == pytest.approx([r["loss"] for r in b], rel=1e-6)
 
 
+@pytest.mark.e2e
 def test_snapshots_keep_the_model_after_minutes_of_training_also_across_a_resume(
     index, tmp_path, monkeypatch
 ):
@@ -114,6 +118,7 @@ def test_snapshots_keep_the_model_after_minutes_of_training_also_across_a_resume
         config(index, tmp_path / "bad", snapshots=(float("nan"),))
 
 
+@pytest.mark.e2e
 def test_training_with_loader_workers_after_opencv_ran_threaded_here(index, tmp_path):
     """The demo renders and writes video (OpenCV on its thread pool) before it trains: the forked
     loader worker must not hang on the parent's pool (it did, in worker_init_fn's setNumThreads)."""
@@ -134,6 +139,7 @@ def test_training_with_loader_workers_after_opencv_ran_threaded_here(index, tmp_
     assert (tmp_path / "run" / "checkpoint.pt").exists()
 
 
+@pytest.mark.e2e
 def test_the_sampler_trains_on_buckets_of_the_training_routes_only(index):
     table = pq.read_table(index)
     held = held_out_routes(table.column("route_id").to_pylist(), 0.5)
@@ -153,6 +159,7 @@ def test_learning_rate_warms_up_then_decays_to_the_floor():
     assert all(a >= b for a, b in zip(lrs[10:], lrs[11:], strict=False)) and lrs[-1] > 0.1
 
 
+@pytest.mark.e2e
 def test_two_ddp_ranks_on_cpu_draw_disjoint_halves_of_the_epoch(index, tmp_path):
     out = tmp_path / "ddp"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -192,6 +199,7 @@ def test_two_ddp_ranks_on_cpu_draw_disjoint_halves_of_the_epoch(index, tmp_path)
     assert (out / "checkpoint.pt").exists()
 
 
+@pytest.mark.e2e
 def test_bad_input_exits_2_with_one_line(index, tmp_path, capsys):
     assert main(["train", "--index", str(tmp_path / "none.parquet"), "--out", str(tmp_path / "r")]) == 2
     assert "no such index" in capsys.readouterr().err

@@ -16,6 +16,8 @@ from datagen.collect import CollectConfig, collect_route
 from datagen.shards.reader import ShardReader
 from datagen.shards.view import CAPTION, SHEET_COLUMNS, SHEET_FRAMES, TOPDOWN_HEIGHT_M, preview_frames
 
+pytestmark = pytest.mark.e2e  # every test here drives SUMO, collects or trains
+
 
 @pytest.fixture(scope="module")
 def shard(tmp_path_factory) -> Path:

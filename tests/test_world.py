@@ -14,6 +14,8 @@ from datagen.worlds.traffic import TrafficSpec
 from expert.geometry import cross2, point_along
 from expert.world import Control, LaneKind, StaticObstacle
 
+pytestmark = pytest.mark.e2e  # every test here drives SUMO, collects or trains
+
 FULL_BRAKE = Control(brake=1.0)
 
 

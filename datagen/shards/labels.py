@@ -108,7 +108,7 @@ def decode_features(data: bytes):
     return pa.ipc.open_stream(data).read_all()
 
 
-@dataclass(frozen=True)
+@dataclass
 class FrameFeatures:
     """The features of one frame, in the attachment's column order."""
 
@@ -132,7 +132,7 @@ FRAME_FEATURES = tuple(f.name for f in fields(FrameFeatures))
 def features(labels: dict) -> dict:
     """The features of one frame's labels, by name."""
     lead = labels["leading"]
-    return asdict(
+    return vars(  # the record's own fields as a dict (asdict would deep-copy each value)
         FrameFeatures(
             frame=labels["frame"],
             time=labels["time"],
