@@ -8,6 +8,9 @@ needed to place a car), so each test controls exactly what is in front of the ca
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 from dataclasses import replace
 
 import cv2
@@ -371,7 +374,24 @@ def test_frames_are_deterministic_and_colours_stable_per_actor(roadmap, renderer
     first = renderer.render(make_view(roadmap, pose, cars), "rain")
     again = Renderer(roadmap).render(make_view(roadmap, pose, cars), "rain")
     assert np.array_equal(first, again)
-    assert actor_colour("a") == actor_colour("a") and len({actor_colour(f"v{i}") for i in range(50)}) > 5
+    assert len({actor_colour(f"v{i}") for i in range(50)}) > 5
+
+
+def test_an_actors_colour_does_not_depend_on_the_process():
+    """The paint comes from a hash of the id that Python's per-process string salt leaves alone, so
+    a shard collected in another worker paints the same car the same."""
+    code = "from datagen.camera.models import actor_colour; print(actor_colour('car.17'))"
+    colours = {
+        subprocess.run(
+            [sys.executable, "-c", code],
+            env={**os.environ, "PYTHONHASHSEED": seed},
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout  # fmt: skip
+        for seed in ("1", "2")
+    }
+    assert colours == {f"{actor_colour('car.17')}\n"}
 
 
 @pytest.mark.e2e
