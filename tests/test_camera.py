@@ -18,10 +18,11 @@ import numpy as np
 import pytest
 from conftest import controlled_lane
 
-from datagen.camera import render as render_module
+from datagen.camera import frame as frame_module
 from datagen.camera.augment import CameraShift, draw_shift
 from datagen.camera.camera import FRONT_CAMERA, REAR_CAMERA, CameraSpec
 from datagen.camera.contact import contact_sheet
+from datagen.camera.lighting import background
 from datagen.camera.models import CAR_PAINT, actor_colour
 from datagen.camera.polygons import camera_polygons, clip_near, cull_circles, occluded
 from datagen.camera.render import Renderer
@@ -307,7 +308,7 @@ def test_cameras_that_see_nothing_draw_the_bare_sky_and_ground(roadmap, renderer
     far = make_view(roadmap, (5000.0, -5000.0, 0.3))
     cameras = (FRONT_CAMERA, CameraShift(1.0, 0.1).camera(FRONT_CAMERA), REAR_CAMERA)
     for image, camera in zip(renderer.render_views(far, "clear", cameras), cameras, strict=True):
-        assert np.array_equal(image, render_module._background(camera, Weather.preset("clear")))
+        assert np.array_equal(image, background(camera, Weather.preset("clear")))
         assert renderer.stats.faces == 0
     at_night = renderer.render_views(far, "night", cameras)
     for image, camera in zip(at_night, cameras, strict=True):
@@ -331,16 +332,16 @@ def test_a_frame_drawn_from_the_items_near_it_looks_as_drawn_from_the_whole_map(
     local = [
         near.render_views(view, "night" if k % 3 == 0 else "clear", cameras) for k, view in enumerate(views)
     ]
-    assert len(near._locals) >= 3 and None not in near._locals
-    assert all(len(c.scene.kind) < len(near.scene.kind) for c in near._locals.values())
-    monkeypatch.setattr(render_module, "LOCAL_SPREAD", -1.0)  # no camera is that close: the whole map
+    assert len(near.tables._locals) >= 3 and None not in near.tables._locals
+    assert all(len(c.scene.kind) < len(near.scene.kind) for c in near.tables._locals.values())
+    monkeypatch.setattr(frame_module, "LOCAL_SPREAD", -1.0)  # no camera is that close: the whole map
     whole = Renderer(roadmap)
     for k, (view, images) in enumerate(zip(views, local, strict=True)):
         for a, b in zip(
             images, whole.render_views(view, "night" if k % 3 == 0 else "clear", cameras), strict=True
         ):
             assert np.array_equal(a, b)
-    assert list(whole._locals) == [None]
+    assert list(whole.tables._locals) == [None]
 
 
 @pytest.mark.e2e
@@ -357,9 +358,9 @@ def test_the_items_near_a_cell_hold_every_item_a_camera_near_it_can_keep(roadmap
             (xmin, ymin, -math.pi, -math.pi, -math.pi), (xmax, ymax, math.pi, math.pi, math.pi)
         )
         first = FRONT_CAMERA.pose(x, y, yaw)
-        other = FRONT_CAMERA.pose(x + render_module.LOCAL_SPREAD * math.cos(away),
-                                  y + render_module.LOCAL_SPREAD * math.sin(away), yaw + turn)  # fmt: skip
-        local = renderer._local((FRONT_CAMERA, FRONT_CAMERA), [first, other]).scene
+        other = FRONT_CAMERA.pose(x + frame_module.LOCAL_SPREAD * math.cos(away),
+                                  y + frame_module.LOCAL_SPREAD * math.sin(away), yaw + turn)  # fmt: skip
+        local = renderer.tables.near((FRONT_CAMERA, FRONT_CAMERA), [first, other]).scene
         near = {(float(c[0]), float(c[1]), float(r)) for c, r in zip(local.centre, local.radius, strict=True)}
         for pose in (first, other):
             kept = cull_circles(scene.centre[:, :2], scene.radius, [pose], FRONT_CAMERA, reach=scene.reach)[0]

@@ -6,7 +6,11 @@
   trees, lamps, traffic lights, stop signs).
 - models.py: low-poly actor and obstacle models, and their stable per-id colours.
 - polygons.py: batched culling, occlusion by buildings, near-plane clipping, projection.
-- render.py: the frame renderer (Renderer).
+- frame.py: culling and the frame's face table (static items near the cameras, actors in view).
+- actors.py: actor instancing (models, palettes, one template gather, their lamps).
+- lighting.py: the light model (sun, sky, headlights, lit lamps, fog) and the background.
+- fills.py: the OpenCV fills (ground layers, upright faces far to near, sun disc, rain).
+- render.py: the frame renderer (Renderer), which runs the above per frame and camera.
 - augment.py: the shifted camera of the augmented view and its label transform (CameraShift).
 - topdown.py: the top-down debug view; contact.py: labelled contact sheets.
 """

@@ -65,11 +65,6 @@ class CameraSpec:
         f = self.focal
         return np.array([[f, 0.0, self.cx], [0.0, f, self.cy], [0.0, 0.0, 1.0]])
 
-    @property
-    def vertical_fov(self) -> float:
-        """Vertical field of view in degrees, implied by the size and the horizontal one."""
-        return math.degrees(2.0 * math.atan(self.height / 2.0 / self.focal))
-
     def resized(self, width: int, height: int) -> CameraSpec:
         """The same camera at another image size (same horizontal field of view)."""
         return replace(self, width=width, height=height)

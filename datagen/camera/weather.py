@@ -53,10 +53,6 @@ class Weather:
         except (KeyError, TypeError):
             raise ValueError(f"unknown weather {name!r}; known: {', '.join(WEATHERS)}") from None
 
-    def with_fog(self, fog_distance: float | None) -> Weather:
-        """This weather with other visibility (fog_distance None: none)."""
-        return replace(self, fog_distance=fog_distance)
-
 
 _CLEAR = Weather(
     name="clear",
