@@ -22,11 +22,12 @@ from datagen.camera import frame as frame_module
 from datagen.camera.augment import CameraShift, draw_shift
 from datagen.camera.camera import FRONT_CAMERA, REAR_CAMERA, CameraSpec
 from datagen.camera.contact import contact_sheet
+from datagen.camera.faces import GROUND, TREE
 from datagen.camera.lighting import background
 from datagen.camera.models import CAR_PAINT, actor_colour
 from datagen.camera.polygons import camera_polygons, clip_near, cull_circles, occluded
 from datagen.camera.render import Renderer
-from datagen.camera.scene import GROUND, TREE, build_static_scene
+from datagen.camera.scene import build_static_scene
 from datagen.camera.topdown import PATH, render_topdown
 from datagen.camera.weather import WEATHERS, Weather
 from expert.geometry import point_along

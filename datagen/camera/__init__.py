@@ -2,8 +2,10 @@
 
 - camera.py: the pinhole camera, its mount on the ego, projection (CameraSpec, CameraPose).
 - weather.py: the six weathers by name (WEATHERS, Weather.preset).
-- scene.py: the static geometry of a map, built once per RoadMap (ground layers, buildings,
-  trees, lamps, traffic lights, stop signs).
+- scene.py: the static geometry of a map, built once per RoadMap (StaticScene), from:
+  faces.py (the face table, face flags, ground layers, item classes), planar.py (plane
+  geometry), builder.py (the rows and shapes a scene is packed from), roads.py (road surfaces and
+  markings), signals.py (traffic lights and stop signs), scenery.py (buildings, trees, lamps).
 - models.py: low-poly actor and obstacle models, and their stable per-id colours.
 - polygons.py: batched culling, occlusion by buildings, near-plane clipping, projection.
 - frame.py: culling and the frame's face table (static items near the cameras, actors in view).

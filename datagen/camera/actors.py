@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from datagen.camera.faces import DETAIL, LAYER, OBJECT_NAMES, Faces
 from datagen.camera.models import (
     FAR_MODEL,
     KIND_MODEL,
@@ -18,7 +19,6 @@ from datagen.camera.models import (
     actor_palette,
     obstacle_model,
 )
-from datagen.camera.scene import DETAIL, LAYER, OBJECT_NAMES, Faces
 from datagen.camera.weather import Weather
 from expert.world import ActorKind, WorldView
 

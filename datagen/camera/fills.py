@@ -7,9 +7,9 @@ import cv2
 import numpy as np
 
 from datagen.camera.camera import CameraPose, CameraSpec
+from datagen.camera.faces import OCTAGON
 from datagen.camera.lighting import LAYER_MATERIALS, ground_colours
 from datagen.camera.polygons import SHIFT
-from datagen.camera.scene import OCTAGON
 from datagen.camera.weather import Weather
 
 RAIN = (200, 200, 198)

@@ -13,9 +13,10 @@ import numpy as np
 
 from datagen.camera.actors import NONE, ActorModels, actor_columns, actor_faces
 from datagen.camera.camera import CameraPose, CameraSpec
+from datagen.camera.faces import GROUND, Faces
 from datagen.camera.models import ACTOR_LOD_DISTANCE, SIGNAL_LAMPS, Role
 from datagen.camera.polygons import cull_circles, occluded
-from datagen.camera.scene import GROUND, Faces, StaticScene
+from datagen.camera.scene import StaticScene
 from datagen.camera.weather import Weather
 from expert.world import Signal, WorldView
 

@@ -12,8 +12,8 @@ import math
 import numpy as np
 
 from datagen.camera.camera import CameraSpec
+from datagen.camera.faces import GROUND_LAYERS, TWO_SIDED, Faces
 from datagen.camera.models import LIT, SIGNAL_LAMPS, Role
-from datagen.camera.scene import GROUND_LAYERS, TWO_SIDED, Faces
 from datagen.camera.weather import Weather
 from expert.geometry import world_to_frame
 from expert.world import WorldView

@@ -35,12 +35,13 @@ import numpy as np
 
 from datagen.camera.actors import CATEGORIES
 from datagen.camera.camera import FRONT_CAMERA, CameraPose, CameraSpec
+from datagen.camera.faces import BUILDING, DETAIL, HALO, NEAR, TWO_SIDED
 from datagen.camera.fills import draw_ground, draw_rain, draw_sun, draw_upright
 from datagen.camera.frame import FrameTable, FrameTables
 from datagen.camera.lighting import background, face_colours, ground_pass
 from datagen.camera.models import K
 from datagen.camera.polygons import camera_polygons
-from datagen.camera.scene import BUILDING, DETAIL, HALO, NEAR, TWO_SIDED, static_scene
+from datagen.camera.scene import static_scene
 from datagen.camera.weather import Weather
 from expert.world import RoadMap, WorldView
 

@@ -49,7 +49,8 @@ class Scenery:
 @functools.lru_cache(maxsize=4)
 def scenery(roadmap: RoadMap) -> Scenery:
     """The scenery footprints of a map (cached per map, like the drivable area)."""
-    from datagen.camera.scene import BUILDING, OBJECT_NAMES, static_scene
+    from datagen.camera.faces import BUILDING, OBJECT_NAMES
+    from datagen.camera.scene import static_scene
 
     scene = static_scene(roadmap)
     corners, names = [], []
