@@ -24,7 +24,7 @@ from datagen.camera.camera import FRONT_CAMERA, REAR_CAMERA, CameraSpec
 from datagen.camera.contact import contact_sheet
 from datagen.camera.faces import GROUND, TREE
 from datagen.camera.lighting import background
-from datagen.camera.models import CAR_PAINT, actor_colour
+from datagen.camera.paint import CAR_PAINT, actor_colour
 from datagen.camera.polygons import camera_polygons, clip_near, cull_circles, occluded
 from datagen.camera.render import Renderer
 from datagen.camera.scene import build_static_scene
@@ -382,7 +382,7 @@ def test_frames_are_deterministic_and_colours_stable_per_actor(roadmap, renderer
 def test_an_actors_colour_does_not_depend_on_the_process():
     """The paint comes from a hash of the id that Python's per-process string salt leaves alone, so
     a shard collected in another worker paints the same car the same."""
-    code = "from datagen.camera.models import actor_colour; print(actor_colour('car.17'))"
+    code = "from datagen.camera.paint import actor_colour; print(actor_colour('car.17'))"
     colours = {
         subprocess.run(
             [sys.executable, "-c", code],

@@ -6,7 +6,7 @@
   faces.py (the face table, face flags, ground layers, item classes), planar.py (plane
   geometry), builder.py (the rows and shapes a scene is packed from), roads.py (road surfaces and
   markings), signals.py (traffic lights and stop signs), scenery.py (buildings, trees, lamps).
-- models.py: low-poly actor and obstacle models, and their stable per-id colours.
+- models.py: low-poly actor and obstacle models; paint.py: their stable per-id colours.
 - polygons.py: batched culling, occlusion by buildings, near-plane clipping, projection.
 - frame.py: culling and the frame's face table (static items near the cameras, actors in view).
 - actors.py: actor instancing (models, palettes, one template gather, their lamps).

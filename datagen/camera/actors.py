@@ -16,9 +16,9 @@ from datagen.camera.models import (
     TABLE,
     Emit,
     Model,
-    actor_palette,
     obstacle_model,
 )
+from datagen.camera.paint import actor_palette
 from datagen.camera.weather import Weather
 from expert.world import ActorKind, WorldView
 

@@ -52,21 +52,7 @@ def render_topdown(
     `route` and `path` are world-frame polylines (N, 2), drawn as lines; `waypoints` world-frame
     points (N, 2), drawn as dots. Labels in the ego frame go through the ego pose first.
     """
-    if window is not None:
-        if window <= 0:
-            raise ValueError(f"top-down window {window} must be positive metres")
-        if view.ego is not None:
-            cx, cy = view.ego.x, view.ego.y
-        else:
-            xmin, ymin, xmax, ymax = view.map.bounds
-            cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
-        origin = np.array([cx - window / 2, cy + window / 2])
-        w = h = max(1, int(round(window * pixels_per_metre)))
-    else:
-        xmin, ymin, xmax, ymax = view.map.bounds
-        origin = np.array([xmin - margin, ymax + margin])
-        w = int((xmax - xmin + 2 * margin) * pixels_per_metre)
-        h = int((ymax - ymin + 2 * margin) * pixels_per_metre)
+    origin, w, h = _canvas(view, pixels_per_metre, margin, window)
     img = np.full((h, w, 3), GROUND, dtype=np.uint8)
 
     def px(points: np.ndarray) -> np.ndarray:
@@ -118,3 +104,21 @@ def render_topdown(
         for xy in np.asarray(waypoints)[:, :2]:
             cv2.circle(img, tuple(px(xy)), max(2, width(0.5)) << 4, WAYPOINT, -1, cv2.LINE_AA, shift=4)
     return img
+
+
+def _canvas(view: WorldView, pixels_per_metre: float, margin: float, window: float | None):
+    """The world point at the image's top-left corner, and the image's width and height."""
+    if window is None:
+        xmin, ymin, xmax, ymax = view.map.bounds
+        w = int((xmax - xmin + 2 * margin) * pixels_per_metre)
+        h = int((ymax - ymin + 2 * margin) * pixels_per_metre)
+        return np.array([xmin - margin, ymax + margin]), w, h
+    if window <= 0:
+        raise ValueError(f"top-down window {window} must be positive metres")
+    if view.ego is not None:
+        cx, cy = view.ego.x, view.ego.y
+    else:
+        xmin, ymin, xmax, ymax = view.map.bounds
+        cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
+    side = max(1, int(round(window * pixels_per_metre)))
+    return np.array([cx - window / 2, cy + window / 2]), side, side

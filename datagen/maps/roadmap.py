@@ -93,11 +93,27 @@ def load_roadmap(net_file: str | Path) -> RoadMap:
                 junction=junction,
             )
 
+    lanes = _linked(lanes, successors, yielding)
+    lights, signs = _controls(lanes, light_links, light_junction, stop_lanes)
+    (xmin, ymin), (xmax, ymax) = _boundary(net)
+    return RoadMap(
+        name=Path(net_file).parent.name,
+        lanes=lanes,
+        junctions=_junctions(net),
+        traffic_lights=lights,
+        stop_signs=signs,
+        bounds=(xmin, ymin, xmax, ymax),
+        source_offset=tuple(float(v) for v in net.getLocationOffset()[:2]),
+    )
+
+
+def _linked(lanes: dict[str, Lane], successors: dict[str, list[str]], yielding: set[str]) -> dict[str, Lane]:
+    """The lanes with their successors, predecessors and whether they give way filled in."""
     predecessors: dict[str, list[str]] = {}
     for lane_id, succ in successors.items():
         for s in succ:
             predecessors.setdefault(s, []).append(lane_id)
-    lanes = {
+    return {
         lid: replace(
             lane,
             successors=tuple(successors[lid]),
@@ -107,6 +123,9 @@ def load_roadmap(net_file: str | Path) -> RoadMap:
         for lid, lane in lanes.items()
     }
 
+
+def _junctions(net) -> dict[str, Junction]:
+    """The network's junctions with an outline (internal nodes left out)."""
     junctions = {}
     for node in net.getNodes():
         if node.getType() == "internal" or len(node.getShape()) < 3:
@@ -118,7 +137,16 @@ def load_roadmap(net_file: str | Path) -> RoadMap:
             polygon=polygon,
             centre=tuple(float(c) for c in node.getCoord()[:2]),
         )
+    return junctions
 
+
+def _controls(
+    lanes: dict[str, Lane],
+    light_links: dict[str, list[SignalLink]],
+    light_junction: dict[str, str],
+    stop_lanes: dict[str, tuple[str, bool]],
+) -> tuple[dict[str, TrafficLight], dict[str, StopSign]]:
+    """The traffic lights (their links in order, a stop line per incoming lane) and the stop signs."""
     lights = {}
     for tls, links in light_links.items():
         from_lanes = sorted({lk.from_lane for lk in links})
@@ -132,16 +160,7 @@ def load_roadmap(net_file: str | Path) -> RoadMap:
         f"stop:{lane}": StopSign(f"stop:{lane}", junction, lane, stop_line(lanes[lane]), all_way)
         for lane, (junction, all_way) in sorted(stop_lanes.items())
     }
-    (xmin, ymin), (xmax, ymax) = _boundary(net)
-    return RoadMap(
-        name=Path(net_file).parent.name,
-        lanes=lanes,
-        junctions=junctions,
-        traffic_lights=lights,
-        stop_signs=signs,
-        bounds=(xmin, ymin, xmax, ymax),
-        source_offset=tuple(float(v) for v in net.getLocationOffset()[:2]),
-    )
+    return lights, signs
 
 
 def stop_line(lane: Lane) -> StopLine:
