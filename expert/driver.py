@@ -105,7 +105,9 @@ class Expert:
     def _update_swerve(self, view: WorldView, vehicles: Tracks) -> None:
         self.swerves.update(view, self.ego_s, vehicles)
 
-    def _proposals(self, view: WorldView, vehicles: Tracks, walkers: Tracks, lead: Candidate | None):
+    def _proposals(
+        self, view: WorldView, vehicles: Tracks, walkers: Tracks, lead: Candidate | None
+    ) -> list[Candidate]:
         """Every rule's candidates but the car ahead's, in the order ties are settled. While pushing
         on (see `_unblock`), forecast conflicts with vehicles and right of way are set aside."""
         s, swerve, waited = self.ego_s, self.swerves.current, self._waited(view)
@@ -204,7 +206,14 @@ class Expert:
 
     # -- the plan ------------------------------------------------------------------------------
 
-    def _plan(self, view, desired, candidates: list[Candidate], decision: Decision, limit_reason) -> Plan:
+    def _plan(
+        self,
+        view: WorldView,
+        desired: float,
+        candidates: list[Candidate],
+        decision: Decision,
+        limit_reason: str,
+    ) -> Plan:
         cfg, ego, s = self.cfg, view.ego, self.ego_s
         target, leading = decision.target, decision.leading
         sw, obstacle, emergency = self.swerves.current, self.swerves.obstacle, self.swerves.emergency

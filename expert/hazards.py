@@ -27,7 +27,9 @@ class HazardForecaster:
         self.waiting_walkers: set[str] = set()  # walkers standing still for us (see walker_hazards)
         self._track_of: tuple = (None, None)  # (view, ego_track of it)
 
-    def ego_track(self, view: WorldView, s: float, swerve: Swerve | None):
+    def ego_track(
+        self, view: WorldView, s: float, swerve: Swerve | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Where the ego will be along its path at each forecast time (at least min_track_speed, so a
         standing ego still sees what it would drive into), the distance travelled by then, and its
         heading. Once per tick: the vehicle and the walker tests share it."""
@@ -85,7 +87,10 @@ class HazardForecaster:
         out += self._in_lane(view, s, swerve, tracks, idx)
         return out
 
-    def _forecast_walkers(self, view, s, swerve, tracks: Tracks, idx: np.ndarray, waited: float):
+    def _forecast_walkers(
+        self, view: WorldView, s: float, swerve: Swerve | None, tracks: Tracks, idx: np.ndarray, waited: float
+    ) -> list[Candidate]:
+        """Walkers (rows `idx`) whose forecast box meets the ego's along its path."""
         cfg, ego = self.cfg, view.ego
         # A walker who stands while we stand is waiting for us (SUMO's walkers do not step in front
         # of a car that is on their crossing): forecast standing until they move, or we both wait.
@@ -133,7 +138,9 @@ class HazardForecaster:
             for j in (first >= 0).nonzero()[0]
         ]
 
-    def _crosswalks(self, view: WorldView, s: float, tracks: Tracks, idx: np.ndarray, waited: float):
+    def _crosswalks(
+        self, view: WorldView, s: float, tracks: Tracks, idx: np.ndarray, waited: float
+    ) -> list[Candidate]:
         """Give way at a crosswalk ahead while someone is walking on it: stop before it, never on it
         (a walker walks into a car standing on the crossing)."""
         cfg = self.cfg
@@ -165,7 +172,9 @@ class HazardForecaster:
             ]
         return out
 
-    def _in_lane(self, view: WorldView, s: float, swerve: Swerve | None, tracks: Tracks, idx: np.ndarray):
+    def _in_lane(
+        self, view: WorldView, s: float, swerve: Swerve | None, tracks: Tracks, idx: np.ndarray
+    ) -> list[Candidate]:
         """Walkers standing or walking in the lane ahead, beyond the forecast's reach (a walker
         waiting on the kerb is 1.75 m from the lane centre: not in it)."""
         cfg, ego = self.cfg, view.ego
