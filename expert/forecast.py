@@ -19,6 +19,7 @@ import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 
+from expert.geometry import wrap_angle
 from expert.world import Actors
 
 MIN_WALKER_SPEED = 0.5
@@ -56,6 +57,12 @@ class Tracks:
         """Speeds (N,), worked out on first use (a tick reads them in several tests)."""
         return np.hypot(self.velocity[:, 0], self.velocity[:, 1])
 
+    def near(self, x: float, y: float, radius: float) -> np.ndarray:
+        """Rows of the tracks within `radius` of (x, y)."""
+        if len(self.ids) == 0:
+            return np.zeros(0, dtype=int)
+        return (np.hypot(*(self.xy - np.array([x, y])).T) < radius).nonzero()[0]
+
 
 class Tracker:
     """Steady-state Kalman filters for one class of actors (vehicles or walkers)."""
@@ -91,7 +98,7 @@ class Tracker:
         pos = pos + innov * self.k_pos[0, 0]
         vel = p_vel + innov * self.k_pos[2, 0]
         yaw_pred = p_yaw + p_rate * dt
-        yaw_innov = (yaw - yaw_pred + np.pi) % (2 * np.pi) - np.pi
+        yaw_innov = wrap_angle(yaw - yaw_pred)
         new_yaw = yaw_pred + yaw_innov * self.k_yaw[0, 0]
         new_rate = p_rate + yaw_innov * self.k_yaw[1, 0]
         if fresh is not None:

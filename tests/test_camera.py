@@ -8,6 +8,9 @@ needed to place a car), so each test controls exactly what is in front of the ca
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 from dataclasses import replace
 
 import cv2
@@ -15,14 +18,16 @@ import numpy as np
 import pytest
 from conftest import controlled_lane
 
-from datagen.camera import render as render_module
+from datagen.camera import frame as frame_module
 from datagen.camera.augment import CameraShift, draw_shift
 from datagen.camera.camera import FRONT_CAMERA, REAR_CAMERA, CameraSpec
 from datagen.camera.contact import contact_sheet
-from datagen.camera.models import CAR_PAINT, actor_colour
+from datagen.camera.faces import GROUND, TREE
+from datagen.camera.lighting import background
+from datagen.camera.paint import CAR_PAINT, actor_colour
 from datagen.camera.polygons import camera_polygons, clip_near, cull_circles, occluded
 from datagen.camera.render import Renderer
-from datagen.camera.scene import GROUND, TREE, build_static_scene
+from datagen.camera.scene import build_static_scene
 from datagen.camera.topdown import PATH, render_topdown
 from datagen.camera.weather import WEATHERS, Weather
 from expert.geometry import point_along
@@ -156,6 +161,7 @@ def test_buildings_hide_only_what_lies_wholly_behind_them():
 # --- what the renderer draws ---------------------------------------------------------------------------
 
 
+@pytest.mark.e2e
 def test_a_car_is_drawn_where_it_projects_and_hides_what_is_behind_it(roadmap, renderer, lane):
     pose = pose_on(lane, 40.0)
     red, blue = paint_id(RED), paint_id(BLUE)
@@ -175,6 +181,7 @@ def test_a_car_is_drawn_where_it_projects_and_hides_what_is_behind_it(roadmap, r
     assert b > r + 40  # without the red car in front, that pixel shows the blue one
 
 
+@pytest.mark.e2e
 def test_a_wall_through_the_near_plane_is_clipped_not_dropped_or_flipped(roadmap, renderer, lane):
     pose = pose_on(lane, 60.0)
     x, y = ahead(pose, 0.0, 2.4)  # a 40 m wall beside the ego, from 20 m behind to 20 m ahead
@@ -188,6 +195,7 @@ def test_a_wall_through_the_near_plane_is_clipped_not_dropped_or_flipped(roadmap
     assert cols.max() < spec.cx  # ...and nothing of it lands right of the centre
 
 
+@pytest.mark.e2e
 def test_a_signal_shows_its_state_in_the_lit_lamp_at_30_m(roadmap, renderer, lane):
     spec = FRONT_CAMERA
     pose = pose_on(lane, lane.length - 30.0 - spec.x)  # the camera 30 m before the stop line
@@ -212,6 +220,7 @@ def test_a_signal_shows_its_state_in_the_lit_lamp_at_30_m(roadmap, renderer, lan
     assert strongest(green, 1) > 100 and strongest(green, 2) < 60
 
 
+@pytest.mark.e2e
 def test_night_is_darker_than_day_and_every_weather_renders(roadmap, renderer, lane):
     view = make_view(roadmap, pose_on(lane, 40.0), [(paint_id(RED), *ahead(pose_on(lane, 40.0), 15.0), 0.0)])
     luma = {}
@@ -224,6 +233,7 @@ def test_night_is_darker_than_day_and_every_weather_renders(roadmap, renderer, l
     assert len({round(v) for v in luma.values()}) == len(WEATHERS)  # each weather looks different
 
 
+@pytest.mark.e2e
 def test_a_path_moved_into_the_augmented_frame_lies_on_the_drawn_road(roadmap, renderer, lane):
     pose = pose_on(lane, 60.0)
     view = make_view(roadmap, pose)
@@ -251,6 +261,7 @@ def test_the_shift_is_drawn_per_seed_within_bounds():
     assert max(abs(s.lateral) for s in shifts) > 1.3  # the whole range is used
 
 
+@pytest.mark.e2e
 def test_the_rear_view_sees_behind_and_the_front_view_does_not(roadmap, renderer, lane):
     pose = pose_on(lane, 60.0)
     behind = paint_id(RED)
@@ -265,6 +276,7 @@ def test_the_rear_view_sees_behind_and_the_front_view_does_not(roadmap, renderer
     assert "vehicle" not in renderer.stats.objects
 
 
+@pytest.mark.e2e
 def test_the_cameras_of_a_frame_rendered_together_look_as_rendered_alone(roadmap, renderer, lane):
     """`render_views` shares the frame's face table between its cameras; each image must still be
     that camera's own: its own culling, billboards turned to it, and a truck crossing between the
@@ -289,6 +301,7 @@ def test_the_cameras_of_a_frame_rendered_together_look_as_rendered_alone(roadmap
     assert first.get("vehicle") == 2
 
 
+@pytest.mark.e2e
 def test_cameras_that_see_nothing_draw_the_bare_sky_and_ground(roadmap, renderer):
     """Far off the map, a frame's cameras have no face to draw (every table empty, for one lens and
     for two): each image is its bare background (in clear weather; at night with the headlights'
@@ -296,7 +309,7 @@ def test_cameras_that_see_nothing_draw_the_bare_sky_and_ground(roadmap, renderer
     far = make_view(roadmap, (5000.0, -5000.0, 0.3))
     cameras = (FRONT_CAMERA, CameraShift(1.0, 0.1).camera(FRONT_CAMERA), REAR_CAMERA)
     for image, camera in zip(renderer.render_views(far, "clear", cameras), cameras, strict=True):
-        assert np.array_equal(image, render_module._background(camera, Weather.preset("clear")))
+        assert np.array_equal(image, background(camera, Weather.preset("clear")))
         assert renderer.stats.faces == 0
     at_night = renderer.render_views(far, "night", cameras)
     for image, camera in zip(at_night, cameras, strict=True):
@@ -304,6 +317,7 @@ def test_cameras_that_see_nothing_draw_the_bare_sky_and_ground(roadmap, renderer
         assert renderer.stats.faces == 0
 
 
+@pytest.mark.e2e
 def test_a_frame_drawn_from_the_items_near_it_looks_as_drawn_from_the_whole_map(roadmap, lane, monkeypatch):
     """A frame draws from the static items near its cameras (the first camera's grid cell widened by
     the far plane); leaving out the rest of the map must change no pixel. Frames along a lane,
@@ -319,18 +333,19 @@ def test_a_frame_drawn_from_the_items_near_it_looks_as_drawn_from_the_whole_map(
     local = [
         near.render_views(view, "night" if k % 3 == 0 else "clear", cameras) for k, view in enumerate(views)
     ]
-    assert len(near._locals) >= 3 and None not in near._locals
-    assert all(len(c.scene.kind) < len(near.scene.kind) for c in near._locals.values())
-    monkeypatch.setattr(render_module, "LOCAL_SPREAD", -1.0)  # no camera is that close: the whole map
+    assert len(near.tables._locals) >= 3 and None not in near.tables._locals
+    assert all(len(c.scene.kind) < len(near.scene.kind) for c in near.tables._locals.values())
+    monkeypatch.setattr(frame_module, "LOCAL_SPREAD", -1.0)  # no camera is that close: the whole map
     whole = Renderer(roadmap)
     for k, (view, images) in enumerate(zip(views, local, strict=True)):
         for a, b in zip(
             images, whole.render_views(view, "night" if k % 3 == 0 else "clear", cameras), strict=True
         ):
             assert np.array_equal(a, b)
-    assert list(whole._locals) == [None]
+    assert list(whole.tables._locals) == [None]
 
 
+@pytest.mark.e2e
 def test_the_items_near_a_cell_hold_every_item_a_camera_near_it_can_keep(roadmap):
     """The cull of a camera up to LOCAL_SPREAD from the first camera (which lies in the cell) keeps
     nothing outside the cell's local scene: cameras anywhere on the map, looking every way, the
@@ -344,9 +359,9 @@ def test_the_items_near_a_cell_hold_every_item_a_camera_near_it_can_keep(roadmap
             (xmin, ymin, -math.pi, -math.pi, -math.pi), (xmax, ymax, math.pi, math.pi, math.pi)
         )
         first = FRONT_CAMERA.pose(x, y, yaw)
-        other = FRONT_CAMERA.pose(x + render_module.LOCAL_SPREAD * math.cos(away),
-                                  y + render_module.LOCAL_SPREAD * math.sin(away), yaw + turn)  # fmt: skip
-        local = renderer._local((FRONT_CAMERA, FRONT_CAMERA), [first, other]).scene
+        other = FRONT_CAMERA.pose(x + frame_module.LOCAL_SPREAD * math.cos(away),
+                                  y + frame_module.LOCAL_SPREAD * math.sin(away), yaw + turn)  # fmt: skip
+        local = renderer.tables.near((FRONT_CAMERA, FRONT_CAMERA), [first, other]).scene
         near = {(float(c[0]), float(c[1]), float(r)) for c, r in zip(local.centre, local.radius, strict=True)}
         for pose in (first, other):
             kept = cull_circles(scene.centre[:, :2], scene.radius, [pose], FRONT_CAMERA, reach=scene.reach)[0]
@@ -354,15 +369,34 @@ def test_the_items_near_a_cell_hold_every_item_a_camera_near_it_can_keep(roadmap
                 assert (float(c[0]), float(c[1]), float(r)) in near
 
 
+@pytest.mark.e2e
 def test_frames_are_deterministic_and_colours_stable_per_actor(roadmap, renderer, lane):
     pose = pose_on(lane, 40.0)
     cars = [("a", *ahead(pose, 10.0), pose[2]), ("b", *ahead(pose, 20.0, 3.5), pose[2])]
     first = renderer.render(make_view(roadmap, pose, cars), "rain")
     again = Renderer(roadmap).render(make_view(roadmap, pose, cars), "rain")
     assert np.array_equal(first, again)
-    assert actor_colour("a") == actor_colour("a") and len({actor_colour(f"v{i}") for i in range(50)}) > 5
+    assert len({actor_colour(f"v{i}") for i in range(50)}) > 5
 
 
+def test_an_actors_colour_does_not_depend_on_the_process():
+    """The paint comes from a hash of the id that Python's per-process string salt leaves alone, so
+    a shard collected in another worker paints the same car the same."""
+    code = "from datagen.camera.paint import actor_colour; print(actor_colour('car.17'))"
+    colours = {
+        subprocess.run(
+            [sys.executable, "-c", code],
+            env={**os.environ, "PYTHONHASHSEED": seed},
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout  # fmt: skip
+        for seed in ("1", "2")
+    }
+    assert colours == {f"{actor_colour('car.17')}\n"}
+
+
+@pytest.mark.e2e
 def test_larger_images_and_other_mounts_render(roadmap, renderer, lane):
     view = make_view(roadmap, pose_on(lane, 40.0))
     big = renderer.render(view, "clear", CameraSpec(1024, 512))
@@ -372,6 +406,7 @@ def test_larger_images_and_other_mounts_render(roadmap, renderer, lane):
     assert low.astype(int)[:20].mean() != pytest.approx(sky, abs=1.0)  # looking down: less sky on top
 
 
+@pytest.mark.e2e
 def test_scenery_is_the_same_every_time_and_stands_off_the_paved_area(roadmap, renderer):
     again = build_static_scene(roadmap)
     scene = renderer.scene
@@ -394,6 +429,7 @@ def test_scenery_is_the_same_every_time_and_stands_off_the_paved_area(roadmap, r
 # --- the debug views ----------------------------------------------------------------------------------
 
 
+@pytest.mark.e2e
 def test_topdown_crops_around_the_ego_and_draws_the_path(roadmap, lane):
     pose = pose_on(lane, 40.0)
     view = make_view(roadmap, pose)

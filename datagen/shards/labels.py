@@ -9,12 +9,13 @@ check it.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from expert.plan import Plan
+from expert.geometry import frame_to_world, world_to_frame
+from expert.plan import LeadingObject, LeadingType, Plan, Source
 from expert.world import Control, EgoState
 
 if TYPE_CHECKING:
@@ -107,39 +108,66 @@ def decode_features(data: bytes):
     return pa.ipc.open_stream(data).read_all()
 
 
+@dataclass
+class FrameFeatures:
+    """The features of one frame, in the attachment's column order."""
+
+    frame: int
+    time: float
+    speed: float  # m/s
+    target_speed: float  # m/s, the expert's
+    lateral: float  # m, |lateral offset| of the last waypoint (2.5 s ahead): how much the ego steers
+    travel: float  # m, distance to the last waypoint: a standing frame with travel ahead is a start
+    leading_type: str  # the expert's leading object (vehicle, walker, red_light, stop_sign, obstacle, none)
+    leading_id: str
+    leading_distance: float  # m
+    leading_yaw: float  # rad, its heading relative to the ego's
+    changed_route: bool  # the expert is swerving
+    command: str
+
+
+FRAME_FEATURES = tuple(f.name for f in fields(FrameFeatures))
+
+
 def features(labels: dict) -> dict:
-    """The index's features of one frame's labels."""
+    """The features of one frame's labels, by name."""
     lead = labels["leading"]
-    return {
-        "frame": labels["frame"],
-        "time": labels["time"],
-        "speed": labels["speed"],
-        "target_speed": labels["target_speed"],
-        "lateral": abs(labels["waypoints"][-1][1]),
-        # how far the ego gets in the next 2.5 s: a standing frame with travel ahead is a start
-        "travel": math.hypot(*labels["waypoints"][-1]),
-        "leading_type": lead["type"],
-        "leading_id": lead["id"],
-        "leading_distance": lead["distance"],
-        "leading_yaw": lead["relative_yaw"],
-        "changed_route": labels["changed_route"],
-        "command": labels["command"],
-    }
+    return vars(  # the record's own fields as a dict (asdict would deep-copy each value)
+        FrameFeatures(
+            frame=labels["frame"],
+            time=labels["time"],
+            speed=labels["speed"],
+            target_speed=labels["target_speed"],
+            lateral=abs(labels["waypoints"][-1][1]),
+            travel=math.hypot(*labels["waypoints"][-1]),
+            leading_type=lead["type"],
+            leading_id=lead["id"],
+            leading_distance=lead["distance"],
+            leading_yaw=lead["relative_yaw"],
+            changed_route=labels["changed_route"],
+            command=labels["command"],
+        )
+    )
 
 
 def to_ego(points: np.ndarray, ego: EgoState) -> np.ndarray:
     """World points (N, 2) in the ego frame of `ego`."""
-    c, s = math.cos(ego.yaw), math.sin(ego.yaw)
-    rel = np.asarray(points, dtype=float) - (ego.x, ego.y)
-    return np.stack([rel[:, 0] * c + rel[:, 1] * s, -rel[:, 0] * s + rel[:, 1] * c], axis=1)
+    return world_to_frame(points, ego.x, ego.y, ego.yaw)
 
 
-def from_ego(points, x: float, y: float, yaw: float) -> np.ndarray:
-    """Points (N, 2) in the ego frame of an ego at (x, y, yaw) back in the world frame (the inverse
-    of `to_ego`); the pose as numbers, so a recorded `/ego/state` works as well as an EgoState."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    p = np.asarray(points, dtype=float).reshape(-1, 2)
-    return np.stack([x + p[:, 0] * c - p[:, 1] * s, y + p[:, 0] * s + p[:, 1] * c], axis=1)
+# Points of an ego frame back in the world, the pose as numbers (a recorded `/ego/state` works as
+# well as an EgoState): the labels' name for it.
+from_ego = frame_to_world
+
+
+# The labels name a vehicle that leads for its forecast or its right of way by a prefix of its id.
+_ID_PREFIX = {Source.FORECAST: "hazard:", Source.PRIORITY: "yield:"}
+
+
+def _leading_id(leading: LeadingObject) -> str:
+    if leading.type is LeadingType.VEHICLE:
+        return _ID_PREFIX.get(leading.source, "") + leading.id
+    return leading.id
 
 
 def _r(points: np.ndarray) -> list[list[float]]:
@@ -206,8 +234,8 @@ class PendingFrame:
             "throttle": c.throttle,
             "brake": c.brake,
             "leading": {
-                "type": p.leading.type,
-                "id": p.leading.id,
+                "type": p.leading.type.value,
+                "id": _leading_id(p.leading),
                 "distance": round(p.leading.distance, 3),
                 "relative_yaw": round(p.leading.relative_yaw, 4),
                 "speed": round(p.leading.speed, 3),
