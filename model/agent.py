@@ -3,12 +3,12 @@
 Every frame of its training data (5 Hz by default) the agent renders the same synthetic camera the
 collector recorded (and JPEG-encodes it at the same quality, so the model sees the artefacts it was
 trained on), feeds the image, the next two route target points, the speed and the acceleration to
-the model, and keeps the predicted path in world coordinates. Every tick (20 Hz) the expert's RouteFollower steers
-along that path, interpolated to 0.1 m, and drives towards the speed the waypoints imply: twice the
-distance between the first and the third waypoint (0.5 s apart), zero under 0.4 m/s (the public
-CarLLaVA / TransFuser++ rule). Judging a model through the expert's controllers means its score
-measures its plan, not a different controller. A model trained without the path loss (the paper's
-output ablation) steers along its waypoints instead.
+the model, and keeps the predicted path in world coordinates. Every tick (20 Hz) the expert's
+RouteFollower steers along that path, interpolated to 0.1 m, and drives towards the speed the
+waypoints imply: twice the distance between the first and the third waypoint (0.5 s apart), zero
+under 0.4 m/s (the public CarLLaVA / TransFuser++ rule). Judging a model through the expert's
+controllers means its score measures its plan, not a different controller. A model trained without
+the path loss (the paper's output ablation) steers along its waypoints instead.
 
 `early_stop_m` is the paper's trick for long leaderboard routes (stop for good once that far along
 and driving straight); it is off by default. `creep_after_s` is the public TF++/SimLingo agents'
