@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 from datagen.validate import finite_float, output_folder
@@ -75,13 +74,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _minutes(text: str) -> tuple[float, ...]:
+    """The list as numbers; TrainConfig checks that they are positive minutes."""
     try:
-        minutes = tuple(float(m) for m in text.split(",") if m.strip())
+        return tuple(float(m) for m in text.split(",") if m.strip())
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a list of minutes: {text!r}") from None
-    if any(not math.isfinite(m) or m <= 0 for m in minutes):
-        raise argparse.ArgumentTypeError(f"minutes must be positive numbers: {text!r}")
-    return minutes
 
 
 def run(args: argparse.Namespace) -> int:

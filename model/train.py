@@ -118,7 +118,7 @@ class TrainConfig:
         if self.encoder not in ENCODERS:
             raise InputError(f"--encoder must be one of {', '.join(ENCODERS)}, got {self.encoder!r}")
         if any(not math.isfinite(m) or m <= 0 for m in self.snapshots):
-            raise InputError(f"--snapshots must be positive minutes, got {self.snapshots}")
+            raise InputError(f"--snapshots: minutes must be positive numbers, got {self.snapshots}")
         if self.clip_weights is not None and self.encoder != "vit":
             raise InputError(
                 f"{self.clip_weights}: CLIP weights load into the ViT encoder, not --encoder {self.encoder}"

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 
 from datagen.scenarios.actors import IGNORE_RULES, add_vehicle
+from datagen.validate import is_integer
 from expert.roadgraph import approaches, connections, next_roads
 from expert.route import Command, JunctionPassage, Route
 from expert.world import RoadMap, WorldView
@@ -88,7 +89,7 @@ class Scenario:
         """The defaults, each number jittered by +-JITTER; counts stay whole."""
         out = {}
         for key, value in cls.defaults.items():
-            if isinstance(value, int) and not isinstance(value, bool):
+            if is_integer(value):
                 out[key] = value
             else:
                 out[key] = round(value * rng.uniform(1 - JITTER, 1 + JITTER), 3)
