@@ -26,7 +26,7 @@ from cli.summary import agents_table, map_summary, mean, table
 from datagen.camera.topdown import render_topdown
 from datagen.collect import CollectConfig, collect
 from datagen.errors import InputError
-from datagen.evaluate import RECORDING, evaluate, plot_summaries
+from datagen.evaluate import RECORDING, Drive, evaluate, plot_summaries
 from datagen.maps import MapSpec, build_map
 from datagen.routes.generate import GenerateConfig, generate_routes
 from datagen.scenarios import SCENARIOS
@@ -53,8 +53,31 @@ def run_demo(
     train_routes: int = TRAIN_ROUTES,
     encoder: str = "cnn",
 ) -> int:
+    """Each step below prints its part and adds its figures to `summary` (demo_summary.json)."""
     demo_started = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
+    summary: dict = {}
+    run_traffic(out, seconds, summary)
+    make_routes(out, scenarios, train_routes, summary)
+    rows = collect_train(out, workers, summary)
+    index_train(out, rows, summary)
+    train_model(out, encoder, train_steps, summary)
+    results = drive_eval(out, workers, summary)
+    model_drive(out)
+    summary["wall_s"] = round(time.perf_counter() - demo_started, 1)
+    summary["machine"] = machine()
+    (out / "demo_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_table(out / "demo_table.md", results, summary)
+    print(
+        f"\nWrote {out / 'demo_summary.json'} and {out / 'demo_table.md'}; pictures town.png, buckets.png, "
+        f"eval.png; videos preview.mp4 (an expert shard) and model_drive.mp4 (the model's longest eval "
+        f"drive); results under {out / 'eval'}\n{summary['machine']}, {summary['wall_s']:.0f} s in all"
+    )
+    return 0
+
+
+def run_traffic(out: Path, seconds: float, summary: dict) -> None:
+    """Build the default town and run its traffic for `seconds`: town.png and the traffic table."""
     built = build_map(DEFAULT_MAP, out / "maps")
     world = SumoWorld(built)
     print("Map")
@@ -80,31 +103,28 @@ def run_demo(
     cv2.imwrite(str(out / "town.png"), render_topdown(view))
     world.close()
 
-    summary = {
-        "map": built.spec.to_dict(),
-        "simulated_s": steps * world.dt,
-        "wall_s": round(wall, 2),
-        "steps_per_s": round(steps / wall, 1),
-        "vehicles_seen": len(vehicles_seen),
-        "walkers_seen": len(walkers_seen),
-        "mean_vehicles": round(mean([c[0] for c in counts]), 1),
-        "mean_walkers": round(mean([c[1] for c in counts]), 1),
-        "mean_vehicle_speed_kmh": round(mean(speeds) * 3.6, 1),
-        "walked_km": round(walker_metres / 1000, 2),
-        "signal_changes": light_changes,
-    }
+    summary.update(
+        {
+            "map": built.spec.to_dict(),
+            "simulated_s": steps * world.dt,
+            "wall_s": round(wall, 2),
+            "steps_per_s": round(steps / wall, 1),
+            "vehicles_seen": len(vehicles_seen),
+            "walkers_seen": len(walkers_seen),
+            "mean_vehicles": round(mean([c[0] for c in counts]), 1),
+            "mean_walkers": round(mean([c[1] for c in counts]), 1),
+            "mean_vehicle_speed_kmh": round(mean(speeds) * 3.6, 1),
+            "walked_km": round(walker_metres / 1000, 2),
+            "signal_changes": light_changes,
+        }
+    )
     print(f"\nTraffic, {summary['simulated_s']:.0f} simulated seconds")
+    on_map = "{} on the map on average, {} in all"
     print(
         table(
             [
-                (
-                    "vehicles",
-                    f"{summary['mean_vehicles']} on the map on average, {summary['vehicles_seen']} in all",
-                ),
-                (
-                    "walkers",
-                    f"{summary['mean_walkers']} on the map on average, {summary['walkers_seen']} in all",
-                ),
+                ("vehicles", on_map.format(summary["mean_vehicles"], summary["vehicles_seen"])),
+                ("walkers", on_map.format(summary["mean_walkers"], summary["walkers_seen"])),
                 ("mean vehicle speed", f"{summary['mean_vehicle_speed_kmh']} km/h"),
                 ("walked", f"{summary['walked_km']} km"),
                 ("signal changes", str(light_changes)),
@@ -112,6 +132,10 @@ def run_demo(
             ]
         )
     )
+
+
+def make_routes(out: Path, scenarios: tuple[str, ...], train_routes: int, summary: dict) -> None:
+    """OUT/routes/{train,eval}/*.toml: `train_routes` per scenario type to train on, one to evaluate."""
     print(f"\nRoutes ({train_routes} per scenario type to train on, one to evaluate)")
     for split in ("train", "eval"):
         cfg = GenerateConfig(
@@ -125,6 +149,10 @@ def run_demo(
         summary[f"routes_{split}"] = len(routes)
         mean_length = sum(r.length_m for r in routes) / len(routes)
         print(f"  {split:5s}  {len(routes)} routes in {folder}, {mean_length:.0f} m long on average")
+
+
+def collect_train(out: Path, workers: int, summary: dict) -> list[dict]:
+    """The expert drives the train routes into OUT/data, one shard each; the collection's rows."""
     print("\nCollect: the expert drives the train routes, one MCAP shard each (open them in Foxglove)")
     started = time.perf_counter()
     rows = collect(
@@ -132,9 +160,13 @@ def run_demo(
     )
     frames = sum(r.get("frames", 0) for r in rows)
     summary["shards"], summary["frames"] = sum(r["status"] != "failed" for r in rows), frames
-    wall = time.perf_counter() - started
-    rate = frames / wall
+    rate = frames / (time.perf_counter() - started)
     print(f"  {summary['shards']} shards, {frames} frames in {out / 'data'} ({rate:.0f} frames/s)")
+    return rows
+
+
+def index_train(out: Path, rows: list[dict], summary: dict) -> None:
+    """OUT/data/index.parquet and buckets.png; preview.mp4 of the first shard."""
     print("\nIndex: one row per frame, 15 bucket columns (drivebuckets buckets stats for the full table)")
     index, _ = build_index(out / "data", out / "data" / "index.parquet", BucketConfig())
     stats = bucket_stats(index, BucketConfig())
@@ -149,6 +181,9 @@ def run_demo(
     if shards:
         write_preview(shards[0], out / "preview.mp4", out / "maps", every=2)
 
+
+def train_model(out: Path, encoder: str, train_steps: int, summary: dict) -> None:
+    """OUT/run: the tiny model trained from the buckets (a rerun reuses a finished run)."""
     print(
         f"\nTrain: the tiny model ({encoder}), {train_steps} steps from the buckets "
         "(held-out routes validate)"
@@ -180,22 +215,25 @@ def run_demo(
         f"({summary['train']['wall_s']:.0f} s)"
     )
 
+
+def drive_eval(out: Path, workers: int, summary: dict) -> dict[str, dict]:
+    """Drive the eval routes with the expert, the naive baseline and the model (with and without the
+    creep rule); print them side by side and plot eval.png. The summaries by agent."""
     print("\nClosed loop on the eval routes (CARLA Leaderboard 2.0 metrics; DS(B2D) without min speed)")
+    checkpoint = out / "run" / "checkpoint.pt"
     eval_routes = sorted((out / "routes" / "eval").glob("*.toml"))
     agents = {
         "expert": AGENTS["expert"],
         "naive": AGENTS["naive"],
-        "model": functools.partial(LearnedAgent, run / "checkpoint.pt"),
+        "model": functools.partial(LearnedAgent, checkpoint),
         # The same model with TF++'s creep rule, measured beside it, not instead of it.
-        "model+creep": functools.partial(
-            LearnedAgent, run / "checkpoint.pt", AgentConfig(creep_after_s=CREEP_S)
-        ),
+        "model+creep": functools.partial(LearnedAgent, checkpoint, AgentConfig(creep_after_s=CREEP_S)),
     }
     results = {}
     for name, make_agent in agents.items():
         record = RECORDING if name == "model" else None
         folder = out / "eval" / name.replace("+", "_")
-        scores, _ = evaluate(eval_routes, make_agent, folder, workers=workers, record=record)
+        scores, _ = evaluate(eval_routes, Drive(make_agent, folder, workers, record))
         results[name] = summarise(scores)
         summary[f"eval_{name}"] = {k: results[name][k] for k in SHOWN}
         summary[f"eval_{name}"]["blocked_at_start"] = sum(
@@ -203,17 +241,7 @@ def run_demo(
         )
     print(agents_table(list(results.items())))
     plot_summaries(results, out / "eval.png")
-    model_drive(out)
-    summary["wall_s"] = round(time.perf_counter() - demo_started, 1)
-    summary["machine"] = machine()
-    (out / "demo_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    write_table(out / "demo_table.md", results, summary)
-    print(
-        f"\nWrote {out / 'demo_summary.json'} and {out / 'demo_table.md'}; pictures town.png, buckets.png, "
-        f"eval.png; videos preview.mp4 (an expert shard) and model_drive.mp4 (the model's longest eval "
-        f"drive); results under {out / 'eval'}\n{summary['machine']}, {summary['wall_s']:.0f} s in all"
-    )
-    return 0
+    return results
 
 
 def model_drive(out: Path) -> None:

@@ -14,7 +14,7 @@ from tqdm import tqdm
 from cli.routes import load_routes, route_paths
 from datagen.drive import Agent
 from datagen.errors import InputError
-from datagen.evaluate import RECORDING, drive_routes, finished, plot_summaries
+from datagen.evaluate import RECORDING, Drive, drive_routes, finished, plot_summaries
 from datagen.rules import scoring_rules
 from datagen.scoring import summarise
 from expert.agents import AGENTS, noisy_expert
@@ -45,15 +45,8 @@ def run(args: argparse.Namespace) -> int:
     record = RECORDING if args.record else None
     earlier, todo = finished(paths, out, rules.name)  # before the bar: a refusal is one line
     with tqdm(total=len(todo), desc=f"eval {name}", unit="route", leave=False) as bar:
-        driven, errors = drive_routes(
-            todo,
-            make_agent,
-            out,
-            workers=args.workers,
-            progress=lambda _: bar.update(),
-            record=record,
-            scoring=rules.name,
-        )
+        drive = Drive(make_agent, out, args.workers, record, rules.name)
+        driven, errors = drive_routes(todo, drive, progress=lambda _: bar.update())
     scores = sorted(earlier + driven, key=lambda s: s.route_id)
     summary = summarise(scores)
     summary["agent"] = args.agent

@@ -29,13 +29,21 @@ RECORDING = CollectConfig(augmented=False)
 
 
 @dataclass(frozen=True)
+class Drive:
+    """How to drive a set of routes: which agent, where the results go, how many processes, whether
+    the drives are recorded, and the rules (datagen.rules) to score by (a recorded drive: lb2)."""
+
+    make_agent: Callable[[], Agent]
+    out: Path
+    workers: int = 1
+    record: CollectConfig | None = None  # also record each drive as OUT/shards/<scenario>/<id>.mcap
+    scoring: str = "lb2"
+
+
+@dataclass(frozen=True)
 class EvalJob:
     route: Path
-    out: Path
-    map_cache: Path
-    make_agent: Callable[[], Agent]
-    record: CollectConfig | None = None  # also record the drive as OUT/shards/<scenario>/<id>.mcap
-    scoring: str = "lb2"  # the rules (datagen.rules) to score by; a recorded drive is scored by lb2
+    drive: Drive
 
 
 def result_path(out: Path, route_id: str) -> Path:
@@ -47,18 +55,19 @@ def _run(job: EvalJob) -> tuple[str, dict | None, str]:
     import cv2
 
     cv2.setNumThreads(1)
-    route = RouteFile.load(job.route)
+    route, drive = RouteFile.load(job.route), job.drive
+    maps = drive.out / "maps"
     try:
-        agent = job.make_agent()
-        if job.record is None:
-            score = drive_route(route, agent, job.map_cache, source=str(job.route), rules=RULES[job.scoring])
+        agent = drive.make_agent()
+        if drive.record is None:
+            score = drive_route(route, agent, maps, source=str(job.route), rules=RULES[drive.scoring])
         else:
-            final = shard_path(job.out / "shards", route)
-            score, _ = record_route(route, job.route, final, job.map_cache, job.record, agent)
+            final = shard_path(drive.out / "shards", route)
+            score, _ = record_route(route, job.route, final, maps, drive.record, agent)
     except Exception:  # a crash in one route must not lose the others: report it and go on
         return route.id, None, traceback.format_exc(limit=3)
     record = score.to_dict()
-    path = result_path(job.out, route.id)
+    path = result_path(drive.out, route.id)
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(record, indent=1))
     os.replace(tmp, path)
@@ -77,21 +86,15 @@ def load_score(record: dict) -> RouteScore:
 
 
 def evaluate(
-    routes: list[Path],
-    make_agent: Callable[[], Agent],
-    out: Path,
-    workers: int = 1,
-    progress: Callable[[str], None] | None = None,
-    record: CollectConfig | None = None,
-    scoring: str = "lb2",
+    routes: list[Path], drive: Drive, progress: Callable[[str], None] | None = None
 ) -> tuple[list[RouteScore], dict[str, str]]:
     """Scores of all `routes` (from earlier runs where OUT already has them, if scored by the same
     rules) and the errors by route."""
-    earlier, todo = finished(routes, out, scoring)
+    earlier, todo = finished(routes, drive.out, drive.scoring)
     if progress:
         for score in earlier:
             progress(score.route_id)
-    scores, errors = drive_routes(todo, make_agent, out, workers, progress, record, scoring)
+    scores, errors = drive_routes(todo, drive, progress)
     return sorted(earlier + scores, key=lambda s: s.route_id), errors
 
 
@@ -110,19 +113,13 @@ def finished(routes: list[Path], out: Path, scoring: str) -> tuple[list[RouteSco
 
 
 def drive_routes(
-    routes: list[Path],
-    make_agent: Callable[[], Agent],
-    out: Path,
-    workers: int = 1,
-    progress: Callable[[str], None] | None = None,
-    record: CollectConfig | None = None,
-    scoring: str = "lb2",
+    routes: list[Path], drive: Drive, progress: Callable[[str], None] | None = None
 ) -> tuple[list[RouteScore], dict[str, str]]:
     """Drive every route (each result written to OUT/routes as it comes in): scores and errors."""
-    (out / "routes").mkdir(parents=True, exist_ok=True)
-    jobs = [EvalJob(path, out, out / "maps", make_agent, record, scoring) for path in routes]
+    (drive.out / "routes").mkdir(parents=True, exist_ok=True)
+    jobs = [EvalJob(path, drive) for path in routes]
     scores, errors = [], {}
-    for route_id, result, error in _map(jobs, workers):
+    for route_id, result, error in _map(jobs, drive.workers):
         if result is None:
             errors[route_id] = error
         else:
