@@ -27,6 +27,19 @@ acceleration, braking to a standstill) did not lower that error further and drov
 closed-loop (DS(B2D) 20.4 against 47.2 on the demo's 16 eval routes, one run each): a prior that
 extrapolates the controller's own acceleration feeds its jerks back into the plan.
 
+Also tried on the demo's data and dropped (2,500 steps, one run each, the demo's 16 eval routes
+and the learning curve's 32): the measurement token added to every query, a direct path from the
+speed and acceleration to the outputs, lowered the held-out error at 1 s from 0.67 m to 0.55 m but
+drove worse (DS(B2D) 39.2 -> 28.7 on the 32 routes, routes blocked at their start 4 -> 7): the more
+directly the outputs read the ego's own speed, the more surely a standing car predicts that it
+stays (the inertia of behaviour cloning, Codevilla et al., ICCV 2019). At a standstill the model
+predicts "wait about 0.75 s, then go" whatever it sees; on held-out routes it predicts the same
+2.6 m of travel in 2.5 s where the expert stayed and where it pulled away, so no rule on the
+model's far waypoints can tell a start from a wait. The front camera alone (no shifted views):
+0.56 m, but DS(B2D) 22.4 on the 16 routes, for the shifted views are what teach a recovery, which
+the held-out error does not see. An L1 loss: the path improved (0.49 m -> 0.37 m at 1 s) but the
+waypoints stayed at the constant-speed guess (0.81 m).
+
 The ViT mirrors CLIP's vision tower (pre-norm, a class token, learned positions, a pre- and a
 post-LayerNorm), so pretrained CLIP weights load into it (model/clip.py). With `encoder="cnn"` a
 small ResNet (basic blocks, batch norm) reads the whole resized image instead and hands the decoder
