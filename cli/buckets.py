@@ -42,6 +42,8 @@ def build(args: argparse.Namespace) -> int:
 
 def stats(args: argparse.Namespace) -> int:
     index: Path = args.index
+    if index.is_dir():  # the DATA folder `buckets build` wrote its index into
+        index = index / "index.parquet"
     if not index.exists():
         raise InputError(f"{index}: no such file")
     try:

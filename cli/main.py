@@ -81,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     bb.add_argument("--strict", action="store_true", help="a truncated or corrupt shard is an error")
     bb.set_defaults(run=_buckets_build)
     bs = bsub.add_parser("stats", help="bucket sizes, shares and a chart")
-    bs.add_argument("index", type=Path)
+    bs.add_argument("index", type=Path, help="an index file, or the DATA folder holding index.parquet")
     bs.add_argument("--config", type=Path, help="re-bucket with these thresholds and weights first")
     bs.add_argument("--plot", type=_file("stats.png"), help="write a bar chart (PNG)")
     bs.set_defaults(run=_buckets_stats)

@@ -108,6 +108,9 @@ def test_fast_shard_records_match_the_shard_reader_and_leave_broken_files_to_it(
 def test_rebucketing_needs_the_index_alone(dataset, tmp_path, capsys):
     _, data, _ = dataset
     assert main(["buckets", "build", str(data)]) == 0
+    capsys.readouterr()
+    assert main(["buckets", "stats", str(data)]) == 0  # the DATA folder stands for its index
+    assert "start_from_stop" in capsys.readouterr().out
     index = tmp_path / "index.parquet"
     shutil.copy(data / "index.parquet", index)  # no shard beside it
     capsys.readouterr()
@@ -190,3 +193,7 @@ def test_bad_index_and_folder_exit_2(tmp_path, capsys):
     bad.write_text("not parquet")
     assert main(["buckets", "stats", str(bad)]) == 2
     assert str(bad) in capsys.readouterr().err
+    unbuilt = tmp_path / "data"
+    unbuilt.mkdir()
+    assert main(["buckets", "stats", str(unbuilt)]) == 2
+    assert f"{unbuilt / 'index.parquet'}: no such file" in capsys.readouterr().err
