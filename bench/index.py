@@ -25,7 +25,7 @@ from buckets.definitions import BucketConfig, tag
 from buckets.index import build_index, rebucket
 from datagen.maps.spec import MapSpec
 from datagen.routes.file import RouteFile
-from datagen.shards.labels import SCHEMA_VERSION, features
+from datagen.shards.labels import SCHEMA_VERSION, encode_labels, features
 from datagen.shards.writer import ShardWriter
 
 FRAMES_PER_SHARD = 250
@@ -96,7 +96,8 @@ def write_dataset(root: Path, frames: int) -> None:
         for k in range(FRAMES_PER_SHARD):
             t = int(0.2e9 * k)
             lab = label(k, rng)
-            writer.mcap.add_message(channel, log_time=t, publish_time=t, data=json.dumps(lab).encode())
+            data = json.dumps(encode_labels(lab)).encode()
+            writer.mcap.add_message(channel, log_time=t, publish_time=t, data=data)
             writer.features.append(features(lab))  # what ShardWriter.add collects for the attachment
         writer.frames = FRAMES_PER_SHARD
         writer.close(result)

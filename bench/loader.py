@@ -63,7 +63,7 @@ def frames_in_memory(data: Path, index) -> list[tuple[bytes, dict]]:
             readers[shard] = (reader, {lab["frame"]: lab for lab in reader.labels()})
         reader, labels = readers[shard]
         lab = labels[frame]
-        out.append((reader.image(int(round(lab["time"] * 1e9))), lab))
+        out.append((reader.image(reader.log_time(lab["time"])), lab))
     for reader, _ in readers.values():
         reader.close()
     return out

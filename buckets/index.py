@@ -29,6 +29,7 @@ from buckets.definitions import TAG_INPUTS, BucketConfig, tag
 from datagen.errors import InputError
 from datagen.routes.file import RouteFile
 from datagen.scoring import MINOR
+from datagen.shards.clock import shard_start_ns
 from datagen.shards.labels import FRAME_FEATURES, decode_features
 from datagen.shards.reader import ShardReader, index_records
 from datagen.toml_io import parse_toml
@@ -129,6 +130,7 @@ class ShardPart:
     scenario: str
     weather: str
     route_usable: bool
+    start_ns: int  # the log time of the route's start (0 in a shard of schema 2)
 
 
 def read_shard(path: Path, rel: str) -> ShardPart:
@@ -149,7 +151,8 @@ def read_shard(path: Path, rel: str) -> ShardPart:
     if feats.num_rows == 0:
         raise InputError(f"{path}: no frames")
     route_id, scenario, weather = _route_facts(metadata["route"], path)
-    return ShardPart(rel, feats, route_id, scenario, weather, route_usable(metadata["result"]))
+    usable = route_usable(metadata["result"])
+    return ShardPart(rel, feats, route_id, scenario, weather, usable, shard_start_ns(metadata["dataset"]))
 
 
 def index_rows(parts: list[ShardPart]) -> pa.Table:
@@ -169,7 +172,9 @@ def index_rows(parts: list[ShardPart]) -> pa.Table:
     shard_of_row = pa.array(np.repeat(np.arange(len(parts)), counts))
     columns = {
         "shard": pa.array([p.shard for p in parts]).take(shard_of_row),
-        "log_time_ns": pa.array(np.round(time * 1e9).astype(np.int64)),
+        "log_time_ns": pa.array(
+            np.round(time * 1e9).astype(np.int64) + np.repeat([p.start_ns for p in parts], counts)
+        ),
         "route_id": pa.array([p.route_id for p in parts]).take(shard_of_row),
         "scenario": pa.array([p.scenario for p in parts]).take(shard_of_row),
         "weather": pa.array([p.weather for p in parts]).take(shard_of_row),
@@ -186,7 +191,7 @@ def _route_facts(meta: dict[str, str], path: Path) -> tuple[str, str, str]:
     if {"id", "scenario", "weather"} <= set(meta):
         return meta["id"], meta["scenario"], meta["weather"]
     route = RouteFile.from_dict(parse_toml(meta["toml"], str(path)), str(path))
-    return route.id, route.scenario_types[0] if len(route.scenarios) == 1 else "multi", route.weather
+    return route.id, route.scenario, route.weather
 
 
 def _glitches(feats: pa.Table, parts: list[ShardPart], ends: np.ndarray) -> np.ndarray:

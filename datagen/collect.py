@@ -27,7 +27,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 from foxglove_schemas_protobuf.Color_pb2 import Color
-from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from datagen.camera.augment import SEGMENT_FRAMES, CameraShift, draw_shift
@@ -37,6 +36,8 @@ from datagen.drive import Agent, Tick, drive_route
 from datagen.errors import InputError, describe_error
 from datagen.routes.file import RouteFile
 from datagen.scoring import RouteScore
+from datagen.shards.cameras import WORLD, calibration, calibration_topic, transforms
+from datagen.shards.clock import log_time_ns, route_start_ns
 from datagen.shards.labels import WAYPOINT_DT, WAYPOINTS, PendingFrame
 from datagen.shards.reader import ShardReader, is_complete
 from datagen.shards.writer import ShardWriter, partial_path
@@ -71,8 +72,7 @@ class CollectConfig:
 
 
 def shard_path(data: Path, route: RouteFile) -> Path:
-    folder = route.scenario_types[0] if len(route.scenarios) == 1 else "multi"
-    return data / folder / f"{route.id}.mcap"
+    return data / route.scenario / f"{route.id}.mcap"
 
 
 class Recorder:
@@ -122,10 +122,13 @@ class Recorder:
         shift, cameras = self._cameras()
         rendered = self.renderer.render_views(view, self.weather, cameras)
         images = {topic: self._jpeg(image) for topic, image in zip(self.topics, rendered, strict=True)}
+        stamp = log_time_ns(self.writer.start_ns, view.time)
+        specs = dict(zip(self.topics, cameras, strict=True))
         frame = PendingFrame(
             frame=self.frames,
             step=view.step,
             time=view.time,
+            log_time=stamp,
             ego=view.ego,
             control=tick.control,
             plan=self.agent.plan,
@@ -134,8 +137,11 @@ class Recorder:
             lateral=ep.lateral,
             camera_shift=shift,
             images=images,
-            scene=scene_update(view),
-            tf=transforms(view, self.cfg.camera),
+            messages=[
+                ("/scene", scene_update(view, stamp)),
+                *[("/tf", tf) for tf in transforms(view, specs, stamp)],
+                *[(calibration_topic(t), calibration(t, spec, stamp)) for t, spec in specs.items()],
+            ],
         )
         self.frames += 1
         return frame
@@ -168,12 +174,12 @@ def _cube(
     cube.color.CopyFrom(colour)
 
 
-def scene_update(view: WorldView) -> bytes:
+def scene_update(view: WorldView, stamp: int) -> bytes:
     """Boxes for every vehicle, walker and obstacle (Foxglove's 3D panel draws them in "world")."""
     update = SceneUpdate()
     entity = update.entities.add()
-    entity.frame_id, entity.id = "world", "actors"
-    entity.timestamp.FromNanoseconds(int(round(view.time * 1e9)))
+    entity.frame_id, entity.id = WORLD, "actors"
+    entity.timestamp.FromNanoseconds(stamp)
     add = entity.cubes.add
     # Columns as Python floats once: a busy town has a few hundred actors, and the per-element
     # numpy indexing was most of the cost.
@@ -186,22 +192,6 @@ def scene_update(view: WorldView) -> bytes:
     for o in view.obstacles:
         _cube(add(), o.x, o.y, o.height, o.yaw, o.length, o.width, _OBSTACLE_COLOUR)
     return update.SerializeToString()
-
-
-def transforms(view: WorldView, camera: CameraSpec) -> list[bytes]:
-    """world -> ego (the ego's pose) and ego -> camera_front (the mount)."""
-    t = int(round(view.time * 1e9))
-    out = []
-    for parent, child, x, y, z, yaw in (
-        ("world", "ego", view.ego.x, view.ego.y, 0.0, view.ego.yaw),
-        ("ego", "camera_front", camera.x, camera.y, camera.z, camera.yaw),
-    ):
-        tf = FrameTransform(parent_frame_id=parent, child_frame_id=child)
-        tf.timestamp.FromNanoseconds(t)
-        tf.translation.x, tf.translation.y, tf.translation.z = x, y, z
-        _quat(yaw, tf.rotation)
-        out.append(tf.SerializeToString())
-    return out
 
 
 def collect_route(route_path: Path, data: Path, map_cache: Path, cfg: CollectConfig) -> dict:
@@ -246,7 +236,7 @@ def record_route(
         route_meta={
             "file": route_path.name,
             "id": route.id,
-            "scenario": route.scenario_types[0] if len(route.scenarios) == 1 else "multi",
+            "scenario": route.scenario,
             "weather": route.weather,
             "seed": str(route.seed),
             "toml": route.to_toml(),
@@ -258,6 +248,7 @@ def record_route(
             "rear": str(cfg.rear),
         },
         image_topics=tuple(cfg.cameras(CameraShift())),
+        start_ns=route_start_ns(route),
     )
     recorder = Recorder(agent, writer, cfg, route.weather, route.seed)
     try:

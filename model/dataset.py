@@ -162,7 +162,7 @@ class _Shard:
         return cls(
             reader=reader,
             position={int(lab["frame"]): k for k, lab in enumerate(labels)},
-            log_time=np.round(np.array([lab["time"] for lab in labels]) * 1e9).astype(np.int64),
+            log_time=np.array([reader.log_time(lab["time"]) for lab in labels], dtype=np.int64),
             points=np.stack([points, moved]).astype(np.float32),
             speed=np.array([lab["speed"] for lab in labels], dtype=np.float32),
             accel=np.array([lab["accel"] for lab in labels], dtype=np.float32),

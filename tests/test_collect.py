@@ -25,8 +25,12 @@ from datagen.collect import CollectConfig, collect_route, shard_path
 from datagen.errors import InputError
 from datagen.routes.file import RouteFile
 from datagen.shards.reader import ShardReader, is_complete
+from datagen.shards.writer import IMAGE_TOPICS
 
-TOPICS = {"/camera/front", "/camera/front_aug", "/scene", "/tf", "/ego/state", "/expert/labels"}
+TOPICS = {"/camera/front", "/camera/front_aug", "/scene", "/tf", "/ego/state", "/expert/labels"} | {
+    "/camera/front/calibration",
+    "/camera/front_aug/calibration",
+}
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +62,7 @@ def test_shard_decodes_in_a_plain_mcap_reader_with_every_topic(shard):
 def test_images_and_small_messages_sit_in_their_own_chunks(shard):
     with open(shard["shard"], "rb") as f:
         summary = make_reader(f).get_summary()
-    images = {cid for cid, c in summary.channels.items() if c.topic.startswith("/camera")}
+    images = {cid for cid, c in summary.channels.items() if c.topic in IMAGE_TOPICS}
     for index in summary.chunk_indexes:
         channels = set(index.message_index_offsets)
         if channels & images:
@@ -102,7 +106,7 @@ def test_a_frames_image_state_and_labels_are_of_one_tick(shard):
         image_times = [m.log_time for _, _, m in reader.reader.iter_messages(topics=["/camera/front"])]
     assert labels[0]["time"] == states[0]["time"] == 0.0
     assert all(lab["time"] == st["time"] for lab, st in zip(labels, states, strict=False))
-    assert image_times[0] == 0
+    assert image_times[0] == reader.log_time(0.0) == reader.start_ns
     assert all("camera_shift" in lab for lab in labels)  # the shard has the augmented view
 
 
@@ -110,8 +114,10 @@ def test_a_frames_image_state_and_labels_are_of_one_tick(shard):
 def test_a_shard_of_another_schema_is_refused_with_one_line(shard, tmp_path, monkeypatch):
     import datagen.shards.reader as reader_module
 
-    monkeypatch.setattr(reader_module, "SCHEMA_VERSION", 3)
-    with pytest.raises(InputError, match="label schema 2, this version reads 3 .collect the routes again"):
+    monkeypatch.setattr(reader_module, "READABLE", (4, 5))
+    with pytest.raises(
+        InputError, match="label schema 3, this version reads 4 and 5 .collect the routes again"
+    ):
         ShardReader(shard["shard"])
 
 
@@ -121,7 +127,7 @@ def test_the_same_route_file_gives_the_same_labels(routes, shard, tmp_path):
     with ShardReader(shard["shard"]) as a, ShardReader(again["shard"]) as b:
         assert a.labels() == b.labels()
         first = a.labels()[20]["time"]
-        assert a.image(int(round(first * 1e9))) == b.image(int(round(first * 1e9)))
+        assert a.image(a.log_time(first)) == b.image(b.log_time(first))
 
 
 @pytest.mark.e2e

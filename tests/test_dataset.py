@@ -97,7 +97,7 @@ def test_compressed_image_chunks_are_read_through_the_chunk(data, tmp_path):
         writer.finish()
     with ShardReader(path) as fast, ShardReader(copy) as slow:
         assert {c.compression for c in slow.summary.chunk_indexes} == {"zstd"}
-        times = [int(round(lab["time"] * 1e9)) for lab in fast.labels()]
+        times = [fast.log_time(lab["time"]) for lab in fast.labels()]
         for t in times[::10]:
             assert slow.image(t, AUGMENTED) == fast.image(t, AUGMENTED)
 
@@ -139,7 +139,7 @@ def test_front_sample_is_the_shards_own_frame(index, data):
     for i in (0, 7, len(ds) - 1):
         with ShardReader(data / shards[i]) as reader:
             labels = next(lab for lab in reader.labels() if lab["frame"] == frames[i])
-            jpeg = reader.image(int(round(labels["time"] * 1e9)))
+            jpeg = reader.image(reader.log_time(labels["time"]))
         sample = ds[i]
         assert not sample["augmented"]
         for name in ("target_points", "path", "waypoints"):
@@ -156,7 +156,7 @@ def test_augmented_sample_has_its_labels_in_the_shifted_cameras_frame(index, dat
     path = data / table.column("shard")[0].as_py()
     with ShardReader(path) as reader:
         labels = reader.labels()
-        times = [int(round(lab["time"] * 1e9)) for lab in labels]
+        times = [reader.log_time(lab["time"]) for lab in labels]
         frames = table.column("frame").to_pylist()
         jpegs = {i: reader.image(times[frames[i]], AUGMENTED) for i in (5, 25)}
     for i in (5, 25):  # two segments of the route: each frame moved by its own camera's shift

@@ -208,7 +208,7 @@ def _read_whole_shard(path: Path) -> None:
     with ShardReader(path) as reader:
         labels = reader.labels()
         if labels:
-            reader.image(int(round(labels[0]["time"] * 1e9)))
+            reader.image(reader.log_time(labels[0]["time"]))
 
 
 def test_fuzz_shards(train_index, tmp_path, capsys):

@@ -39,7 +39,7 @@ def maps(tmp_path_factory) -> Path:
 def recorded(shard):
     with ShardReader(shard) as reader:
         labels, states = reader.labels(), reader.states()
-        camera = cv2.imdecode(np.frombuffer(reader.image(int(round(labels[0]["time"] * 1e9))), np.uint8), 1)
+        camera = cv2.imdecode(np.frombuffer(reader.image(reader.log_time(labels[0]["time"])), np.uint8), 1)
     return labels, states, camera.shape[1], camera.shape[0]
 
 

@@ -65,6 +65,11 @@ class RouteFile:
     def scenario_types(self) -> list[str]:
         return [s.type for s in self.scenarios]
 
+    @property
+    def scenario(self) -> str:
+        """The route's scenario type, or "multi" for a route of several: its shard's folder."""
+        return self.scenario_types[0] if len(self.scenarios) == 1 else "multi"
+
     def to_toml(self) -> str:
         doc = {
             "schema": SCHEMA,

@@ -2,8 +2,8 @@
 
 Messages are JSON (Foxglove plots and inspects them as they are) described by JSON schemas that
 are written into every shard. Every point is in the ego frame of the frame it belongs to (x forward,
-y left, metres). SCHEMA_VERSION changes whenever a field changes meaning; the index and the reader
-check it.
+y left, metres). SCHEMA_VERSION changes whenever a field changes meaning or encoding; the index and
+the reader check it, and read every version in READABLE.
 """
 
 from __future__ import annotations
@@ -15,22 +15,33 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from expert.geometry import frame_to_world, world_to_frame
-from expert.plan import LeadingObject, LeadingType, Plan, Source
+from expert.plan import Hazards, LeadingObject, LeadingType, Plan, Source
 from expert.world import Control, EgoState
 
 if TYPE_CHECKING:
     from datagen.camera.augment import CameraShift
 
-SCHEMA_VERSION = 2  # 2: a frame's plan, control and image of the same tick; camera_shift per frame
+SCHEMA_VERSION = 3  # 3: points as {x, y} objects, every object's properties described; real log times
+READABLE = (2, 3)  # the versions the reader decodes (2: points as [x, y] pairs, logged from 1970)
 WAYPOINTS = 10  # future ego positions ...
 WAYPOINT_DT = 0.25  # ... this many seconds apart (2.5 s in all)
 HORIZON = WAYPOINTS * WAYPOINT_DT
 
-_POINTS = {
-    "type": "array",
-    "items": {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2},
-}
+# The schemas follow the rules of Foxglove's JSON-schema parser, which drops a topic whose schema
+# breaks one: every object lists its properties, an array's items are never arrays, types are
+# boolean, integer (read as uint32), number, string, object or array. So a point is an object.
 _NUMBER = {"type": "number"}
+_METRES = {"type": "number", "description": "metres"}
+POINT = {
+    "type": "object",
+    "description": "a point in the frame's ego frame: x forward, y left, metres",
+    "properties": {"x": _NUMBER, "y": _NUMBER},
+}
+
+
+def _points(description: str) -> dict:
+    return {"type": "array", "description": description, "items": POINT}
+
 
 STATE_SCHEMA = {
     "title": "drivebuckets.EgoState",
@@ -38,7 +49,7 @@ STATE_SCHEMA = {
     "properties": {
         "schema_version": {"type": "integer"},
         "frame": {"type": "integer"},
-        "time": _NUMBER,
+        "time": {"type": "number", "description": "seconds since the route's start"},
         "x": _NUMBER,
         "y": _NUMBER,
         "yaw": _NUMBER,
@@ -60,12 +71,12 @@ LABEL_SCHEMA = {
     "properties": {
         "schema_version": {"type": "integer"},
         "frame": {"type": "integer"},
-        "time": _NUMBER,
-        "waypoints": _POINTS,  # 10 future ego positions, 0.25 s apart
-        "path": _POINTS,  # 20 points at 1 m along the expert's adjusted path, path[0] the origin
-        "path_original": _POINTS,  # the same along the unswerved route
+        "time": {"type": "number", "description": "seconds since the route's start"},
+        "waypoints": _points("10 future ego positions, 0.25 s apart"),
+        "path": _points("20 points 1 m apart along the expert's adjusted path, the first the origin"),
+        "path_original": _points("the same along the unswerved route"),
         "changed_route": {"type": "boolean"},
-        "target_points": _POINTS,  # the next two route target points
+        "target_points": _points("the next two route target points"),
         "command": {"type": "string"},
         "next_command": {"type": "string"},
         "speed": _NUMBER,
@@ -75,15 +86,51 @@ LABEL_SCHEMA = {
         "steer": _NUMBER,
         "throttle": _NUMBER,
         "brake": _NUMBER,
-        "leading": {"type": "object"},  # type, id, distance, relative_yaw, speed
-        "hazards": {"type": "object"},  # one boolean per hazard kind
+        "leading": {
+            "type": "object",
+            "description": "the object that lowered the expert's target speed most",
+            "properties": {
+                "type": {"type": "string", "enum": [t.value for t in LeadingType]},
+                "id": {"type": "string"},
+                "distance": _METRES,
+                "relative_yaw": {"type": "number", "description": "its heading minus the ego's, rad"},
+                "speed": _NUMBER,
+            },
+        },
+        "hazards": {
+            "type": "object",
+            "description": "which kinds of hazard shaped the plan",
+            "properties": {f.name: {"type": "boolean"} for f in fields(Hazards)},
+        },
         "commentary": {"type": "string"},
-        "route_s": _NUMBER,
-        # where the frame has /camera/front_aug: that camera's shift (lateral m, yaw rad), into
-        # whose frame a reader moves the labels for that view (datagen/camera/augment.py)
-        "camera_shift": {"type": "object"},
+        "route_s": _METRES,
+        "camera_shift": {
+            "type": "object",
+            "description": (
+                "where the frame has /camera/front_aug: that camera's shift, into whose frame a reader "
+                "moves the labels for that view (datagen/camera/augment.py)"
+            ),
+            "properties": {"lateral": _METRES, "yaw": {"type": "number", "description": "rad"}},
+        },
     },
 }
+# The labels' point lists: [x, y] pairs in memory (what ShardReader.labels gives for either
+# version), {x, y} objects in a message of schema 3.
+POINT_FIELDS = tuple(k for k, v in LABEL_SCHEMA["properties"].items() if v.get("items") is POINT)
+
+
+def encode_labels(labels: dict) -> dict:
+    """A frame's labels as the /expert/labels message carries them: points as {x, y} objects."""
+    return {**labels, **{k: [{"x": x, "y": y} for x, y in labels[k]] for k in POINT_FIELDS}}
+
+
+def decode_labels(message: dict, version: int) -> dict:
+    """A decoded /expert/labels message of schema `version` as labels (points as [x, y] pairs),
+    changed in place."""
+    if version >= 3:
+        for k in POINT_FIELDS:
+            message[k] = [[p["x"], p["y"]] for p in message[k]]
+    return message
 
 
 # The per-frame features the bucket index needs, also written once per shard as a columnar
@@ -180,7 +227,8 @@ class PendingFrame:
 
     frame: int
     step: int  # the simulation tick it was recorded at
-    time: float
+    time: float  # seconds since the route's start
+    log_time: int  # ns, its messages' log time and stamp (datagen.shards.clock)
     ego: EgoState
     control: Control
     plan: Plan
@@ -189,8 +237,7 @@ class PendingFrame:
     lateral: float
     camera_shift: CameraShift | None  # the augmented camera's, where the frame has that view
     images: dict[str, bytes]  # topic -> JPEG
-    scene: bytes  # serialised foxglove.SceneUpdate
-    tf: list[bytes]  # serialised foxglove.FrameTransform
+    messages: list[tuple[str, bytes]]  # (topic, serialised protobuf): the scene, transforms, calibrations
 
     def state(self) -> dict:
         e, c = self.ego, self.control

@@ -29,10 +29,12 @@ from mcap.reader import make_reader
 from mcap.summary import Summary
 
 from datagen.errors import InputError, describe_error
+from datagen.shards.clock import log_time_ns, shard_start_ns
 from datagen.shards.labels import (
     FEATURE_ATTACHMENT,
-    SCHEMA_VERSION,
+    READABLE,
     decode_features,
+    decode_labels,
     encode_features,
     features,
 )
@@ -130,7 +132,7 @@ def index_records(path: str | Path) -> tuple[dict[str, dict[str, str]], bytes] |
     of each end of the file (~0.04 ms a label-only shard, where ShardReader, which parses every
     summary record with mcap's generic reader, takes ~0.25 ms).
 
-    None where the file is anything but a whole shard of this schema version with a feature
+    None where the file is anything but a whole shard of a readable schema version with a feature
     attachment first: unreadable, truncated, a summary whose CRC does not match (or none), missing
     metadata, another version. ShardReader(path) then reads it the generic way or says what is
     wrong, so every such file is treated as it always was.
@@ -200,8 +202,9 @@ def _index_records(fd: int) -> tuple[dict[str, dict[str, str]], bytes] | None:
         metadata[name] = pairs
     if not {"route", "result", "dataset"} <= set(metadata):
         return None
-    if metadata["dataset"].get("schema_version") != str(SCHEMA_VERSION):
+    if metadata["dataset"].get("schema_version") not in {str(v) for v in READABLE}:
         return None
+    shard_start_ns(metadata["dataset"])  # raises ValueError where the start is not a number
     record = read(*attachment_at)
     if _RECORD.unpack_from(record) != (Opcode.ATTACHMENT, attachment_at[1] - _RECORD.size):
         return None
@@ -241,12 +244,19 @@ class ShardReader:
         if self.summary is None or not {"route", "result", "dataset"} <= set(self.metadata):
             self.stream.close()
             raise InputError(f"{self.path}: not a complete drivebuckets shard (no summary or metadata)")
-        version = int(self.metadata["dataset"].get("schema_version", -1))
-        if version != SCHEMA_VERSION:
+        dataset = self.metadata["dataset"]
+        try:
+            self.version = int(dataset.get("schema_version", -1))
+            self.start_ns = shard_start_ns(dataset)
+        except ValueError as exc:  # a damaged record
+            self.stream.close()
+            why = f"its dataset record: {describe_error(exc)}"
+            raise InputError(f"{self.path}: not a complete drivebuckets shard ({why})") from None
+        if self.version not in READABLE:
             self.stream.close()
             raise InputError(
-                f"{self.path}: label schema {version}, this version reads {SCHEMA_VERSION} "
-                "(collect the routes again with this version)"
+                f"{self.path}: label schema {self.version}, this version reads "
+                f"{' and '.join(map(str, READABLE))} (collect the routes again with this version)"
             )
         self.topics = {c.topic for c in self.summary.channels.values()}
         self._slots: dict[str, dict[int, tuple[int, int]] | None] = {}
@@ -258,7 +268,16 @@ class ShardReader:
             yield message
 
     def labels(self) -> list[dict]:
-        return [json.loads(m.data) for m in self.messages("/expert/labels")]
+        """Every frame's labels, points as [x, y] pairs whatever the shard's schema version."""
+        return [self.decode_labels(m.data) for m in self.messages("/expert/labels")]
+
+    def decode_labels(self, data: bytes) -> dict:
+        """One /expert/labels message of this shard as labels."""
+        return decode_labels(json.loads(data), self.version)
+
+    def log_time(self, time_s: float) -> int:
+        """The log time (ns) of the frame whose labels say `time_s`: what `image` takes."""
+        return log_time_ns(self.start_ns, time_s)
 
     def feature_table(self):
         """The index's features as an Arrow table, one row per frame: the shard's feature attachment
@@ -328,7 +347,7 @@ class ShardReader:
 
 
 def is_complete(path: Path) -> bool:
-    """Whether `path` is a whole, readable shard of this schema version."""
+    """Whether `path` is a whole shard of a readable schema version."""
     try:
         ShardReader(path).close()
         return True

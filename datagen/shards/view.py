@@ -89,7 +89,7 @@ def _frames(reader: ShardReader) -> list[_Frame]:
     for t in sorted(small["/expert/labels"]):
         if t not in small["/ego/state"]:
             continue
-        labels = json.loads(small["/expert/labels"][t])
+        labels = reader.decode_labels(small["/expert/labels"][t])
         out.append(
             _Frame(labels["time"], t, json.loads(small["/ego/state"][t]), labels, small["/scene"].get(t, b""))
         )

@@ -15,12 +15,15 @@ import json
 import os
 from pathlib import Path
 
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
+from datagen.shards.cameras import calibration_topic, frame_id
+from datagen.shards.clock import START_KEY
 from datagen.shards.labels import (
     FEATURE_ATTACHMENT,
     LABEL_SCHEMA,
@@ -28,6 +31,7 @@ from datagen.shards.labels import (
     STATE_SCHEMA,
     PendingFrame,
     encode_features,
+    encode_labels,
     features,
 )
 
@@ -47,8 +51,11 @@ class ShardWriter:
         route_meta: dict[str, str],
         dataset_meta: dict[str, str],
         image_topics: tuple[str, ...] = IMAGE_TOPICS[:2],
+        start_ns: int = 0,
     ) -> None:
+        """`start_ns`: the log time of the route's start (datagen.shards.clock.route_start_ns)."""
         self.final = final
+        self.start_ns = start_ns
         self.tmp = partial_path(final)
         self.tmp.parent.mkdir(parents=True, exist_ok=True)
         self.stream = open(self.tmp, "wb")  # noqa: SIM115 - closed in close()/abort()
@@ -56,24 +63,30 @@ class ShardWriter:
         self.mcap = Writer(self.stream, chunk_size=1 << 30, compression=CompressionType.NONE)
         self.mcap.start(profile="", library=f"drivebuckets shards v{SCHEMA_VERSION}")
         self.channels: dict[str, int] = {}
+        self.schemas: dict[str, int] = {}
         for topic in image_topics:
             self._proto_channel(topic, CompressedImage)
+        for topic in image_topics:
+            self._proto_channel(calibration_topic(topic), CameraCalibration)
         self._proto_channel("/scene", SceneUpdate)
         self._proto_channel("/tf", FrameTransform)
         self._json_channel("/ego/state", STATE_SCHEMA)
         self._json_channel("/expert/labels", LABEL_SCHEMA)
         self.mcap.add_metadata("route", route_meta)
-        self.mcap.add_metadata("dataset", {**dataset_meta, "schema_version": str(SCHEMA_VERSION)})
+        self.mcap.add_metadata(
+            "dataset", {**dataset_meta, "schema_version": str(SCHEMA_VERSION), START_KEY: str(start_ns)}
+        )
         self.pending_small: list[tuple[str, int, bytes]] = []
         self.features: list[dict] = []
         self.image_bytes = 0
         self.frames = 0
 
     def _proto_channel(self, topic: str, message) -> None:
-        schema = self.mcap.register_schema(
-            message.DESCRIPTOR.full_name, "protobuf", build_file_descriptor_set(message).SerializeToString()
-        )
-        self.channels[topic] = self.mcap.register_channel(topic, "protobuf", schema)
+        name = message.DESCRIPTOR.full_name
+        if name not in self.schemas:  # one schema record per message type, however many channels
+            descriptors = build_file_descriptor_set(message).SerializeToString()
+            self.schemas[name] = self.mcap.register_schema(name, "protobuf", descriptors)
+        self.channels[topic] = self.mcap.register_channel(topic, "protobuf", self.schemas[name])
 
     def _json_channel(self, topic: str, schema: dict) -> None:
         sid = self.mcap.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
@@ -81,9 +94,9 @@ class ShardWriter:
 
     def add(self, frame: PendingFrame, labels: dict) -> None:
         """One finished frame: its images now, its small messages with the next zstd chunk."""
-        t = int(round(frame.time * 1e9))
+        t = frame.log_time
         for topic, jpeg in frame.images.items():
-            msg = CompressedImage(frame_id=topic.rsplit("/", 1)[-1], data=jpeg, format="jpeg")
+            msg = CompressedImage(frame_id=frame_id(topic), data=jpeg, format="jpeg")
             msg.timestamp.FromNanoseconds(t)
             data = msg.SerializeToString()
             self.mcap.add_message(
@@ -92,9 +105,8 @@ class ShardWriter:
             self.image_bytes += len(data)
         self.pending_small += [
             ("/ego/state", t, json.dumps(frame.state()).encode()),
-            ("/expert/labels", t, json.dumps(labels).encode()),
-            ("/scene", t, frame.scene),
-            *[("/tf", t, tf) for tf in frame.tf],
+            ("/expert/labels", t, json.dumps(encode_labels(labels)).encode()),
+            *[(topic, t, data) for topic, data in frame.messages],
         ]
         self.features.append(features(labels))
         self.frames += 1
