@@ -19,6 +19,7 @@ pixel centres on integer coordinates, as OpenCV and ROS count them). So Foxglove
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
@@ -29,6 +30,7 @@ from expert.world import WorldView
 
 WORLD, EGO = "world", "ego"
 _IDENTITY = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+_NO_DISTORTION = (0.0,) * 5  # plumb_bob's k1, k2, p1, p2, k3
 
 
 def frame_id(topic: str) -> str:
@@ -61,39 +63,47 @@ def quaternion(rotation: np.ndarray) -> tuple[float, float, float, float]:
     return tuple(sign * float(c) for c in q)
 
 
-def _transform(parent: str, child: str, stamp: int, position, rotation: np.ndarray) -> bytes:
+@lru_cache(maxsize=64)  # a frame's few cameras, and the augmented one's last segments
+def _mount(spec: CameraSpec) -> tuple[tuple[float, ...], tuple[float, float, float, float]]:
+    """The camera's optical frame in the ego frame: its position and rotation (the rows of the
+    renderer's pose are the camera's axes in the ego frame, so its transpose turns camera to ego)."""
+    pose = spec.ego_pose()
+    return tuple(float(c) for c in pose.position), quaternion(pose.rotation.T)
+
+
+def _transform(parent: str, child: str, stamp: int, position, rotation) -> bytes:
     tf = FrameTransform(parent_frame_id=parent, child_frame_id=child)
     tf.timestamp.FromNanoseconds(stamp)
-    tf.translation.x, tf.translation.y, tf.translation.z = (float(c) for c in position)
+    tf.translation.x, tf.translation.y, tf.translation.z = position
     r = tf.rotation
-    r.x, r.y, r.z, r.w = quaternion(rotation)
+    r.x, r.y, r.z, r.w = rotation
     return tf.SerializeToString()
 
 
 def transforms(view: WorldView, cameras: dict[str, CameraSpec], stamp: int) -> list[bytes]:
     """world -> ego (the ego's pose) and ego -> each camera's optical frame (its mount), stamped
     `stamp`; `cameras` by topic, as the frame rendered them."""
-    c, s = math.cos(view.ego.yaw), math.sin(view.ego.yaw)
-    yaw = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    out = [_transform(WORLD, EGO, stamp, (view.ego.x, view.ego.y, 0.0), yaw)]
+    ego = view.ego
+    turn = (0.0, 0.0, math.sin(ego.yaw / 2), math.cos(ego.yaw / 2))  # about z; w >= 0 for |yaw| <= pi
+    out = [_transform(WORLD, EGO, stamp, (ego.x, ego.y, 0.0), turn)]
     for topic, spec in cameras.items():
-        mount = spec.ego_pose()  # rows: the camera's axes in the ego frame
-        out.append(_transform(EGO, frame_id(topic), stamp, mount.position, mount.rotation.T))
+        out.append(_transform(EGO, frame_id(topic), stamp, *_mount(spec)))
     return out
+
+
+@lru_cache(maxsize=8)
+def _pinhole(spec: CameraSpec) -> tuple[list[float], list[float]]:
+    """K and P, row-major, of the camera's pinhole model."""
+    k = spec.intrinsics
+    return k.flatten().tolist(), np.hstack([k, np.zeros((3, 1))]).flatten().tolist()
 
 
 def calibration(topic: str, spec: CameraSpec, stamp: int) -> bytes:
     """The camera's pinhole model as a foxglove.CameraCalibration in its optical frame."""
-    k = spec.intrinsics
+    k, p = _pinhole(spec)
     msg = CameraCalibration(
-        frame_id=frame_id(topic),
-        width=spec.width,
-        height=spec.height,
-        distortion_model="plumb_bob",
-        D=[0.0] * 5,
-        K=k.flatten().tolist(),
-        R=_IDENTITY,
-        P=np.hstack([k, np.zeros((3, 1))]).flatten().tolist(),
-    )
+        frame_id=frame_id(topic), width=spec.width, height=spec.height, distortion_model="plumb_bob",
+        D=_NO_DISTORTION, K=k, R=_IDENTITY, P=p,
+    )  # fmt: skip
     msg.timestamp.FromNanoseconds(stamp)
     return msg.SerializeToString()
