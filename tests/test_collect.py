@@ -59,10 +59,12 @@ def test_shard_decodes_in_a_plain_mcap_reader_with_every_topic(shard):
 
 
 @pytest.mark.e2e
-def test_images_and_small_messages_sit_in_their_own_chunks(shard):
+def test_images_labels_and_the_scene_sit_in_chunks_of_their_own(shard):
     with open(shard["shard"], "rb") as f:
         summary = make_reader(f).get_summary()
     images = {cid for cid, c in summary.channels.items() if c.topic in IMAGE_TOPICS}
+    labels = {cid for cid, c in summary.channels.items() if c.topic in ("/ego/state", "/expert/labels")}
+    kinds = []
     for index in summary.chunk_indexes:
         channels = set(index.message_index_offsets)
         if channels & images:
@@ -70,6 +72,9 @@ def test_images_and_small_messages_sit_in_their_own_chunks(shard):
             assert index.uncompressed_size < 2 << 20  # about 1 MiB
         else:
             assert index.compression == "zstd"
+            assert channels == labels or not channels & labels  # a labels pass skips the scene's
+        kinds.append("images" if channels & images else "labels" if channels & labels else "scene")
+    assert kinds[:3] == ["images", "labels", "scene"] and kinds.count("labels") == kinds.count("scene")
 
 
 @pytest.mark.e2e

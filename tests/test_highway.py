@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 from test_collect import (  # the SUMO shard tests, run here on a highway-env shard
-    test_images_and_small_messages_sit_in_their_own_chunks,  # noqa: F401
+    test_images_labels_and_the_scene_sit_in_chunks_of_their_own,  # noqa: F401
     test_shard_decodes_in_a_plain_mcap_reader_with_every_topic,  # noqa: F401
     test_waypoints_are_the_egos_own_future_in_the_frames_ego_frame,  # noqa: F401
 )

@@ -24,6 +24,7 @@ from functools import lru_cache
 import numpy as np
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from google.protobuf.timestamp_pb2 import Timestamp
 
 from datagen.camera.camera import CameraSpec
 from expert.world import WorldView
@@ -63,21 +64,37 @@ def quaternion(rotation: np.ndarray) -> tuple[float, float, float, float]:
     return tuple(sign * float(c) for c in q)
 
 
-@lru_cache(maxsize=64)  # a frame's few cameras, and the augmented one's last segments
-def _mount(spec: CameraSpec) -> tuple[tuple[float, ...], tuple[float, float, float, float]]:
-    """The camera's optical frame in the ego frame: its position and rotation (the rows of the
-    renderer's pose are the camera's axes in the ego frame, so its transpose turns camera to ego)."""
-    pose = spec.ego_pose()
-    return tuple(float(c) for c in pose.position), quaternion(pose.rotation.T)
+def stamped(unstamped: bytes, stamp: int) -> bytes:
+    """A serialised message whose field 1 is its timestamp (FrameTransform, CameraCalibration),
+    given without it, with that timestamp set to `stamp` ns: byte for byte what the message with it
+    serialises to (protobuf writes fields in order), so a message that changes from frame to frame
+    only in its stamp is serialised once."""
+    return _timestamp_field(stamp) + unstamped
 
 
-def _transform(parent: str, child: str, stamp: int, position, rotation) -> bytes:
+@lru_cache(maxsize=1)  # every message of a frame carries the frame's stamp
+def _timestamp_field(stamp: int) -> bytes:
+    ts = Timestamp()
+    ts.FromNanoseconds(stamp)
+    data = ts.SerializeToString()  # at most 17 bytes: its length is one byte
+    return b"\n" + bytes((len(data),)) + data
+
+
+def _transform(parent: str, child: str, position, rotation) -> bytes:
+    """An unstamped FrameTransform: child's origin at `position`, turned by quaternion `rotation`."""
     tf = FrameTransform(parent_frame_id=parent, child_frame_id=child)
-    tf.timestamp.FromNanoseconds(stamp)
     tf.translation.x, tf.translation.y, tf.translation.z = position
     r = tf.rotation
     r.x, r.y, r.z, r.w = rotation
     return tf.SerializeToString()
+
+
+@lru_cache(maxsize=64)  # a frame's few cameras, and the augmented one's last segments
+def _mount(child: str, spec: CameraSpec) -> bytes:
+    """ego -> the camera's optical frame, unstamped: the rows of the renderer's pose are the
+    camera's axes in the ego frame, so its transpose turns camera coordinates into the ego's."""
+    pose = spec.ego_pose()
+    return _transform(EGO, child, tuple(float(c) for c in pose.position), quaternion(pose.rotation.T))
 
 
 def transforms(view: WorldView, cameras: dict[str, CameraSpec], stamp: int) -> list[bytes]:
@@ -85,25 +102,23 @@ def transforms(view: WorldView, cameras: dict[str, CameraSpec], stamp: int) -> l
     `stamp`; `cameras` by topic, as the frame rendered them."""
     ego = view.ego
     turn = (0.0, 0.0, math.sin(ego.yaw / 2), math.cos(ego.yaw / 2))  # about z; w >= 0 for |yaw| <= pi
-    out = [_transform(WORLD, EGO, stamp, (ego.x, ego.y, 0.0), turn)]
+    out = [stamped(_transform(WORLD, EGO, (ego.x, ego.y, 0.0), turn), stamp)]
     for topic, spec in cameras.items():
-        out.append(_transform(EGO, frame_id(topic), stamp, *_mount(spec)))
+        out.append(stamped(_mount(frame_id(topic), spec), stamp))
     return out
 
 
 @lru_cache(maxsize=8)
-def _pinhole(spec: CameraSpec) -> tuple[list[float], list[float]]:
-    """K and P, row-major, of the camera's pinhole model."""
+def _pinhole(topic: str, spec: CameraSpec) -> bytes:
+    """The unstamped CameraCalibration of a camera topic."""
     k = spec.intrinsics
-    return k.flatten().tolist(), np.hstack([k, np.zeros((3, 1))]).flatten().tolist()
+    return CameraCalibration(
+        frame_id=frame_id(topic), width=spec.width, height=spec.height, distortion_model="plumb_bob",
+        D=_NO_DISTORTION, K=k.flatten().tolist(), R=_IDENTITY,
+        P=np.hstack([k, np.zeros((3, 1))]).flatten().tolist(),
+    ).SerializeToString()  # fmt: skip
 
 
 def calibration(topic: str, spec: CameraSpec, stamp: int) -> bytes:
     """The camera's pinhole model as a foxglove.CameraCalibration in its optical frame."""
-    k, p = _pinhole(spec)
-    msg = CameraCalibration(
-        frame_id=frame_id(topic), width=spec.width, height=spec.height, distortion_model="plumb_bob",
-        D=_NO_DISTORTION, K=k, R=_IDENTITY, P=p,
-    )  # fmt: skip
-    msg.timestamp.FromNanoseconds(stamp)
-    return msg.SerializeToString()
+    return stamped(_pinhole(topic, spec), stamp)

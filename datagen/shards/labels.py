@@ -9,7 +9,7 @@ the reader check it, and read every version in READABLE.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -287,7 +287,7 @@ class PendingFrame:
                 "relative_yaw": round(p.leading.relative_yaw, 4),
                 "speed": round(p.leading.speed, 3),
             },
-            "hazards": {k: bool(v) for k, v in asdict(p.hazards).items()},
+            "hazards": {k: bool(v) for k, v in vars(p.hazards).items()},  # not asdict: its copies cost
             "commentary": p.commentary,
             "route_s": round(self.route_s, 3),
             **(

@@ -1,9 +1,10 @@
 """Writing one route as one MCAP shard that Foxglove opens as it is.
 
 Layout, for training: images go into uncompressed chunks of about 1 MiB (JPEG does not compress
-further, and an uncompressed chunk is the cheapest random read); after each such chunk, the state,
-labels, scene and transforms of the same frames go into a zstd chunk of their own, so reading all
-labels never touches an image and one frame's image is one chunk read.
+further, and an uncompressed chunk is the cheapest random read); after each such chunk, the states
+and labels of the same frames go into a zstd chunk of their own, and their scene, transforms and
+calibrations into another, so reading all labels never touches an image or the scene and one
+frame's image is one chunk read.
 
 The shard is written as `<name>.mcap.partial` and renamed to `<name>.mcap` only once it is complete,
 closed and synced: a file named `.mcap` is always whole.
@@ -79,7 +80,8 @@ class ShardWriter:
         self.mcap.add_metadata(
             "dataset", {**dataset_meta, "schema_version": str(SCHEMA_VERSION), START_KEY: str(start_ns)}
         )
-        self.pending_small: list[tuple[str, int, bytes]] = []
+        self.pending_labels: list[tuple[str, int, bytes]] = []  # (topic, log time, message)
+        self.pending_scene: list[tuple[str, int, bytes]] = []
         self.features: list[dict] = []
         self.image_bytes = 0
         self.frames = 0
@@ -96,7 +98,7 @@ class ShardWriter:
         self.channels[topic] = self.mcap.register_channel(topic, "json", sid)
 
     def add(self, frame: PendingFrame, labels: dict) -> None:
-        """One finished frame: its images now, its small messages with the next zstd chunk."""
+        """One finished frame: its images now, its small messages with the next zstd chunks."""
         t = frame.log_time
         for topic, jpeg in frame.images.items():
             msg = CompressedImage(frame_id=frame_id(topic), data=jpeg, format="jpeg")
@@ -106,29 +108,32 @@ class ShardWriter:
                 self.channels[topic], log_time=t, publish_time=t, data=data, sequence=frame.frame
             )
             self.image_bytes += len(data)
-        self.pending_small += [
+        self.pending_labels += [
             ("/ego/state", t, _JSON.encode(frame.state()).encode()),
             ("/expert/labels", t, _JSON.encode(encode_labels(labels)).encode()),
-            *[(topic, t, data) for topic, data in frame.messages],
         ]
+        self.pending_scene += [(topic, t, data) for topic, data in frame.messages]
         self.features.append(features(labels))
         self.frames += 1
         if self.image_bytes >= IMAGE_CHUNK:
             self._flush_images()
 
     def _flush_images(self) -> None:
-        """Close the image chunk, then write the small messages of its frames as one zstd chunk.
+        """Close the image chunk, then write the small messages of its frames as two zstd chunks:
+        their states and labels, then their scene, transforms and calibrations (which only a viewer
+        reads: a pass over the labels skips that chunk whole).
 
-        The mcap writer takes one compression for a whole file; it is switched for the small chunk
-        only (a private attribute: tests/test_shards.py checks the chunk layout, so a change in
+        The mcap writer takes one compression for a whole file; it is switched for the small chunks
+        only (a private attribute: tests/test_collect.py checks the chunk layout, so a change in
         mcap shows there)."""
         self.mcap.flush()
         self.mcap._Writer__compression = CompressionType.ZSTD  # noqa: SLF001
-        for topic, t, data in self.pending_small:
-            self.mcap.add_message(self.channels[topic], log_time=t, publish_time=t, data=data)
-        self.mcap.flush()
+        for pending in (self.pending_labels, self.pending_scene):
+            for topic, t, data in pending:
+                self.mcap.add_message(self.channels[topic], log_time=t, publish_time=t, data=data)
+            self.mcap.flush()
         self.mcap._Writer__compression = CompressionType.NONE  # noqa: SLF001
-        self.pending_small, self.image_bytes = [], 0
+        self.pending_labels, self.pending_scene, self.image_bytes = [], [], 0
 
     def close(self, result: dict[str, str]) -> Path:
         """Finish with the route's result, sync, and only then give the file its final name."""
