@@ -18,6 +18,7 @@ from conftest import controlled_lane
 from foxglove_rules import FoxgloveError, decode_json, parse_json_schema, protobuf_class
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.reader import make_reader
 from schema_v2 import LABEL_SCHEMA_V2
@@ -26,7 +27,15 @@ from datagen.camera.augment import CameraShift
 from datagen.camera.render import Renderer
 from datagen.collect import CollectConfig, collect_route, scene_update
 from datagen.routes.file import SPLITS, RouteFile
-from datagen.shards.cameras import WORLD, calibration, calibration_topic, frame_id, transforms
+from datagen.shards.cameras import (
+    WORLD,
+    calibration,
+    calibration_topic,
+    frame_id,
+    quaternion,
+    stamped,
+    transforms,
+)
 from datagen.shards.clock import DAY_S, ROUTE_TYPES, SLOT_S, route_start_ns
 from datagen.shards.labels import LABEL_SCHEMA, STATE_SCHEMA
 from expert.geometry import point_along
@@ -125,6 +134,25 @@ def test_every_channel_parses_by_foxglove_rules_and_every_message_decodes(shard,
 
 
 # --- where the cameras are ----------------------------------------------------------------------------
+
+
+def test_quaternions_turn_as_their_matrices_with_w_not_negative():
+    rng = np.random.default_rng(0)
+    turns = [np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])]
+    for q in rng.normal(size=(500, 4)):  # uniform rotations, and the half turns where w is 0
+        x, y, z, w = q / np.linalg.norm(q)
+        turns.append(rotation(Quaternion(x=x, y=y, z=z, w=w)))
+    for m in turns:
+        x, y, z, w = quaternion(m)
+        assert w >= 0 and rotation(Quaternion(x=x, y=y, z=z, w=w)) == pytest.approx(m)
+
+
+def test_a_stamped_message_is_the_bytes_of_the_message_with_that_timestamp():
+    unstamped = CameraCalibration(frame_id="front", width=512, K=[1.0] * 9).SerializeToString()
+    for stamp in (0, 1, 10**9, 1_735_732_800_123_456_789, 2**62):
+        message = CameraCalibration.FromString(unstamped)
+        message.timestamp.FromNanoseconds(stamp)
+        assert stamped(unstamped, stamp) == message.SerializeToString()
 
 
 @pytest.mark.e2e
