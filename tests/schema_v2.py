@@ -1,7 +1,7 @@
-"""Schema 2 as it was written (commit 32553e0): a frozen copy of its label schema and an explicit
-encoder that turns a shard of today's schema into one of schema 2, so the tests can show that the
-readers still read the shards collected before schema 3. Nothing here is a live definition: the
-schema lives in datagen/shards/labels.py.
+"""Schema 2 as it was written (up to commit 32553e0): its label schema, and an explicit encoder that
+turns a shard of today's schema into one of schema 2, so the tests can show that the readers still
+read the shards collected before schema 3. The schema lives in datagen/shards/labels.py; schema 2's
+is derived from it here by what schema 3 changed.
 
 Schema 2 differs from 3 in its encoding only: points are [x, y] pairs (which Foxglove's JSON-schema
 parser refuses, as it does an object without properties), log times count from 0 (1 January 1970),
@@ -18,36 +18,20 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from datagen.shards.clock import START_KEY
-from datagen.shards.labels import FEATURE_ATTACHMENT, STATE_SCHEMA
+from datagen.shards.labels import FEATURE_ATTACHMENT, LABEL_SCHEMA, POINT_FIELDS, STATE_SCHEMA
 from datagen.shards.reader import ShardReader
 
 _PAIRS = {
     "type": "array",
     "items": {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2},
 }
-_NUMBER = {"type": "number"}
+# Schema 2's labels: schema 3's fields, its points as pairs and its objects without properties.
 LABEL_SCHEMA_V2 = {
-    "title": "drivebuckets.ExpertLabels",
-    "type": "object",
+    **LABEL_SCHEMA,
     "properties": {
-        "schema_version": {"type": "integer"},
-        "frame": {"type": "integer"},
-        "time": _NUMBER,
-        "waypoints": _PAIRS,
-        "path": _PAIRS,
-        "path_original": _PAIRS,
-        "changed_route": {"type": "boolean"},
-        "target_points": _PAIRS,
-        "command": {"type": "string"},
-        "next_command": {"type": "string"},
-        **dict.fromkeys(
-            ("speed", "target_speed", "speed_limit", "accel", "steer", "throttle", "brake"), _NUMBER
-        ),
-        "leading": {"type": "object"},
-        "hazards": {"type": "object"},
-        "commentary": {"type": "string"},
-        "route_s": _NUMBER,
-        "camera_shift": {"type": "object"},
+        **LABEL_SCHEMA["properties"],
+        **dict.fromkeys(POINT_FIELDS, _PAIRS),
+        **{name: {"type": "object"} for name in ("leading", "hazards", "camera_shift")},
     },
 }
 IMAGE_TOPICS = ("/camera/front", "/camera/front_aug", "/camera/rear")
