@@ -6,10 +6,9 @@ metres, speeds m/s, times seconds. `ExpertConfig()` is the expert the datasets a
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
-from expert.relation import RelationRule
+from expert.relation import ALONG_YAW, RelationRule
 
 
 @dataclass(frozen=True)
@@ -48,7 +47,7 @@ class LeadingConfig:
     range: float = 80.0
     search_margin: float = 10.0  # vehicles this much farther away than the range are looked at
     lateral: float = 2.5  # its centre this close to the path
-    heading: float = math.radians(35.0)  # and heading this close to the path's
+    heading: float = ALONG_YAW  # and heading this close to the path's (the labels' rule too)
     min_arc: float = 0.5  # nearest to the path further ahead than this (not beside the ego)
 
 

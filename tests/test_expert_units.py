@@ -175,3 +175,19 @@ def test_polyline_crossing_point():
     b = np.array([[14.0, -5.0], [14.0, 5.0]])
     assert polyline_crossing(a, b) == pytest.approx((14.0, 5.0))
     assert polyline_crossing(a, b + [0.0, 10.0]) is None
+
+
+def test_a_vehicle_the_expert_follows_is_never_labelled_crossing():
+    """The expert's leading rule (LeadingConfig.heading) and the labels' and buckets' relation rule
+    draw the line between along and crossing at the same angle: no band of headings where the
+    expert follows a vehicle that its own labels call crossing, or the reverse."""
+    from buckets.definitions import Thresholds
+    from expert.config import LeadingConfig
+    from expert.relation import RelationRule
+
+    rule, heading = RelationRule(), LeadingConfig().heading
+    yaws = np.linspace(0.0, np.pi, 3601)
+    followed = yaws < heading
+    assert not (followed & rule.crossing(yaws)).any()
+    assert (followed == rule.leading(yaws, 0.0)).sum() >= len(yaws) - 1  # at most the boundary itself
+    assert Thresholds().crossing_yaw == rule.crossing_yaw

@@ -21,7 +21,9 @@ from expert.world import Control, EgoState
 if TYPE_CHECKING:
     from datagen.camera.augment import CameraShift
 
-SCHEMA_VERSION = 3  # 3: points as {x, y} objects, every object's properties described; real log times
+# 3: points as {x, y} objects, every object's properties described; real log times; a vehicle
+# crosses past 35 degrees of relative yaw (the expert's leading rule), not past 0.5 rad
+SCHEMA_VERSION = 3
 READABLE = (2, 3)  # the versions the reader decodes (2: points as [x, y] pairs, logged from 1970)
 WAYPOINTS = 10  # future ego positions ...
 WAYPOINT_DT = 0.25  # ... this many seconds apart (2.5 s in all)
