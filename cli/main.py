@@ -147,7 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--scenarios", default="all", help="all, or a comma-separated list of scenario types")
     demo.add_argument("--workers", type=int, default=2, help="parallel worker processes for driving")
     demo.add_argument("--train-steps", type=int, default=2500, help="training steps of the tiny model")
-    demo.add_argument("--train-routes", type=int, default=4, help="train routes per scenario type")
+    demo.add_argument("--train-routes", type=int, help="train routes per scenario type (default 8)")
     demo.add_argument("--encoder", choices=("vit", "cnn"), default="cnn", help="the tiny model's encoder")
     demo.set_defaults(run=_demo)
     return parser
@@ -242,10 +242,11 @@ def _view(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from cli.demo import run_demo
+    from cli.demo import TRAIN_ROUTES, run_demo
     from cli.routes import scenario_names
 
-    for flag, value in (("--train-routes", args.train_routes), ("--train-steps", args.train_steps)):
+    train_routes = TRAIN_ROUTES if args.train_routes is None else args.train_routes
+    for flag, value in (("--train-routes", train_routes), ("--train-steps", args.train_steps)):
         if value < 1:
             raise InputError(f"{flag} must be at least 1, got {value}")
     return run_demo(
@@ -254,7 +255,7 @@ def _demo(args: argparse.Namespace) -> int:
         scenarios=scenario_names(args.scenarios),
         workers=args.workers,
         train_steps=args.train_steps,
-        train_routes=args.train_routes,
+        train_routes=train_routes,
         encoder=args.encoder,
     )
 
