@@ -40,10 +40,11 @@ from model.train import TrainConfig, train
 
 DEFAULT_MAP = MapSpec(kind="grid", seed=0, size=5, block=150.0, lanes=(1, 2), speeds_kmh=(30.0, 60.0))
 DEFAULT_TRAFFIC = TrafficSpec(vehicles=120, walkers=80)
-# Per scenario type: ~25,400 frames, about 200 s of collection on 2 cores. Twice the routes of
-# the demo before drove far better at the same 2,500 steps (DS(B2D) 47.2 -> 66.0 on the demo's 16
-# eval routes, 39.2 -> 58.8 on the learning curve's 32): with 4 a tiny model learns the routes.
-TRAIN_ROUTES = 8
+# Per scenario type: ~14,600 frames, about 100 s of collection on 2 cores. 8 drove far better in
+# one training run (DS(B2D) 47.2 -> 66.0 on the 16 eval routes, 39.2 -> 58.8 on 32) and no better in
+# the next (38.3 in the demo itself, 804 s in all on a shared machine): one run's closed-loop
+# figures swing by more than that change; bench/recipe.py's seeds are what can tell.
+TRAIN_ROUTES = 4
 CREEP_S = 20.0  # the creep rule's wait: shorter than most red phases would creep into red lights
 
 
