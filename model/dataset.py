@@ -7,18 +7,19 @@ camera: where the augmented camera's shift changed in between, a mixed draw take
 and `camera="augmented"` the frame itself as at a route's start) and the rear view (C2T1), and the
 labels as tensors.
 
-Readers are opened lazily, once per process and shard, and kept open: the Dataset is pickled to
-DataLoader workers (also with the spawn start method), so `__init__` keeps only plain arrays, and a
-forked worker drops whatever its parent had opened. On a shard's first use its labels are parsed
-once into arrays (the label chunks are small), and an image is then one read of its message (see
-datagen/shards/reader.py) and one JPEG decode.
+Everything but the pixels comes from the sample table (model/samples.py): one fixed-width record
+per index row, built once (memory-mapped from RUN/samples.npy in the trainer), so a sample never
+parses labels and its memory does not grow with the shards a worker has seen. The pixels are one
+JPEG decode of a view into the shard's mapped file; a process keeps at most `open_shards` shards
+mapped (model/shard_cache.py), least recently used out. The Dataset is pickled to DataLoader
+workers (also with the spawn start method), so it holds only the table (by path where it is a
+file) and plain arrays, and a forked worker closes whatever its parent had open.
 """
 
 from __future__ import annotations
 
 import operator
 import os
-import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,20 +27,45 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
 
-from datagen.camera.augment import to_frames
-from datagen.camera.weather import WEATHERS, Weather
 from datagen.errors import InputError
-from datagen.shards.reader import ShardReader
+from model.samples import (
+    AUGMENTED,
+    AUGMENTED_SLOT,
+    FRONT,
+    FRONT_SLOT,
+    NIGHT,
+    POINTS,
+    PREVIOUS_AUGMENTED_SLOT,
+    PREVIOUS_FRONT_SLOT,
+    REAR,
+    REAR_SLOT,
+    SLOT_TOPICS,
+    IndexRows,
+    SampleTable,
+)
+from model.shard_cache import DEFAULT_CAP, ShardCache
 
-FRONT, AUGMENTED, REAR = "/camera/front", "/camera/front_aug", "/camera/rear"
+__all__ = [  # FRONT, AUGMENTED, REAR and NIGHT live in model.samples and are read from here, too
+    "AUGMENTED",
+    "CAMERAS",
+    "FRONT",
+    "IMAGES",
+    "NIGHT",
+    "REAR",
+    "DatasetConfig",
+    "ShardDataset",
+    "collate",
+    "decode_rgb",
+    "image_tensor",
+    "uniform",
+    "worker_init_fn",
+]
 IMAGES = ("image", "image_prev", "image_rear")  # the sample keys that hold images
 CAMERAS = ("front", "augmented", "mixed")
-NIGHT = frozenset(w for w in WEATHERS if Weather.preset(w).night)
-# The label points of a frame, stacked so that one CameraShift.to_frame call moves them all.
-POINTS = {"target_points": slice(0, 2), "path": slice(2, 22), "waypoints": slice(22, 32)}
 
 
 @dataclass(frozen=True)
@@ -53,10 +79,13 @@ class DatasetConfig:
     # Decode a batch's images on this many threads of the process that fetches it (OpenCV releases
     # the GIL): parallelism without worker processes' trip of every batch through shared memory.
     threads: int = 1
+    open_shards: int = DEFAULT_CAP  # shards a process keeps mapped (model/shard_cache.py)
 
     def __post_init__(self) -> None:
         if self.threads < 1:
             raise InputError(f"threads {self.threads}: at least 1")
+        if self.open_shards < 1:
+            raise InputError(f"open_shards {self.open_shards}: at least 1")
         if self.camera not in CAMERAS:
             raise InputError(f"camera {self.camera!r}: one of {', '.join(CAMERAS)}")
         if not 0.0 <= self.aug_prob <= 1.0:
@@ -109,97 +138,44 @@ def collate(samples: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
     return batch
 
 
-@dataclass
-class _Shard:
-    """One shard as this process reads it: the open reader and its labels as arrays, by frame."""
-
-    reader: ShardReader
-    position: dict[int, int]  # frame -> position in the arrays (frames in recorded order)
-    log_time: np.ndarray  # (n,) int64, the image messages' log time
-    # (2, n, 32, 2) float32: the labels' points (POINTS), in the front camera's frame and the augmented one's
-    points: np.ndarray
-    speed: np.ndarray  # (n,) float32
-    accel: np.ndarray  # (n,) float32, the ego's longitudinal acceleration (m/s²)
-    augmented: bool  # whether the shard has /camera/front_aug
-    shift: np.ndarray | None  # (n, 2): the augmented camera's lateral and yaw per frame, where it has one
-
-    @classmethod
-    def open(cls, path: Path, cfg: DatasetConfig) -> _Shard:
-        reader = ShardReader(path)
-        try:
-            return cls._read(reader, path, cfg)
-        except BaseException:
-            reader.close()
-            raise
-
-    @classmethod
-    def _read(cls, reader: ShardReader, path: Path, cfg: DatasetConfig) -> _Shard:
-        augmented = AUGMENTED in reader.topics
-        if cfg.camera == "augmented" and not augmented:
-            raise InputError(f"{path}: no {AUGMENTED} (camera 'augmented' needs a shard collected with it)")
-        if cfg.rear and REAR not in reader.topics:
-            raise InputError(f"{path}: no {REAR} (the rear view needs a shard collected with --rear)")
-        labels = reader.labels()
-        try:
-            points = np.array([[*lab["target_points"], *lab["path"], *lab["waypoints"]] for lab in labels])
-        except (KeyError, ValueError) as exc:
-            raise InputError(
-                f"{path}: labels without 2 target points, 20 path points, 10 waypoints ({exc})"
-            ) from None
-        if points.shape[1:] != (32, 2):
-            raise InputError(f"{path}: labels without 2 target points, 20 path points, 10 waypoints")
-        moved, shift = points, None
-        if augmented:
-            try:
-                shift = np.array(
-                    [[lab["camera_shift"]["lateral"], lab["camera_shift"]["yaw"]] for lab in labels]
-                )
-            except (KeyError, TypeError):
-                raise InputError(
-                    f"{path}: {AUGMENTED} without a camera_shift in every frame's labels"
-                ) from None
-            moved = to_frames(points, shift[:, :1], shift[:, 1:])
-        return cls(
-            reader=reader,
-            position={int(lab["frame"]): k for k, lab in enumerate(labels)},
-            log_time=np.round(np.array([lab["time"] for lab in labels]) * 1e9).astype(np.int64),
-            points=np.stack([points, moved]).astype(np.float32),
-            speed=np.array([lab["speed"] for lab in labels], dtype=np.float32),
-            accel=np.array([lab["accel"] for lab in labels], dtype=np.float32),
-            augmented=augmented,
-            shift=shift,
-        )
-
-
 class ShardDataset(torch.utils.data.Dataset):
-    """Sample i is row i of the bucket index; `data` is the root its `shard` column is relative to."""
+    """Sample i is row i of the bucket index; `data` is the root its `shard` column is relative to;
+    `samples` the index's sample table (built here, in memory, where none is given)."""
 
     def __init__(
-        self, index: pa.Table | str | Path, data: str | Path, config: DatasetConfig = DatasetConfig()
+        self,
+        index: pa.Table | str | Path,
+        data: str | Path,
+        config: DatasetConfig = DatasetConfig(),
+        samples: SampleTable | None = None,
     ) -> None:
         table = _read_index(index)
-        shards = table.column("shard").combine_chunks().dictionary_encode()
         self.data = Path(data)
         self.config = config
-        self.shards: list[str] = shards.dictionary.to_pylist()
-        self.shard = shards.indices.to_numpy().astype(np.int32)
-        self.frame = table.column("frame").to_numpy().astype(np.int32)
-        self.night = np.isin(table.column("weather").to_numpy(zero_copy_only=False), list(NIGHT))
-        for rel in self.shards:
+        shards = pc.unique(table.column("shard")).to_pylist()
+        for rel in shards:
             if not (self.data / rel).is_file():
                 raise InputError(f"{self.data / rel}: no such shard (named by the index)")
+        self.samples = samples if samples is not None else SampleTable.build(table, self.data)
+        if samples is not None and samples.fingerprint != IndexRows(table).fingerprint:
+            raise InputError(f"{samples.path or 'samples'}: the sample table of another index")
+        for needed, topic in ((config.camera == "augmented", AUGMENTED), (config.rear, REAR)):
+            lacking = self.samples.first_without(topic) if needed else None
+            if lacking is not None:
+                how = "camera 'augmented' needs" if topic == AUGMENTED else "the rear view needs"
+                raise InputError(f"{self.data / lacking}: no {topic} ({how} a shard collected with it)")
+        self.paths = [self.data / rel for rel in self.samples.shards]
         self._local()
 
     def _local(self) -> None:
-        """What belongs to one process: its open shards, the lock that guards opening them, and its
-        decoding threads (started on the first batch)."""
-        self._open: dict[int, _Shard] = {}
-        self._lock = threading.Lock()
+        """What belongs to one process: its open shards and its decoding threads (started on the
+        first batch)."""
+        self._cache = ShardCache(self.paths, self.config.open_shards)
         self._pool: ThreadPoolExecutor | None = None
         self._pid = os.getpid()
 
     def __len__(self) -> int:
-        return len(self.frame)
+        return len(self.samples)
 
     def __getitem__(self, i: int | tuple[int, int]) -> dict[str, torch.Tensor]:
         """Sample of row i; or, for (row, draw) from buckets.sampler.KeyedDraws, of that row with
@@ -207,31 +183,30 @@ class ShardDataset(torch.utils.data.Dataset):
         time (a plain row index draws by the row: the same camera every time)."""
         cfg = self.config
         i, draw = (int(i[0]), int(i[1])) if isinstance(i, tuple) else (operator.index(i),) * 2
-        code, frame = int(self.shard[i]), int(self.frame[i])
-        shard = self._shard(code)
-        k = shard.position.get(frame)
-        if k is None:
-            raise InputError(
-                f"{self.data / self.shards[code]}: no frame {frame} (an index of another version?)"
-            )
-        augmented = shard.augmented and (
+        if self._pid != os.getpid():
+            self._forked()
+        record = self.samples.rows[i]
+        augmented = bool(record["size"][AUGMENTED_SLOT]) and (
             cfg.camera == "augmented" or (cfg.camera == "mixed" and uniform(cfg.seed, draw) < cfg.aug_prob)
         )
-        before = max(k - 1, 0)
-        if cfg.previous_frame and augmented and (shard.shift[before] != shard.shift[k]).any():
+        here, before = (
+            (AUGMENTED_SLOT, PREVIOUS_AUGMENTED_SLOT) if augmented else (FRONT_SLOT, PREVIOUS_FRONT_SLOT)
+        )
+        if cfg.previous_frame and augmented and record["shift_changed"]:
             augmented = cfg.camera == "augmented"  # mixed: the front pair, seen from one camera
-            before = before if not augmented else k  # augmented only: the frame itself, as at a start
-        topic = AUGMENTED if augmented else FRONT
-        equalize = cfg.equalize_night and bool(self.night[i])
-        points = shard.points[int(augmented), k]
-        sample = {"image": self._image(shard, code, k, topic, equalize)}
+            here, before = (
+                (AUGMENTED_SLOT, AUGMENTED_SLOT) if augmented else (FRONT_SLOT, PREVIOUS_FRONT_SLOT)
+            )
+        equalize = cfg.equalize_night and bool(record["night"])
+        points = record["points"][int(augmented)]
+        sample = {"image": self._image(record, here, equalize)}
         if cfg.previous_frame:
-            sample["image_prev"] = self._image(shard, code, before, topic, equalize)
+            sample["image_prev"] = self._image(record, before, equalize)
         if cfg.rear:
-            sample["image_rear"] = self._image(shard, code, k, REAR, equalize)
+            sample["image_rear"] = self._image(record, REAR_SLOT, equalize)
         sample.update({name: torch.from_numpy(points[rows].copy()) for name, rows in POINTS.items()})
-        sample["speed"] = torch.tensor(shard.speed[k])
-        sample["accel"] = torch.tensor(shard.accel[k])
+        sample["speed"] = torch.tensor(record["speed"])
+        sample["accel"] = torch.tensor(record["accel"])
         sample["augmented"] = torch.tensor(augmented)
         sample["row"] = torch.tensor(i, dtype=torch.int64)
         return sample
@@ -241,44 +216,43 @@ class ShardDataset(torch.utils.data.Dataset):
         if self.config.threads <= 1 or len(rows) <= 1:
             return [self[i] for i in rows]
         if self._pid != os.getpid():
-            self._local()
+            self._forked()
         if self._pool is None:
             self._pool = ThreadPoolExecutor(self.config.threads, thread_name_prefix="decode")
         return list(self._pool.map(self.__getitem__, rows))
 
-    def _image(self, shard: _Shard, code: int, k: int, topic: str, equalize: bool) -> torch.Tensor:
-        log_time = int(shard.log_time[k])
-        try:
-            return image_tensor(decode_rgb(shard.reader.image_view(log_time, topic), equalize))
-        except ValueError:
-            raise InputError(
-                f"{self.data / self.shards[code]}: the {topic} image at {log_time} ns does not decode"
-            ) from None
+    def _image(self, record: np.void, slot: int, equalize: bool) -> torch.Tensor:
+        """The image of one slot of a sample record: a view of its JPEG in the mapped shard, decoded."""
+        code, offset, size = int(record["shard"]), int(record["offset"][slot]), int(record["size"][slot])
+        with self._cache.use(code) as mapped, memoryview(mapped)[offset : offset + size] as jpeg:
+            try:
+                return image_tensor(decode_rgb(jpeg, equalize))
+            except ValueError:
+                frame, topic = record["frame"], SLOT_TOPICS[slot]
+                raise InputError(
+                    f"{self.paths[code]}: the {topic} image of frame {frame} does not decode"
+                ) from None
 
-    def _shard(self, code: int) -> _Shard:
-        """The shard open in this process (a forked worker starts afresh: its parent's readers
-        share file offsets with it)."""
-        if self._pid != os.getpid():
-            self._local()
-        shard = self._open.get(code)
-        if shard is None:
-            with self._lock:  # two decoding threads must not open (and parse) the same shard twice
-                shard = self._open.get(code)
-                if shard is None:
-                    shard = self._open[code] = _Shard.open(self.data / self.shards[code], self.config)
-        return shard
+    def _forked(self) -> None:
+        """In a forked worker: close the parent's shards (their descriptors are this process's
+        copies; its own readers would share file state with the parent's) and start afresh."""
+        self._cache.close()
+        self._local()
+
+    @property
+    def open_shards(self) -> int:
+        """Shards this process has mapped now (at most config.open_shards)."""
+        return len(self._cache)
 
     def close(self) -> None:
-        """Close this process's readers (they reopen on the next sample)."""
-        for shard in self._open.values():
-            shard.reader.close()
-        self._open = {}
+        """Close this process's shards (they reopen on the next sample)."""
+        self._cache.close()
         if self._pool is not None:
             self._pool.shutdown()
             self._pool = None
 
     def __getstate__(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k not in ("_open", "_lock", "_pool")}
+        return {k: v for k, v in self.__dict__.items() if k not in ("_cache", "_pool")}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)

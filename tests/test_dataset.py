@@ -3,6 +3,8 @@ workers and the BucketSampler; the reader's direct image reads against mcap's ow
 
 from __future__ import annotations
 
+import json
+import pickle
 from collections import Counter
 
 import cv2
@@ -32,6 +34,7 @@ from model.dataset import (
     collate,
     worker_init_fn,
 )
+from model.samples import SampleTable
 
 pytestmark = pytest.mark.e2e  # every test here drives SUMO, collects or trains
 
@@ -71,6 +74,20 @@ def test_direct_image_reads_give_the_bytes_of_mcaps_iterator_for_every_frame(dat
     with ShardReader(path) as reader:
         for topic, log_time, jpeg in expected:
             assert reader.image(log_time, topic) == jpeg
+
+
+def test_the_label_pass_gives_the_messages_of_mcaps_iterator_and_a_broken_chunk_is_one_line(data, tmp_path):
+    path = data / "HardBrake" / "HardBrake-train-0000.mcap"
+    with ShardReader(path) as reader:
+        for topic, read in (("/expert/labels", reader.labels), ("/ego/state", reader.states)):
+            assert read() == [json.loads(m.data) for m in reader.messages(topic)]
+        chunk = next(c for c in reader.summary.chunk_indexes if c.compression == "zstd")
+    broken = bytearray(path.read_bytes())
+    broken[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF  # inside the compressed records
+    copy = tmp_path / "broken.mcap"
+    copy.write_bytes(bytes(broken))
+    with ShardReader(copy) as reader, pytest.raises(InputError, match="broken.mcap: a broken /expert/labels"):
+        reader.labels()
 
 
 def test_compressed_image_chunks_are_read_through_the_chunk(data, tmp_path):
@@ -250,8 +267,9 @@ def test_dataloader_workers_over_the_bucket_sampler_yield_the_epoch_list_once(in
     cfg = BucketConfig()
     membership = {name: index.column(name).to_numpy(zero_copy_only=False) for name in cfg.names}
     sampler = BucketSampler(membership, cfg.weights, epoch_size=96, seed=4)
-    ds = ShardDataset(index, data, DatasetConfig(previous_frame=True))
-    ds[0]  # a reader open in the parent: a forked worker opens its own, a spawned one gets none
+    # One shard open at a time: the two shards evict each other all the time.
+    ds = ShardDataset(index, data, DatasetConfig(previous_frame=True, open_shards=1))
+    ds[0]  # a shard open in the parent: a forked worker closes it and opens its own
     loader = torch.utils.data.DataLoader(
         ds, batch_size=8, sampler=sampler, num_workers=2, worker_init_fn=worker_init_fn,
         multiprocessing_context=start, collate_fn=collate,
@@ -272,12 +290,45 @@ def test_dataloader_workers_over_the_bucket_sampler_yield_the_epoch_list_once(in
     ds.close()
 
 
+def test_a_dataset_keeping_one_shard_open_gives_the_same_samples(index, data):
+    """Rows alternating between the two shards: every sample reopens a shard evicted before it."""
+    roomy = ShardDataset(index, data, DatasetConfig(previous_frame=True, camera="front"))
+    tight = ShardDataset(index, data, DatasetConfig(previous_frame=True, camera="front", open_shards=1))
+    shards = index.column("shard").to_pylist()
+    first = [i for i, s in enumerate(shards) if s == shards[0]]
+    other = [i for i, s in enumerate(shards) if s != shards[0]]
+    for i in [r for pair in zip(first[::7], other[::7], strict=False) for r in pair]:
+        a, b = roomy[i], tight[i]
+        assert all(torch.equal(a[k], b[k]) for k in a)
+        assert tight.open_shards == 1
+    assert tight._cache.opened > 10  # noqa: SLF001 - the reopenings this test is about
+    roomy.close()
+    tight.close()
+
+
+def test_the_sample_table_file_is_reused_for_its_index_and_rebuilt_for_another(index, data, tmp_path):
+    path = tmp_path / "run" / "samples.npy"
+    table = SampleTable.prepare(index, data, path)
+    stamp = path.stat().st_mtime_ns
+    again = SampleTable.prepare(index, data, path)
+    assert path.stat().st_mtime_ns == stamp and again.fingerprint == table.fingerprint
+    assert np.array_equal(again.rows, SampleTable.build(index, data).rows)
+    ds = ShardDataset(index, data, DatasetConfig(camera="front"), samples=again)
+    assert len(pickle.dumps(ds)) < 100_000  # the table travels to a worker by its path
+    other = SampleTable.prepare(rows_of(index, "HardBrake"), data, path)  # another index: rebuilt
+    assert other.fingerprint != table.fingerprint and len(other) == len(rows_of(index, "HardBrake"))
+    (tmp_path / "run" / "samples.json").write_text("{")  # a broken record of it: rebuilt too
+    assert len(SampleTable.prepare(index, data, path)) == index.num_rows
+    with pytest.raises(InputError, match="sample table of another index"):
+        ShardDataset(rows_of(index, "StopSign"), data, samples=table)
+
+
 def test_decoding_threads_give_the_same_batches_as_one(index, data):
-    """Threads share a process's readers: the batches must be the single-threaded ones, also when
-    every shard is first opened from several threads at once."""
+    """Threads share a process's shards: the batches must be the single-threaded ones, also when
+    every shard is first opened from several threads at once and they evict each other."""
 
     def batches(threads: int) -> list[dict]:
-        ds = ShardDataset(index, data, DatasetConfig(previous_frame=True, threads=threads))
+        ds = ShardDataset(index, data, DatasetConfig(previous_frame=True, threads=threads, open_shards=1))
         loader = torch.utils.data.DataLoader(ds, batch_size=16, shuffle=False)
         out = list(loader)
         ds.close()

@@ -22,6 +22,7 @@ import threading
 import zlib
 from pathlib import Path
 
+import zstandard
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
@@ -55,6 +56,12 @@ _ENDS = 1 << 14  # bytes read at each end of a shard: its magic, metadata, summa
 def protobuf_field(message: memoryview, number: int) -> memoryview:
     """The bytes of length-delimited field `number` of a serialised protobuf message, as a view (the
     protobuf runtime would copy them out); empty where it is absent, as protobuf reads it."""
+    start, stop = protobuf_span(message, number)
+    return message[start:stop]
+
+
+def protobuf_span(message: memoryview, number: int) -> tuple[int, int]:
+    """Where `protobuf_field` finds its bytes: (start, stop) within `message`, (0, 0) where absent."""
     pos = 0
     while pos < len(message):
         key, pos = _varint(message, pos)
@@ -62,7 +69,7 @@ def protobuf_field(message: memoryview, number: int) -> memoryview:
         if wire == 2:
             size, pos = _varint(message, pos)
             if key >> 3 == number:
-                return message[pos : pos + size]
+                return pos, pos + size
             pos += size
         elif wire == 0:
             pos = _varint(message, pos)[1]
@@ -70,7 +77,7 @@ def protobuf_field(message: memoryview, number: int) -> memoryview:
             pos += 8 if wire == 1 else 4
         else:
             raise KeyError(f"protobuf wire type {wire}")
-    return message[:0]
+    return 0, 0
 
 
 def _varint(data: memoryview, pos: int) -> tuple[int, int]:
@@ -103,6 +110,31 @@ def message_slots(stream, summary: Summary, topic: str) -> dict[int, tuple[int, 
         for log_time, offset in mine:
             slots.setdefault(log_time, (start + offset, bounds[offset]))
     return slots
+
+
+def message_payloads(stream, summary: Summary, topic: str) -> list[bytes] | None:
+    """The data of every `topic` message in log-time order, read chunk by chunk: each chunk that
+    holds the topic is read and decompressed once, and only the topic's records (found through its
+    message index) are sliced out. mcap's `iter_messages` parses every record of those chunks, the
+    scene boxes and transforms beside the labels: three times slower for a label pass. None where a
+    chunk uses a compression other than zstd (the generic reader then reads it)."""
+    ids = {cid for cid, c in summary.channels.items() if c.topic == topic}
+    found: list[tuple[int, bytes]] = []
+    for chunk in summary.chunk_indexes:
+        if not ids & set(chunk.message_index_offsets):
+            continue
+        if chunk.compression not in ("", "zstd"):
+            return None
+        header = _CHUNK_HEADER + len(chunk.compression.encode())
+        stream.seek(chunk.chunk_start_offset + header)
+        records = stream.read(chunk.chunk_length - header)
+        if chunk.compression:
+            records = zstandard.decompress(records, max_output_size=chunk.uncompressed_size)
+        for log_time, offset in _message_index(stream, chunk, ids)[0]:
+            length = _RECORD.unpack_from(records, offset)[1]
+            found.append((log_time, records[offset + _MESSAGE_HEADER : offset + _RECORD.size + length]))
+    found.sort(key=lambda item: item[0])
+    return [data for _, data in found]
 
 
 def _message_index(stream, chunk, ids: set[int]) -> tuple[list[tuple[int, int]], list[int]]:
@@ -258,7 +290,19 @@ class ShardReader:
             yield message
 
     def labels(self) -> list[dict]:
-        return [json.loads(m.data) for m in self.messages("/expert/labels")]
+        return self._json_messages("/expert/labels")
+
+    def _json_messages(self, topic: str) -> list[dict]:
+        """Every `topic` message parsed, in log-time order; a broken chunk or message is one line
+        naming the shard."""
+        try:
+            with self._lock:  # decoding threads share the stream
+                payloads = message_payloads(self.stream, self.summary, topic)
+            if payloads is None:
+                payloads = [m.data for m in self.messages(topic)]
+            return [json.loads(data) for data in payloads]
+        except (McapError, zstandard.ZstdError, struct.error, ValueError) as exc:  # a bit flipped, a cut
+            raise InputError(f"{self.path}: a broken {topic} chunk ({describe_error(exc)})") from None
 
     def feature_table(self):
         """The index's features as an Arrow table, one row per frame: the shard's feature attachment
@@ -269,7 +313,7 @@ class ShardReader:
         return decode_features(encode_features([features(lab) for lab in self.labels()]))
 
     def states(self) -> list[dict]:
-        return [json.loads(m.data) for m in self.messages("/ego/state")]
+        return self._json_messages("/ego/state")
 
     def image(self, log_time_ns: int, topic: str = "/camera/front") -> bytes:
         """The JPEG bytes of the frame at `log_time_ns`: one read of its message (see the module
@@ -281,13 +325,7 @@ class ShardReader:
         what a training loader decodes at once. A view of the mapped page-cache pages is neither a
         read system call nor a copy (a pread into a reused buffer cost ~0.1 ms of a ~0.8 ms read
         and decode at 512x256 on the loaded 2-core machine; fresh buffers cost more)."""
-        if topic not in self._slots or self._map is None:
-            with self._lock:  # decoding threads share a reader: read its index and map it once
-                if topic not in self._slots:
-                    self._slots[topic] = message_slots(self.stream, self.summary, topic)
-                if self._map is None:
-                    self._map = mmap.mmap(self.stream.fileno(), 0, access=mmap.ACCESS_READ)
-        slots = self._slots[topic]
+        slots = self._topic_slots(topic)
         if slots is None:
             with self._lock:  # the chunk path seeks the shared stream
                 return memoryview(self._image_from_chunk(log_time_ns, topic))
@@ -295,14 +333,44 @@ class ShardReader:
             offset, bound = slots[log_time_ns]
         except KeyError:
             raise KeyError(f"{self.path}: no {topic} image at {log_time_ns}") from None
+        start, stop = self._jpeg_span(offset, bound, topic, log_time_ns)
+        return memoryview(self._map)[start:stop]
+
+    def image_spans(self, topic: str) -> dict[int, tuple[int, int]] | None:
+        """log_time -> (file offset, length) of the JPEG bytes of every `topic` message: what a reader
+        that maps the file itself needs to take a frame's image without parsing anything (the training
+        reader's sample table, model/samples.py). None where the topic's chunks are compressed."""
+        slots = self._topic_slots(topic)
+        if slots is None:
+            return None
+        spans = {}
+        for log_time, (offset, bound) in slots.items():
+            start, stop = self._jpeg_span(offset, bound, topic, log_time)
+            spans[log_time] = (start, stop - start)
+        return spans
+
+    def _topic_slots(self, topic: str) -> dict[int, tuple[int, int]] | None:
+        """The topic's message slots (see message_slots), read once, with the file mapped."""
+        if topic not in self._slots or self._map is None:
+            with self._lock:  # decoding threads share a reader: read its index and map it once
+                if topic not in self._slots:
+                    self._slots[topic] = message_slots(self.stream, self.summary, topic)
+                if self._map is None:
+                    self._map = mmap.mmap(self.stream.fileno(), 0, access=mmap.ACCESS_READ)
+        return self._slots[topic]
+
+    def _jpeg_span(self, offset: int, bound: int, topic: str, log_time_ns: int) -> tuple[int, int]:
+        """(start, stop) in the file of the JPEG of the Message record at `offset` (within `bound`
+        bytes): the record's opcode and length checked, then the CompressedImage's data field."""
         view = memoryview(self._map)[offset : offset + bound]
         opcode, length = _RECORD.unpack_from(view) if len(view) >= _RECORD.size else (None, 0)
         if opcode != Opcode.MESSAGE or _RECORD.size + length > len(view):
             raise InputError(f"{self.path}: no message record at offset {offset} ({topic}, {log_time_ns})")
         try:
-            return protobuf_field(view[_MESSAGE_HEADER : _RECORD.size + length], COMPRESSED_IMAGE_DATA)
+            start, stop = protobuf_span(view[_MESSAGE_HEADER : _RECORD.size + length], COMPRESSED_IMAGE_DATA)
         except (IndexError, KeyError):
             raise InputError(f"{self.path}: a broken {topic} message at {log_time_ns}") from None
+        return offset + _MESSAGE_HEADER + start, offset + _MESSAGE_HEADER + stop
 
     def _image_from_chunk(self, log_time_ns: int, topic: str) -> bytes:
         for _, _, message in self.reader.iter_messages(
