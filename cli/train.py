@@ -7,12 +7,16 @@ from pathlib import Path
 
 from datagen.validate import finite_float, output_folder
 from model.model import CONFIGURATIONS, ENCODERS, SIZES
+from model.shard_cache import DEFAULT_CAP
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--index", type=Path, required=True, help="the Parquet index of `buckets build`")
     parser.add_argument(
-        "--out", type=output_folder, required=True, help="RUN folder: checkpoint.pt, metrics.csv, tb/"
+        "--out",
+        type=output_folder,
+        required=True,
+        help="RUN folder: checkpoint.pt (and -step<N>, -best), metrics.csv, tb/, samples.npy",
     )
     parser.add_argument(
         "--data", type=Path, help="the DATA folder of the shards (default: the one the index records)"
@@ -43,7 +47,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=1,
         help="threads decoding each batch (in each worker, or in the rank)",
     )
+    parser.add_argument(
+        "--open-shards",
+        type=int,
+        default=DEFAULT_CAP,
+        metavar="N",
+        help="shards each loader process keeps open (memory-mapped), least recently used out",
+    )
     parser.add_argument("--checkpoint-every", type=int, default=500, metavar="N")
+    parser.add_argument(
+        "--keep",
+        type=int,
+        default=3,
+        metavar="K",
+        help="keep the K most recent checkpoints as RUN/checkpoint-step<N>.pt (besides RUN/checkpoint.pt,"
+        " the latest, and RUN/checkpoint-best.pt, the lowest validation loss)",
+    )
+    parser.add_argument(
+        "--log-every",
+        type=int,
+        default=10,
+        metavar="N",
+        help="a metrics row every N steps, their losses averaged (read back from the device once a row)",
+    )
     parser.add_argument(
         "--snapshots",
         type=_minutes,
@@ -99,7 +125,10 @@ def run(args: argparse.Namespace) -> int:
         warmup=args.warmup,
         workers=args.workers,
         loader_threads=args.loader_threads,
+        open_shards=args.open_shards,
         checkpoint_every=args.checkpoint_every,
+        keep=args.keep,
+        log_every=args.log_every,
         snapshots=args.snapshots,
         val_every=args.val_every,
         val_fraction=args.val_fraction,

@@ -11,6 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
+import model.metrics as metrics_module
 import model.train as trainer
 from cli.main import main
 from datagen.errors import InputError
@@ -39,6 +40,7 @@ def config(index, out, **kw) -> TrainConfig:
         warmup=2,
         lr=1e-3,
         checkpoint_every=3,
+        log_every=1,
         val_every=3,
         val_fraction=0.5,
         val_samples=16,
@@ -99,6 +101,72 @@ def test_an_interrupted_run_resumes_to_the_same_losses(index, tmp_path, monkeypa
     a, b = read_metrics(whole), read_metrics(cut)
     assert [r["step"] for r in b] == [1, 2, 3, 4, 5, 6]
     assert [r["loss"] for r in a] == pytest.approx([r["loss"] for r in b], rel=1e-6)
+
+
+@pytest.mark.e2e
+def test_rows_every_n_steps_average_their_steps_and_are_the_only_reads_from_the_device(
+    index, tmp_path, monkeypatch
+):
+    """--log-every 4 over 10 steps, checkpoints every 5, validation every 10: rows at 4, 5, 8 and 10,
+    each the mean of the per-step losses since the row before; the losses are read back from the
+    device once a row, never in between."""
+    train(config(index, tmp_path / "every", steps=10))
+    reads = []
+    real = metrics_module.mean_across_ranks
+    monkeypatch.setattr(metrics_module, "mean_across_ranks", lambda *a: reads.append(1) or real(*a))
+    train(config(index, tmp_path / "n", steps=10, log_every=4, checkpoint_every=5, val_every=10))
+    every, rows = read_metrics(tmp_path / "every"), read_metrics(tmp_path / "n")
+    assert [r["step"] for r in rows] == [4, 5, 8, 10] and len(reads) == len(rows)
+    losses = [r["loss"] for r in every]
+    for row, (a, b) in zip(rows, ((0, 4), (4, 5), (5, 8), (8, 10)), strict=True):
+        assert row["loss"] == pytest.approx(np.mean(losses[a:b]), rel=1e-5)
+    assert "val_loss" in rows[-1] and all("val_loss" not in r for r in rows[:-1])
+
+
+@pytest.mark.e2e
+def test_keep_k_keeps_the_k_latest_step_checkpoints_and_the_best_by_validation_loss(index, tmp_path):
+    run = tmp_path / "run"
+    train(config(index, run, steps=12, checkpoint_every=2, val_every=4, keep=2))
+    steps = sorted(p.name for p in run.glob("checkpoint-step*.pt"))
+    assert steps == ["checkpoint-step00000010.pt", "checkpoint-step00000012.pt"]
+    latest = load_model(run / "checkpoint.pt")[1]
+    assert latest["step"] == 12 and os.path.samefile(run / "checkpoint.pt", run / steps[-1])  # written once
+    rows = read_metrics(run)
+    validated = {int(r["step"]): r["val_loss"] for r in rows if "val_loss" in r}
+    best = load_model(run / "checkpoint-best.pt")[1]
+    assert set(validated) == {4, 8, 12} and best["step"] == min(validated, key=validated.get)
+    assert best["best_val_loss"] == pytest.approx(min(validated.values()))
+    assert not list(run.glob("*.tmp"))  # every file renamed into place
+    train(config(index, run, steps=16, checkpoint_every=2, val_every=4, keep=1, resume=True))
+    assert [p.name for p in run.glob("checkpoint-step*.pt")] == ["checkpoint-step00000016.pt"]
+    train(config(index, tmp_path / "none", steps=4, checkpoint_every=2, keep=0))
+    assert not list((tmp_path / "none").glob("checkpoint-step*.pt"))
+    assert load_model(tmp_path / "none" / "checkpoint.pt")[1]["step"] == 4
+
+
+@pytest.mark.e2e
+def test_an_interrupted_run_with_rows_of_several_steps_resumes_to_the_same_rows(index, tmp_path, monkeypatch):
+    """A crash between two checkpoints with rows of 2 steps: the resumed run's rows (and the
+    checkpoint it continues from) are the uninterrupted run's."""
+    kw = dict(steps=9, log_every=2, checkpoint_every=3, val_every=9, workers=1)
+    train(config(index, tmp_path / "whole", **kw))
+    real = trainer.learning_rate
+
+    def crash_at_step_8(step, total, cfg):
+        if step == 7:
+            raise KeyboardInterrupt
+        return real(step, total, cfg)
+
+    monkeypatch.setattr(trainer, "learning_rate", crash_at_step_8)
+    with pytest.raises(KeyboardInterrupt):
+        train(config(index, tmp_path / "cut", **kw))
+    monkeypatch.setattr(trainer, "learning_rate", real)
+    train(config(index, tmp_path / "cut", resume=True, **kw))
+    whole, cut = read_metrics(tmp_path / "whole"), read_metrics(tmp_path / "cut")
+    assert [r["step"] for r in cut] == [r["step"] for r in whole] == [2, 3, 4, 6, 8, 9]
+    for key in ("loss", "loss_path", "loss_waypoints"):
+        assert [r[key] for r in cut] == pytest.approx([r[key] for r in whole], rel=1e-6)
+    assert cut[-1]["val_loss"] == pytest.approx(whole[-1]["val_loss"], rel=1e-6)
 
 
 @pytest.mark.e2e
