@@ -27,11 +27,10 @@ import pyarrow.parquet as pq
 
 from buckets.definitions import TAG_INPUTS, BucketConfig, tag
 from datagen.errors import InputError
-from datagen.routes.file import RouteFile
+from datagen.routes.file import route_facts
 from datagen.scoring import MINOR
 from datagen.shards.labels import FRAME_FEATURES, decode_features
 from datagen.shards.reader import ShardReader, index_records
-from datagen.toml_io import parse_toml
 from expert.timebase import RECORD_HZ
 
 GLITCH_DISTANCE = 10.0
@@ -148,7 +147,7 @@ def read_shard(path: Path, rel: str) -> ShardPart:
             metadata = reader.metadata
     if feats.num_rows == 0:
         raise InputError(f"{path}: no frames")
-    route_id, scenario, weather = _route_facts(metadata["route"], path)
+    route_id, scenario, weather = route_facts(metadata["route"], path)
     return ShardPart(rel, feats, route_id, scenario, weather, route_usable(metadata["result"]))
 
 
@@ -178,15 +177,6 @@ def index_rows(parts: list[ShardPart]) -> pa.Table:
         **{name: feats.column(name) for name in _ATTACHED},
     }
     return pa.table(columns).select(_columns())
-
-
-def _route_facts(meta: dict[str, str], path: Path) -> tuple[str, str, str]:
-    """(route id, scenario type or "multi", weather): from the shard's route record, or from the
-    route TOML it carries where an older shard lacks the plain fields."""
-    if {"id", "scenario", "weather"} <= set(meta):
-        return meta["id"], meta["scenario"], meta["weather"]
-    route = RouteFile.from_dict(parse_toml(meta["toml"], str(path)), str(path))
-    return route.id, route.scenario_types[0] if len(route.scenarios) == 1 else "multi", route.weather
 
 
 def _glitches(feats: pa.Table, parts: list[ShardPart], ends: np.ndarray) -> np.ndarray:

@@ -12,7 +12,9 @@ import pyarrow.parquet as pq
 from buckets.definitions import BucketConfig
 from buckets.index import build_index, rebucket
 from buckets.stats import bucket_stats, format_stats, plot_stats
+from datagen import atomic
 from datagen.errors import InputError
+from datagen.manifest import MANIFEST, Manifest
 from datagen.validate import output_file
 
 
@@ -33,11 +35,22 @@ def build(args: argparse.Namespace) -> int:
     for shard, why in report.skipped.items():
         print(f"  warning: skipped {shard}: {why}")
     print(format_stats(bucket_stats(table, cfg)))
-    (out.with_suffix(".report.json")).write_text(
-        json.dumps({"indexed": report.indexed, "reused": report.reused, "skipped": report.skipped}, indent=1)
+    atomic.write_text(
+        out.with_suffix(".report.json"),
+        json.dumps({"indexed": report.indexed, "reused": report.reused, "skipped": report.skipped}, indent=1),
     )
-    print(f"\nWrote {out}")
+    manifest = out.parent / MANIFEST  # DATA/dataset.json beside the default index; never outside --out
+    Manifest.scan(data).write(manifest, "buckets build", _collection(manifest))
+    print(f"\nWrote {out} and {manifest}")
     return 0
+
+
+def _collection(manifest: Path) -> dict | None:
+    """The progress of the last collect, from the manifest there (kept as it was)."""
+    try:
+        return json.loads(manifest.read_text()).get("collection")
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def stats(args: argparse.Namespace) -> int:

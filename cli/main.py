@@ -70,6 +70,11 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--no-augmented", action="store_true", help="skip the shifted front view")
     _world_option(col, "only accept route files for this simulator (default: whatever each file names)")
     col.set_defaults(run=_datagen_collect)
+    status = dsub.add_parser(
+        "status", help="what DATA holds and how far its collect is (DATA/dataset.json), from any shell"
+    )
+    status.add_argument("data", type=Path, help="the DATA folder of a collect")
+    status.set_defaults(run=_datagen_status)
 
     buckets = groups.add_parser("buckets", help="the Parquet index of frame tags and its stats")
     bsub = buckets.add_subparsers(dest="action", metavar="ACTION", parser_class=_Parser)
@@ -207,6 +212,12 @@ def _datagen_routes(args: argparse.Namespace) -> int:
 
 def _datagen_collect(args: argparse.Namespace) -> int:
     from cli.collect import run
+
+    return run(args)
+
+
+def _datagen_status(args: argparse.Namespace) -> int:
+    from cli.status import run
 
     return run(args)
 

@@ -5,7 +5,8 @@ recorded (the camera images rendered and JPEG-encoded at once, the expert's plan
 scene); a frame's labels need the next 2.5 s of the ego's own trajectory, so recorded frames wait in
 a short window and are written as soon as their future is known. Frames at the end of a route that
 never get a full future are dropped. Complete shards are skipped on a rerun; partial ones are
-dropped and redone; a route whose worker dies is retried, then reported as failed.
+dropped and redone; a route whose worker dies is retried, then reported as failed. DATA/dataset.json
+(datagen/manifest.py) says after every route what DATA holds and how far the collect is.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from datagen.camera.camera import CameraSpec
 from datagen.camera.render import Renderer
 from datagen.drive import Agent, Tick, drive_route
 from datagen.errors import InputError, describe_error
+from datagen.manifest import CollectionLog
 from datagen.routes.file import RouteFile
 from datagen.scoring import RouteScore
 from datagen.shards.labels import WAYPOINT_DT, WAYPOINTS, PendingFrame
@@ -309,6 +311,7 @@ def collect_on_ray(
         raise InputError(f"--ray {address}: no Ray cluster there ({describe_error(exc)})") from None
     task = ray.remote(num_cpus=1, max_retries=RETRIES)(_task)
     cache = data / "maps"
+    log = CollectionLog(data, len(routes), then=progress)
     refs = {task.remote((p, data, cache, cfg)): p for p in routes}
     rows: dict[Path, dict] = {}
     while refs:
@@ -319,8 +322,8 @@ def collect_on_ray(
                 rows[path] = ray.get(ref)
             except ray.exceptions.RayError as exc:
                 rows[path] = {"id": path.stem, "status": "failed", "error": f"{type(exc).__name__}: {exc}"}
-            if progress:
-                progress(rows[path])
+            log(rows[path])
+    log.finish()
     return [rows[p] for p in routes]
 
 
@@ -334,6 +337,7 @@ def collect(
     """Collect every route; workers are processes (one simulation each). A worker that dies takes
     its route down with it: the route is retried RETRIES times on fresh workers, then failed."""
     cache = data / "maps"
+    log = CollectionLog(data, len(routes), then=progress)
     rows: dict[str, dict] = {}
     todo = {p: 0 for p in routes}
     while todo:
@@ -345,13 +349,14 @@ def collect(
                     row = fut.result()
                     rows[path.stem] = row
                     del todo[path]
-                    if progress:
-                        progress(row)
+                    log(row)
             except BrokenProcessPool:
                 pass  # a worker died; the routes still in `todo` run again below
         for path in list(todo):
             todo[path] += 1
             if todo[path] > RETRIES:
                 rows[path.stem] = {"id": path.stem, "status": "failed", "error": "worker crashed"}
+                log(rows[path.stem])
                 del todo[path]
+    log.finish()
     return [rows[p.stem] for p in routes if p.stem in rows]

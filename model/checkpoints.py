@@ -100,14 +100,19 @@ class Checkpoints:
         for old in self.steps()[: -self.keep or None] if regular else ():
             old.unlink()
 
-    def restore(self, model: CarLLaVA, optimizer, sampler, mcfg: ModelConfig) -> Progress:
-        """Continue the run from its latest checkpoint, in place: the model, the optimiser, the
-        sampler's position and the random state, and where the run stood."""
+    def read_latest(self, mcfg: ModelConfig) -> dict:
+        """The state to resume from, read and checked before anything of the run is built (a broken
+        checkpoint is refused with RUN as it was)."""
         if not self.latest.is_file():
             raise InputError(f"{self.latest}: no checkpoint to resume from")
         state = read_checkpoint(self.latest, RESUME_KEYS)
         if state["model_config"] != mcfg.to_dict():
             raise InputError(f"{self.latest}: the checkpoint's model configuration differs from this run's")
+        return state
+
+    def restore(self, state: dict, model: CarLLaVA, optimizer, sampler) -> Progress:
+        """Continue the run from `state` (read_latest's), in place: the model, the optimiser, the
+        sampler's position and the random state; where the run stood."""
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         try:

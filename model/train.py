@@ -145,17 +145,17 @@ def train(cfg: TrainConfig) -> dict:
     ranks = init_distributed()
     device = pick_device(cfg.device, ranks)
     _set_threads(cfg, device)
+    mcfg, dcfg = _configs(cfg)
     store = Checkpoints(cfg.out, cfg.keep)
-    if cfg.resume and not store.latest.is_file():
-        raise InputError(f"{store.latest}: no checkpoint to resume from")
-    if not cfg.resume and store.latest.exists():
+    resumed = store.read_latest(mcfg) if cfg.resume else None  # refused before RUN is touched
+    if resumed is None and store.latest.exists():
         raise InputError(
             f"{store.latest}: a run is already there (pass --resume to continue it, or another --out)"
         )
     data = TrainData.load(cfg, ranks)
-    mcfg, dcfg = _configs(cfg)
     model, optimizer = _build_model(cfg, mcfg, device)
-    progress = store.restore(model, optimizer, data.sampler, mcfg) if cfg.resume else Progress()
+    progress = Progress() if resumed is None else store.restore(resumed, model, optimizer, data.sampler)
+    del resumed  # a base-size checkpoint is gigabytes
     net = model
     if ranks.world > 1:
         ids = [ranks.local] if device.type == "cuda" else None

@@ -23,6 +23,7 @@ from cli.collect import format_report, per_scenario, throughput
 from cli.main import main
 from datagen.collect import CollectConfig, collect_route, shard_path
 from datagen.errors import InputError
+from datagen.manifest import read_manifest
 from datagen.routes.file import RouteFile
 from datagen.shards.reader import ShardReader, is_complete
 
@@ -133,12 +134,19 @@ def test_a_killed_collect_reruns_to_complete_shards(routes, tmp_path):
     while time.time() < deadline and not any(data.rglob("*.mcap.partial")):
         time.sleep(0.05)
     time.sleep(0.5)  # mid-way through writing a shard
+    watching = read_manifest(data)  # what another shell's `datagen status` reads meanwhile
+    assert watching["collection"]["routes"] == 2 and not watching["collection"]["finished"]
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     for path in data.rglob("*.mcap"):  # whatever looks complete is complete
         assert is_complete(path)
     assert main(["datagen", "collect", str(routes), "--out", str(data)]) == 0
+    manifest = read_manifest(data)
+    assert (
+        manifest["shards"] == 2 and manifest["collection"]["done"] == 2 and manifest["collection"]["finished"]
+    )
     report = json.loads((data / "collect_report.json").read_text())
+    assert manifest["frames"] == sum(r["frames"] for r in report["routes"])
     assert all(r["status"] in ("collected", "skipped") for r in report["routes"])
     for route_file in sorted(routes.glob("*.toml")):
         assert is_complete(shard_path(data, RouteFile.load(route_file)))
@@ -219,6 +227,7 @@ def test_collect_on_a_ray_cluster_started_here(routes, tmp_path, monkeypatch):
             assert is_complete(shard_path(data, RouteFile.load(route_file)))
         report = json.loads((data / "collect_report.json").read_text())
         assert {r["status"] for r in report["routes"]} == {"collected"}
+        assert read_manifest(data)["collection"]["collected"] == 2
     finally:
         ray.shutdown()
         subprocess.run([ray_cli, "stop", "--force"], capture_output=True, env=env)

@@ -28,7 +28,7 @@ from datagen.camera.weather import WEATHERS
 from datagen.errors import InputError
 from datagen.maps.spec import MapSpec
 from datagen.scenarios import SCENARIOS, ScenarioSpec
-from datagen.toml_io import read_toml
+from datagen.toml_io import parse_toml, read_toml
 from datagen.validate import is_integer, is_number, refuse_unknown_keys, suggestion
 from datagen.worlds.highway_scenes import SIM_HZ, TYPES, HighwayScene
 from datagen.worlds.traffic import TrafficSpec
@@ -250,3 +250,12 @@ class _Fields:
         if not isinstance(v, list) or not v or not all(isinstance(x, str) and x for x in v):
             raise self._bad(key, "a non-empty list of road ids")
         return v
+
+
+def route_facts(meta: dict[str, str], path: Path) -> tuple[str, str, str]:
+    """(route id, scenario type or "multi", weather) of a shard: from its route record, or from the
+    route TOML it carries where an older shard lacks the plain fields."""
+    if {"id", "scenario", "weather"} <= set(meta):
+        return meta["id"], meta["scenario"], meta["weather"]
+    route = RouteFile.from_dict(parse_toml(meta["toml"], str(path)), str(path))
+    return route.id, route.scenario_types[0] if len(route.scenarios) == 1 else "multi", route.weather
