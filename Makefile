@@ -30,10 +30,11 @@ test-fast: $(VENV)/.installed-dev
 	$(PY) -m pytest -q -m "not slow and not e2e"
 
 # Run by hand: collect_paired.py compares against another checkout (--peer DIR); learning_curve.py
-# and recipe.py train and drive for an hour and more; driving.py is their shared module.
+# and recipe.py train and drive for an hour and more; driving.py is their shared module; scale.py
+# writes 8 GB and runs ~15 minutes; gpu.py needs a CUDA GPU.
 bench: $(VENV)/.installed
 	@for f in bench/*.py; do \
-	  case $$f in bench/collect_paired.py|bench/learning_curve.py|bench/recipe.py|bench/driving.py) \
+	  case $$f in bench/collect_paired.py|bench/learning_curve.py|bench/recipe.py|bench/driving.py|bench/scale.py|bench/gpu.py) \
 	    echo "== $$f: run by hand, skipped"; continue;; esac; \
 	  echo "== $$f"; $(PY) $$f || exit 1; \
 	done

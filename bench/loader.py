@@ -9,7 +9,10 @@ Collects its own dataset first: real routes driven by the expert and recorded by
 - ours with the batch decoded on 2 threads of the main process (DatasetConfig.threads), no workers;
 - bare decode: cv2.imdecode (to RGB) of the same front JPEGs held in memory, one core, best of three;
 - the CARLA way: the same frames as one .jpg and one gzipped JSON of labels per frame on disk, read,
-  decoded, gunzipped, parsed and turned into the same tensors, through the same DataLoader.
+  decoded, gunzipped, parsed and turned into the same tensors, through the same DataLoader;
+- with `--peer DIR` (another checkout, `git worktree add DIR REV`): the same DataLoader rates of
+  this tree's Dataset and the peer's, each in a process of its own that imports its tree's packages,
+  asked in turn (ABBA) over the same shards, and the ratio this/peer per worker count.
 """
 
 from __future__ import annotations
@@ -17,6 +20,9 @@ from __future__ import annotations
 import argparse
 import gzip
 import json
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -131,10 +137,56 @@ class CarlaFrames(Dataset):
         return sample
 
 
+def serve(data: Path) -> None:
+    """Peer mode: this process's tree's Dataset over DATA; a rate for every worker count read."""
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+    dataset = ShardDataset(data / "index.parquet", data, DatasetConfig())
+    print("ready", flush=True)
+    for line in sys.stdin:
+        print(loader_rate(dataset, int(line))[0], flush=True)
+
+
+def paired(data: Path, peer: Path) -> dict[str, dict[int, float]]:
+    """Samples/s of this tree's Dataset and the peer's, per worker count, asked in ABBA order."""
+    trees = {"this tree": Path(__file__).resolve().parent.parent, "peer": peer.resolve()}
+    servers = {
+        name: subprocess.Popen(
+            [sys.executable, __file__, "--serve", str(data)],
+            cwd=root,
+            env={**os.environ, "PYTHONPATH": str(root)},
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        for name, root in trees.items()
+    }
+    for server in servers.values():
+        assert server.stdout.readline().strip() == "ready"
+    rates: dict[str, dict[int, float]] = {name: {} for name in servers}
+    for w in WORKERS:
+        for name in ("this tree", "peer", "peer", "this tree"):
+            servers[name].stdin.write(f"{w}\n")
+            servers[name].stdin.flush()
+            rate = float(servers[name].stdout.readline())
+            rates[name][w] = max(rates[name].get(w, 0.0), rate)
+    for server in servers.values():
+        server.stdin.close()
+        server.wait()
+    return rates
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--per-scenario", type=int, default=3, help="routes per scenario type (~130 frames each)")
+    ap.add_argument("--peer", type=Path, help="another checkout: its Dataset beside this tree's")
+    ap.add_argument("--serve", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.serve:
+        serve(args.serve)
+        return
+    if args.peer is not None and not (args.peer / "model" / "dataset.py").is_file():
+        ap.error(f"{args.peer}: not a drivebuckets checkout (no model/dataset.py)")
     cv2.setNumThreads(1)
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
@@ -148,6 +200,7 @@ def main() -> None:
         threaded = loader_rate(ShardDataset(index, data, DatasetConfig(threads=THREADS)), 0)
         theirs = {w: loader_rate(carla, w)[0] for w in WORKERS}
         bare = bare_decode([jpeg for jpeg, _ in frames])
+        pair = paired(data, args.peer) if args.peer is not None else None
     n_shards = len(set(index.column("shard").to_pylist()))
     print(
         f"dataset: {len(frames):,} frames of {n_shards} real routes collected at 512x256 (front + augmented)"
@@ -171,6 +224,11 @@ def main() -> None:
         f"   (first batch after {start:.2f} s)"
     )
     print("targets: >= 1,000 samples/s per core; decode time x <= 1.5 (bare decode / samples per core)")
+    if pair is not None:
+        print(f"this tree against {args.peer} (each in its own process, ABBA, best of each): samples/s")
+        for w in WORKERS:
+            this, peer = pair["this tree"][w], pair["peer"][w]
+            print(f"  {w} workers: this {this:6,.0f}  peer {peer:6,.0f}  this/peer {this / peer:5.2f}")
 
 
 if __name__ == "__main__":

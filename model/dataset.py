@@ -47,7 +47,7 @@ from model.samples import (
     IndexRows,
     SampleTable,
 )
-from model.shard_cache import DEFAULT_CAP, ShardCache
+from model.shard_cache import DEFAULT_CAP, ShardCache, window
 
 __all__ = [  # FRONT, AUGMENTED, REAR and NIGHT live in model.samples and are read from here, too
     "AUGMENTED",
@@ -185,7 +185,7 @@ class ShardDataset(torch.utils.data.Dataset):
         i, draw = (int(i[0]), int(i[1])) if isinstance(i, tuple) else (operator.index(i),) * 2
         if self._pid != os.getpid():
             self._forked()
-        record = self.samples.rows[i]
+        record = self.samples.record(i)
         augmented = bool(record["size"][AUGMENTED_SLOT]) and (
             cfg.camera == "augmented" or (cfg.camera == "mixed" and uniform(cfg.seed, draw) < cfg.aug_prob)
         )
@@ -224,7 +224,7 @@ class ShardDataset(torch.utils.data.Dataset):
     def _image(self, record: np.void, slot: int, equalize: bool) -> torch.Tensor:
         """The image of one slot of a sample record: a view of its JPEG in the mapped shard, decoded."""
         code, offset, size = int(record["shard"]), int(record["offset"][slot]), int(record["size"][slot])
-        with self._cache.use(code) as mapped, memoryview(mapped)[offset : offset + size] as jpeg:
+        with self._cache.use(code) as mapped, window(mapped, offset, size) as jpeg:
             try:
                 return image_tensor(decode_rgb(jpeg, equalize))
             except ValueError:

@@ -8,12 +8,14 @@ fixed-width record per row: the label points in the front camera's frame and in 
 camera's (moved as the reader always moved them, then stored as float32, so samples are the same
 bits as before), speed, acceleration, and the file offset and length of each JPEG the sample may
 need (front, augmented, rear, and the previous frame's front and augmented view). A record is 592
-bytes; 3M rows are 1.8 GB, memory-mapped, so a sample touches one page of the table and the
-workers of a node share the page cache. Records are rows, not columns: one sample is one read.
+bytes; 3M rows are 1.8 GB on disk, and a sample reads its row alone (SampleTable.record), through
+the page cache the workers of a node share. Records are rows, not columns: one sample is one read.
+(Storing both cameras' points costs 256 bytes a row and keeps samples bit for bit what the reader
+gave when it moved the points per shard from the labels' float64 values.)
 
 A table for the trainer lives in RUN/samples.npy (written atomically, with RUN/samples.json naming
 the index it belongs to) and is reused by a resumed run; a Dataset made without one builds it in
-memory (tests, benches). The build is parallel over processes: ~12,000 frames/s per core.
+memory (tests, benches). The build is parallel over processes: ~17,000 frames/s per core.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from datagen import atomic
 from datagen.camera.augment import to_frames
@@ -63,8 +66,12 @@ _SHARDS_PER_TASK = 16
 
 
 class SampleTable:
-    """One SAMPLE record per index row, in memory or memory-mapped from a file (mapped lazily in
-    each process: a pickled table carries its path, not its rows)."""
+    """One SAMPLE record per index row, in memory or in a file. A sample's record is read from the
+    file with one pread of its 592 bytes (`record`), not through a mapping: on this machine's kernel
+    a fault on a mapped file maps a whole large folio of the page cache (~1.4 MB a sample), so each
+    loader worker's resident memory grew towards the table's 1.8 GB; read, it stays the worker's
+    own heap, and POSIX_FADV_RANDOM keeps the kernel from reading ahead around each row. A pickled
+    table carries its path, not its rows."""
 
     def __init__(
         self, shards: list[str], topics: np.ndarray, fingerprint: str, rows: np.ndarray | None = None,
@@ -73,20 +80,39 @@ class SampleTable:
         self.shards, self.topics, self.fingerprint = shards, topics, fingerprint
         self.path = path
         self._rows = rows
+        self._file: tuple[int, int, int] | None = None  # (descriptor, rows, offset of row 0)
 
     @property
     def rows(self) -> np.ndarray:
+        """All records (memory-mapped where the table is a file: for whole-table work, not samples)."""
         if self._rows is None:
             self._rows = np.load(self.path, mmap_mode="r")
         return self._rows
 
+    def record(self, i: int) -> np.void:
+        """Row i's record."""
+        if self.path is None:
+            return self._rows[i]
+        fd, count, offset = self._file or self._open()
+        if not 0 <= i < count:
+            raise IndexError(f"row {i} of a sample table of {count}")
+        return np.frombuffer(os.pread(fd, SAMPLE.itemsize, offset + i * SAMPLE.itemsize), SAMPLE)[0]
+
+    def _open(self) -> tuple[int, int, int]:
+        header = np.load(self.path, mmap_mode="r")  # numpy reads the .npy header
+        fd = os.open(self.path, os.O_RDONLY)
+        if hasattr(os, "posix_fadvise"):
+            os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_RANDOM)
+        self._file = (fd, len(header), header.offset)
+        return self._file
+
     def __len__(self) -> int:
-        return len(self.rows)
+        return len(self._rows) if self._rows is not None else (self._file or self._open())[1]
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
-        if self.path is not None:
-            state["_rows"] = None  # a memmap would pickle as a copy of the whole table
+        if self.path is not None:  # a memmap would pickle as a copy of the whole table
+            state["_rows"] = state["_file"] = None
         return state
 
     def first_without(self, topic: str) -> str | None:
@@ -133,9 +159,11 @@ class IndexRows:
     fingerprint that ties a stored table to exactly these rows."""
 
     def __init__(self, index: pa.Table) -> None:
-        shards = index.column("shard").combine_chunks().dictionary_encode()
-        self.shards: list[str] = shards.dictionary.to_pylist()
-        self.codes = shards.indices.to_numpy().astype(np.uint32)
+        # Codes into the sorted shard names: the same whether the column was read as strings or as
+        # a dictionary (the trainer's), and in whatever order the rows come.
+        column = index.column("shard")
+        self.shards: list[str] = sorted(pc.unique(column).to_pylist())
+        self.codes = pc.index_in(column, value_set=pa.array(self.shards)).to_numpy().astype(np.uint32)
         self.frames = index.column("frame").to_numpy().astype(np.uint32)
         self.night = np.isin(index.column("weather").to_numpy(zero_copy_only=False), sorted(NIGHT))
         digest = hashlib.sha1(f"samples layout {LAYOUT}\n{json.dumps(self.shards)}".encode())
@@ -176,8 +204,9 @@ def _fill(rows: np.ndarray, rows_of: IndexRows, data: Path, processes: int) -> n
 
 
 class _pool:
-    """A spawned process pool (the trainer may have CUDA or OpenCV's threads up: no fork), or None
-    for one process."""
+    """A forked process pool, or None for one process. Forked, not spawned: a spawned child imports
+    the caller's main module again (a script without a main guard would start over) and every
+    module it needs (~1 s); the children only parse labels (no OpenCV pool, no CUDA, no torch)."""
 
     def __init__(self, processes: int) -> None:
         self.processes = processes
@@ -185,7 +214,7 @@ class _pool:
 
     def __enter__(self) -> ProcessPoolExecutor | None:
         if self.processes > 1:
-            self.executor = ProcessPoolExecutor(self.processes, mp_context=mp.get_context("spawn"))
+            self.executor = ProcessPoolExecutor(self.processes, mp_context=mp.get_context("fork"))
         return self.executor
 
     def __exit__(self, *exc) -> None:

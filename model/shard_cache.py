@@ -62,7 +62,7 @@ class ShardCache:
         with self._lock:
             entry = self._open.get(code)
             if entry is None:
-                entry = self._open[code] = _Entry(_map(self.paths[code]))
+                entry = self._open[code] = _Entry(map_random(self.paths[code]))
                 self.opened += 1
                 while len(self._open) > self.cap:
                     _, old = self._open.popitem(last=False)
@@ -84,17 +84,32 @@ class ShardCache:
         self._open = OrderedDict()
 
 
-def _map(path: Path) -> mmap.mmap:
+def map_random(path: Path) -> mmap.mmap:
+    """`path` mapped read-only for random reads. MADV_RANDOM turns the kernel's read-ahead off for
+    it: a sample reads a few kilobytes at a random place of a shard, and with read-ahead a cold
+    cache would read up to the device's read-ahead window for each (8 MB on this machine)."""
     try:
         fd = os.open(path, os.O_RDONLY)
     except OSError as exc:
         raise InputError(f"{path}: cannot open the shard ({exc.strerror})") from None
     try:
-        return mmap.mmap(fd, 0, access=mmap.ACCESS_READ)
+        mapped = mmap.mmap(fd, 0, access=mmap.ACCESS_READ)
     except (OSError, ValueError) as exc:  # ValueError: an empty file
         raise InputError(f"{path}: cannot map the shard ({exc})") from None
     finally:
         os.close(fd)  # the mapping keeps its own duplicate
+    if hasattr(mmap, "MADV_RANDOM"):
+        mapped.madvise(mmap.MADV_RANDOM)
+    return mapped
+
+
+def window(mapped: mmap.mmap, offset: int, size: int) -> memoryview:
+    """The bytes [offset, offset + size) of a map_random mapping, asked of the disk in one go
+    (MADV_WILLNEED over their pages: without read-ahead a cold 30 KB JPEG would be eight reads)."""
+    start = offset - offset % mmap.PAGESIZE
+    if hasattr(mmap, "MADV_WILLNEED") and 0 <= start < len(mapped):
+        mapped.madvise(mmap.MADV_WILLNEED, start, min(offset + size, len(mapped)) - start)
+    return memoryview(mapped)[offset : offset + size]
 
 
 def _close(mapped: mmap.mmap) -> None:

@@ -15,7 +15,7 @@ import pyarrow.parquet as pq
 import torch
 from torch.utils.data import DataLoader
 
-from buckets.definitions import BucketConfig
+from buckets.definitions import TAG_INPUTS, BucketConfig
 from buckets.index import changed_shards, data_root, rebucket
 from buckets.sampler import BucketSampler, KeyedDraws
 from datagen.collect import CollectConfig
@@ -30,6 +30,8 @@ if TYPE_CHECKING:
     from model.train import TrainConfig
 
 SAMPLES = "samples.npy"  # the sample table in RUN
+INDEX_COLUMNS = ("shard", "frame", "weather", "route_id")  # with every boolean column
+DICTIONARIES = ("shard", "weather", "route_id")  # few distinct strings, 3M rows
 
 
 @dataclass
@@ -49,7 +51,7 @@ class TrainData:
 
     @classmethod
     def load(cls, cfg: TrainConfig, ranks: Ranks) -> TrainData:
-        table = _read_index(cfg.index)
+        table = read_index(cfg.index, features=cfg.buckets is not None)
         root = cfg.data or data_root(table, cfg.index)
         problem = changed_shards(table, root)
         if problem:
@@ -153,10 +155,20 @@ def data_facts(table: pa.Table, data: Path) -> dict:
     }
 
 
-def _read_index(path: Path) -> pa.Table:
+def read_index(path: Path, features: bool = False) -> pa.Table:
+    """The index's columns the trainer reads: shard, frame, weather, route and the boolean ones
+    (`usable`, the buckets), with the bucket rules' features where it re-buckets (`features`); its
+    strings as dictionaries. A 3M-row index is then 68 MB in memory instead of 660, which every
+    loader worker would inherit."""
     if not path.is_file():
         raise InputError(f"{path}: no such index (build one with `drivebuckets buckets build DATA`)")
     try:
-        return pq.read_table(path)
+        schema = pq.read_schema(path)
+        names = [
+            f.name
+            for f in schema
+            if f.name in INDEX_COLUMNS or pa.types.is_boolean(f.type) or (features and f.name in TAG_INPUTS)
+        ]
+        return pq.read_table(path, columns=names, read_dictionary=[n for n in DICTIONARIES if n in names])
     except Exception as exc:  # pyarrow raises several types for a file that is not Parquet
         raise InputError(f"{path}: not a Parquet index ({exc})") from None

@@ -17,6 +17,7 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
+import model.samples as samples_module
 from buckets.definitions import BucketConfig
 from buckets.index import build_index
 from buckets.sampler import BucketSampler, KeyedDraws
@@ -312,15 +313,27 @@ def test_the_sample_table_file_is_reused_for_its_index_and_rebuilt_for_another(i
     stamp = path.stat().st_mtime_ns
     again = SampleTable.prepare(index, data, path)
     assert path.stat().st_mtime_ns == stamp and again.fingerprint == table.fingerprint
-    assert np.array_equal(again.rows, SampleTable.build(index, data).rows)
+    in_memory = SampleTable.build(index, data)
+    assert np.array_equal(again.rows, in_memory.rows)
+    assert all(again.record(i) == in_memory.record(i) for i in (0, 100, len(in_memory) - 1))  # one read each
+    with pytest.raises(IndexError):
+        again.record(len(in_memory))
     ds = ShardDataset(index, data, DatasetConfig(camera="front"), samples=again)
     assert len(pickle.dumps(ds)) < 100_000  # the table travels to a worker by its path
+    copy = pickle.loads(pickle.dumps(ds))
+    assert all(torch.equal(copy[7][k], ds[7][k]) for k in ds[7])
     other = SampleTable.prepare(rows_of(index, "HardBrake"), data, path)  # another index: rebuilt
     assert other.fingerprint != table.fingerprint and len(other) == len(rows_of(index, "HardBrake"))
     (tmp_path / "run" / "samples.json").write_text("{")  # a broken record of it: rebuilt too
     assert len(SampleTable.prepare(index, data, path)) == index.num_rows
     with pytest.raises(InputError, match="sample table of another index"):
         ShardDataset(rows_of(index, "StopSign"), data, samples=table)
+
+
+def test_the_sample_table_built_on_several_processes_is_the_one_built_on_one(index, data, monkeypatch):
+    monkeypatch.setattr(samples_module, "_SHARDS_PER_TASK", 1)  # two shards: two tasks, two processes
+    parallel = SampleTable.build(index, data, processes=2)
+    assert np.array_equal(parallel.rows, SampleTable.build(index, data).rows)
 
 
 def test_decoding_threads_give_the_same_batches_as_one(index, data):
