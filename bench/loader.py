@@ -12,7 +12,8 @@ Collects its own dataset first: real routes driven by the expert and recorded by
   decoded, gunzipped, parsed and turned into the same tensors, through the same DataLoader;
 - with `--peer DIR` (another checkout, `git worktree add DIR REV`): the same DataLoader rates of
   this tree's Dataset and the peer's, each in a process of its own that imports its tree's packages,
-  asked in turn (ABBA) over the same shards, and the ratio this/peer per worker count.
+  one epoch each in turn (ABBA rounds) over the same shards, and the median ratio this/peer per
+  worker count.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import argparse
 import gzip
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -138,17 +140,19 @@ class CarlaFrames(Dataset):
 
 
 def serve(data: Path) -> None:
-    """Peer mode: this process's tree's Dataset over DATA; a rate for every worker count read."""
+    """Peer mode: this process's tree's Dataset over DATA; one epoch's rate for every worker count read."""
     cv2.setNumThreads(1)
     torch.set_num_threads(1)
     dataset = ShardDataset(data / "index.parquet", data, DatasetConfig())
     print("ready", flush=True)
     for line in sys.stdin:
-        print(loader_rate(dataset, int(line))[0], flush=True)
+        print(_epoch(dataset, int(line))[0], flush=True)
 
 
-def paired(data: Path, peer: Path) -> dict[str, dict[int, float]]:
-    """Samples/s of this tree's Dataset and the peer's, per worker count, asked in ABBA order."""
+def paired(data: Path, peer: Path, rounds: int) -> dict[int, tuple[float, float, float]]:
+    """Per worker count: this tree's and the peer's median samples/s over `rounds` rounds of one
+    epoch each in ABBA order, and the median of the rounds' ratios (what to read on a shared machine:
+    each round's two trees ran side by side in time)."""
     trees = {"this tree": Path(__file__).resolve().parent.parent, "peer": peer.resolve()}
     servers = {
         name: subprocess.Popen(
@@ -163,23 +167,32 @@ def paired(data: Path, peer: Path) -> dict[str, dict[int, float]]:
     }
     for server in servers.values():
         assert server.stdout.readline().strip() == "ready"
-    rates: dict[str, dict[int, float]] = {name: {} for name in servers}
+
+    def rate(name: str, workers: int) -> float:
+        servers[name].stdin.write(f"{workers}\n")
+        servers[name].stdin.flush()
+        return float(servers[name].stdout.readline())
+
+    out = {}
     for w in WORKERS:
-        for name in ("this tree", "peer", "peer", "this tree"):
-            servers[name].stdin.write(f"{w}\n")
-            servers[name].stdin.flush()
-            rate = float(servers[name].stdout.readline())
-            rates[name][w] = max(rates[name].get(w, 0.0), rate)
+        this, other, ratios = [], [], []
+        for _ in range(rounds):
+            a1, b1, b2, a2 = (rate(n, w) for n in ("this tree", "peer", "peer", "this tree"))
+            this += [a1, a2]
+            other += [b1, b2]
+            ratios.append((a1 + a2) / (b1 + b2))
+        out[w] = (statistics.median(this), statistics.median(other), statistics.median(ratios))
     for server in servers.values():
         server.stdin.close()
         server.wait()
-    return rates
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--per-scenario", type=int, default=3, help="routes per scenario type (~130 frames each)")
     ap.add_argument("--peer", type=Path, help="another checkout: its Dataset beside this tree's")
+    ap.add_argument("--rounds", type=int, default=5, help="--peer: ABBA rounds per worker count")
     ap.add_argument("--serve", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.serve:
@@ -200,7 +213,7 @@ def main() -> None:
         threaded = loader_rate(ShardDataset(index, data, DatasetConfig(threads=THREADS)), 0)
         theirs = {w: loader_rate(carla, w)[0] for w in WORKERS}
         bare = bare_decode([jpeg for jpeg, _ in frames])
-        pair = paired(data, args.peer) if args.peer is not None else None
+        pair = paired(data, args.peer, args.rounds) if args.peer is not None else None
     n_shards = len(set(index.column("shard").to_pylist()))
     print(
         f"dataset: {len(frames):,} frames of {n_shards} real routes collected at 512x256 (front + augmented)"
@@ -225,10 +238,12 @@ def main() -> None:
     )
     print("targets: >= 1,000 samples/s per core; decode time x <= 1.5 (bare decode / samples per core)")
     if pair is not None:
-        print(f"this tree against {args.peer} (each in its own process, ABBA, best of each): samples/s")
-        for w in WORKERS:
-            this, peer = pair["this tree"][w], pair["peer"][w]
-            print(f"  {w} workers: this {this:6,.0f}  peer {peer:6,.0f}  this/peer {this / peer:5.2f}")
+        print(
+            f"this tree against {args.peer}, each in its own process, {args.rounds} ABBA rounds of an epoch:"
+        )
+        for w, (this, peer, ratio) in pair.items():
+            rates = f"this {this:6,.0f}  peer {peer:6,.0f} samples/s (medians)"
+            print(f"  {w} workers: {rates}; this/peer {ratio:5.2f}")
 
 
 if __name__ == "__main__":
