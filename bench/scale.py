@@ -51,6 +51,7 @@ from datagen.camera.augment import SEGMENT_FRAMES, draw_shift
 from datagen.camera.camera import CameraSpec
 from datagen.camera.weather import WEATHERS
 from datagen.scenarios import SCENARIOS
+from datagen.shards.clock import log_time_ns
 from datagen.shards.writer import ShardWriter
 from model.dataset import DatasetConfig, ShardDataset, collate, worker_init_fn
 from model.distributed import Ranks, cores
@@ -66,14 +67,13 @@ BYTES_PER_FRAME = 2600  # on disk, shards and sample table together (measured: ~
 
 @dataclass
 class SyntheticFrame:
-    """What ShardWriter.add reads of a PendingFrame."""
+    """What ShardWriter.add reads of a PendingFrame (no scene, transforms or calibrations)."""
 
     frame: int
-    time: float
+    log_time: int
     images: dict[str, bytes]
     state_record: dict
-    scene: bytes = b""
-    tf: list[bytes] = field(default_factory=list)
+    messages: list[tuple[str, bytes]] = field(default_factory=list)
 
     def state(self) -> dict:
         return self.state_record
@@ -97,10 +97,12 @@ def write_shards(task: tuple[Path, range, int]) -> int:
     scenarios, camera = sorted(SCENARIOS), json.dumps(asdict(CameraSpec()))
     for n in numbers:
         scenario, weather = scenarios[n % len(scenarios)], WEATHERS[n // len(scenarios) % len(WEATHERS)]
+        start = n * 10**12  # each route's own log-time base, as a collect's (datagen/shards/clock.py)
         writer = ShardWriter(
             data / scenario / f"{scenario}-scale-{n:05d}.mcap",
             {"id": f"{scenario}-scale-{n:05d}", "scenario": scenario, "weather": weather, "seed": str(n)},
             {"package_version": "bench", "fps": "5.0", "camera": camera, "rear": "False"},
+            start_ns=start,
         )
         shifts = [draw_shift(n, s) for s in range(-(-frames // SEGMENT_FRAMES))]
         for k in range(frames):
@@ -109,10 +111,8 @@ def write_shards(task: tuple[Path, range, int]) -> int:
             labels["camera_shift"] = {"lateral": shift.lateral, "yaw": shift.yaw}
             front, augmented = images[(n + k) % 32], images[(n + 3 * k + 1) % 32]
             record = {"frame": k, "time": labels["time"], "speed": labels["speed"]}
-            writer.add(
-                SyntheticFrame(k, 0.2 * k, {"/camera/front": front, "/camera/front_aug": augmented}, record),
-                labels,
-            )
+            views = {"/camera/front": front, "/camera/front_aug": augmented}
+            writer.add(SyntheticFrame(k, log_time_ns(start, labels["time"]), views, record), labels)
         writer.close(
             {
                 "status": "Completed",

@@ -29,6 +29,7 @@ from buckets.definitions import TAG_INPUTS, BucketConfig, tag
 from datagen.errors import InputError
 from datagen.routes.file import route_facts
 from datagen.scoring import MINOR
+from datagen.shards.clock import shard_start_ns
 from datagen.shards.labels import FRAME_FEATURES, decode_features
 from datagen.shards.reader import ShardReader, index_records
 from expert.timebase import RECORD_HZ
@@ -128,6 +129,7 @@ class ShardPart:
     scenario: str
     weather: str
     route_usable: bool
+    start_ns: int  # the log time of the route's start (0 in a shard of schema 2)
 
 
 def read_shard(path: Path, rel: str) -> ShardPart:
@@ -148,7 +150,8 @@ def read_shard(path: Path, rel: str) -> ShardPart:
     if feats.num_rows == 0:
         raise InputError(f"{path}: no frames")
     route_id, scenario, weather = route_facts(metadata["route"], path)
-    return ShardPart(rel, feats, route_id, scenario, weather, route_usable(metadata["result"]))
+    usable = route_usable(metadata["result"])
+    return ShardPart(rel, feats, route_id, scenario, weather, usable, shard_start_ns(metadata["dataset"]))
 
 
 def index_rows(parts: list[ShardPart]) -> pa.Table:
@@ -168,7 +171,9 @@ def index_rows(parts: list[ShardPart]) -> pa.Table:
     shard_of_row = pa.array(np.repeat(np.arange(len(parts)), counts))
     columns = {
         "shard": pa.array([p.shard for p in parts]).take(shard_of_row),
-        "log_time_ns": pa.array(np.round(time * 1e9).astype(np.int64)),
+        "log_time_ns": pa.array(
+            np.round(time * 1e9).astype(np.int64) + np.repeat([p.start_ns for p in parts], counts)
+        ),
         "route_id": pa.array([p.route_id for p in parts]).take(shard_of_row),
         "scenario": pa.array([p.scenario for p in parts]).take(shard_of_row),
         "weather": pa.array([p.weather for p in parts]).take(shard_of_row),

@@ -232,6 +232,7 @@ def shard_samples(path: Path, frames: np.ndarray) -> tuple[np.ndarray, int]:
     with ShardReader(path) as reader:
         labels = reader.labels()
         spans = {topic: reader.image_spans(topic) for topic in TOPIC_BITS if topic in reader.topics}
+        log_times = [reader.log_time(lab["time"]) for lab in labels]  # the image messages' log times
     points, shift = _label_points(path, labels, AUGMENTED in spans)
     position = {int(lab["frame"]): k for k, lab in enumerate(labels)}
     here = np.array([position.get(int(f), -1) for f in frames], dtype=np.int64)
@@ -251,24 +252,21 @@ def shard_samples(path: Path, frames: np.ndarray) -> tuple[np.ndarray, int]:
     for slot, topic in enumerate(SLOT_TOPICS):
         if topic in spans:
             frames_of_slot = before if slot >= PREVIOUS_FRONT_SLOT else here
-            out["offset"][:, slot], out["size"][:, slot] = _spans_of(
-                path, topic, spans[topic], labels, frames_of_slot
-            )
+            times = [log_times[k] for k in frames_of_slot]
+            out["offset"][:, slot], out["size"][:, slot] = _spans_of(path, topic, spans[topic], times)
     return out, sum(TOPIC_BITS[t] for t in spans)
 
 
 def _spans_of(
-    path: Path, topic: str, spans: dict[int, tuple[int, int]] | None, labels: list[dict], frames: np.ndarray
+    path: Path, topic: str, spans: dict[int, tuple[int, int]] | None, times: list[int]
 ) -> np.ndarray:
-    """(offsets, lengths) of the `topic` JPEGs of the frames at label positions `frames`."""
+    """(offsets, lengths) of the `topic` JPEGs at the log times `times`."""
     if spans is None:
         raise InputError(f"{path}: {topic} in compressed chunks (not a ShardWriter shard; collect it again)")
-    times = [round(labels[k]["time"] * 1e9) for k in frames]
     try:
         return np.array([spans[t] for t in times], dtype=np.int64).reshape(-1, 2).T
     except KeyError as exc:
-        frame = labels[frames[times.index(exc.args[0])]]["frame"]
-        raise InputError(f"{path}: no {topic} image of frame {frame}") from None
+        raise InputError(f"{path}: no {topic} image at log time {exc.args[0]} ns") from None
 
 
 def _label_points(path: Path, labels: list[dict], augmented: bool) -> tuple[np.ndarray, np.ndarray | None]:

@@ -65,6 +65,11 @@ class RouteFile:
     def scenario_types(self) -> list[str]:
         return [s.type for s in self.scenarios]
 
+    @property
+    def scenario(self) -> str:
+        """The route's scenario type, or "multi" for a route of several: its shard's folder."""
+        return self.scenario_types[0] if len(self.scenarios) == 1 else "multi"
+
     def to_toml(self) -> str:
         doc = {
             "schema": SCHEMA,
@@ -258,4 +263,4 @@ def route_facts(meta: dict[str, str], path: Path) -> tuple[str, str, str]:
     if {"id", "scenario", "weather"} <= set(meta):
         return meta["id"], meta["scenario"], meta["weather"]
     route = RouteFile.from_dict(parse_toml(meta["toml"], str(path)), str(path))
-    return route.id, route.scenario_types[0] if len(route.scenarios) == 1 else "multi", route.weather
+    return route.id, route.scenario, route.weather
