@@ -8,7 +8,7 @@ and `camera="augmented"` the frame itself as at a route's start) and the rear vi
 labels as tensors.
 
 Everything but the pixels comes from the sample table (model/samples.py): one fixed-width record
-per index row, built once (memory-mapped from RUN/samples.npy in the trainer), so a sample never
+per index row, built once (in the trainer RUN/samples.npy, read a row at a time), so a sample never
 parses labels and its memory does not grow with the shards a worker has seen. The pixels are one
 JPEG decode of a view into the shard's mapped file; a process keeps at most `open_shards` shards
 mapped (model/shard_cache.py), least recently used out. The Dataset is pickled to DataLoader
