@@ -27,12 +27,11 @@ import pyarrow.parquet as pq
 
 from buckets.definitions import TAG_INPUTS, BucketConfig, tag
 from datagen.errors import InputError
-from datagen.routes.file import RouteFile
+from datagen.routes.file import route_facts
 from datagen.scoring import MINOR
 from datagen.shards.clock import shard_start_ns
 from datagen.shards.labels import FRAME_FEATURES, decode_features
 from datagen.shards.reader import ShardReader, index_records
-from datagen.toml_io import parse_toml
 from expert.timebase import RECORD_HZ
 
 GLITCH_DISTANCE = 10.0
@@ -150,7 +149,7 @@ def read_shard(path: Path, rel: str) -> ShardPart:
             metadata = reader.metadata
     if feats.num_rows == 0:
         raise InputError(f"{path}: no frames")
-    route_id, scenario, weather = _route_facts(metadata["route"], path)
+    route_id, scenario, weather = route_facts(metadata["route"], path)
     usable = route_usable(metadata["result"])
     return ShardPart(rel, feats, route_id, scenario, weather, usable, shard_start_ns(metadata["dataset"]))
 
@@ -183,15 +182,6 @@ def index_rows(parts: list[ShardPart]) -> pa.Table:
         **{name: feats.column(name) for name in _ATTACHED},
     }
     return pa.table(columns).select(_columns())
-
-
-def _route_facts(meta: dict[str, str], path: Path) -> tuple[str, str, str]:
-    """(route id, scenario type or "multi", weather): from the shard's route record, or from the
-    route TOML it carries where an older shard lacks the plain fields."""
-    if {"id", "scenario", "weather"} <= set(meta):
-        return meta["id"], meta["scenario"], meta["weather"]
-    route = RouteFile.from_dict(parse_toml(meta["toml"], str(path)), str(path))
-    return route.id, route.scenario, route.weather
 
 
 def _glitches(feats: pa.Table, parts: list[ShardPart], ends: np.ndarray) -> np.ndarray:
