@@ -66,22 +66,6 @@ def test_a_route_folder_with_a_symlink_loop_names_the_link(tmp_path, capsys):
     refused(capsys, ["datagen", "check", folder], "loop.toml")
 
 
-@pytest.mark.parametrize(
-    "text, problem",
-    [
-        ('kind = "grid"\n[junctions]\ntraffic_light = inf', "junctions shares must be finite"),
-        ('kind = "grid"\nblock = nan', "block must be"),
-        ('kind = "highway"\nsize = true', "size must be an integer"),
-        ('kind = "grid"\nlanes = [true, 2]', "lanes must be"),
-    ],
-)
-def test_map_spec_numbers_must_be_finite_and_not_bools(tmp_path, capsys, text, problem):
-    spec = tmp_path / "spec.toml"
-    spec.write_text(text)
-    refused(capsys, ["datagen", "map", spec, "--out", tmp_path / "maps"], str(spec), problem)
-    assert not (tmp_path / "maps").exists()
-
-
 def test_buckets_build_out_onto_a_foreign_file_or_a_folder(tmp_path, a_file, capsys):
     data = tmp_path / "data"
     data.mkdir()

@@ -81,6 +81,10 @@ def test_highway_has_ramps_and_no_sidewalks(tmp_path):
         ('kind = "grid"\nroundabouts = true', "unknown key 'roundabouts'"),
         ('kind = "grid"\n[junctions]\ntraffic_circle = 1.0', "unknown type 'traffic_circle'"),
         ("kind = grid", "not valid TOML"),
+        ('kind = "grid"\n[junctions]\ntraffic_light = inf', "junctions shares must be finite"),
+        ('kind = "grid"\nblock = nan', "block must be"),
+        ('kind = "highway"\nsize = true', "size must be an integer"),
+        ('kind = "grid"\nlanes = [true, 2]', "lanes must be"),
     ],
 )
 def test_malformed_spec_exits_2_naming_file_and_problem(tmp_path, capsys, text, problem):
@@ -89,7 +93,7 @@ def test_malformed_spec_exits_2_naming_file_and_problem(tmp_path, capsys, text, 
     assert main(["datagen", "map", str(spec), "--out", str(tmp_path / "maps")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(spec) in err[0] and problem in err[0]
-    assert not (tmp_path / "maps").exists() or not any((tmp_path / "maps").iterdir())
+    assert not (tmp_path / "maps").exists()
 
 
 def test_missing_spec_file(tmp_path):
