@@ -31,7 +31,7 @@ from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from datagen.camera.augment import SEGMENT_FRAMES, CameraShift, draw_shift
-from datagen.camera.camera import CameraSpec
+from datagen.camera.camera import REAR_CAMERA, CameraSpec
 from datagen.camera.render import Renderer
 from datagen.drive import Agent, Tick, drive_route
 from datagen.errors import InputError, describe_error
@@ -60,7 +60,7 @@ class CollectConfig:
 
     @property
     def rear_camera(self) -> CameraSpec:
-        return CameraSpec(width=256, height=128, fov=110.0, x=-2.0, y=0.0, z=2.0, yaw=math.pi)
+        return REAR_CAMERA
 
     def cameras(self, shift: CameraShift) -> dict[str, CameraSpec]:
         """Every recorded camera by its topic; a frame renders them together (they share its face

@@ -131,5 +131,6 @@ class CameraPose:
 
 
 FRONT_CAMERA = CameraSpec()
-# The low-resolution rear view of the paper's C2T1 configuration: same mount, looking backwards.
-REAR_CAMERA = CameraSpec(width=256, height=128, fov=110.0, yaw=math.pi)
+# The low-resolution rear view of the paper's C2T1 configuration: half a metre behind the front
+# camera's mount, looking backwards (what `datagen collect --rear` records).
+REAR_CAMERA = CameraSpec(width=256, height=128, fov=110.0, x=-2.0, yaw=math.pi)
