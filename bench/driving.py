@@ -27,7 +27,8 @@ def prepare(out: Path, per_scenario: int, eval_per_scenario: int, workers: int) 
     for split, n in (("train", per_scenario), ("eval", eval_per_scenario)):
         folder = out / "routes" / split
         if not folder.exists():
-            run(["datagen", "routes", "--out", str(folder), "--per-scenario", str(n), "--split", split])
+            flags = ["--per-scenario", str(n), "--split", split, "--scenarios", "core"]
+            run(["datagen", "routes", "--out", str(folder), *flags])
     data = out / "data"
     run(["datagen", "collect", str(out / "routes" / "train"), "--out", str(data), "--workers", str(workers)])
     if not (data / "index.parquet").exists():

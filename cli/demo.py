@@ -29,7 +29,7 @@ from datagen.errors import InputError
 from datagen.evaluate import RECORDING, Drive, evaluate, plot_summaries
 from datagen.maps import MapSpec, build_map
 from datagen.routes.generate import GenerateConfig, generate_routes
-from datagen.scenarios import SCENARIOS
+from datagen.scenarios import CORE_SCENARIOS
 from datagen.scoring import summarise
 from datagen.shards.view import write_preview
 from datagen.worlds.sumo import SumoWorld
@@ -51,7 +51,7 @@ CREEP_S = 20.0  # the creep rule's wait: shorter than most red phases would cree
 def run_demo(
     out: Path,
     seconds: float = 60.0,
-    scenarios: tuple[str, ...] = tuple(SCENARIOS),
+    scenarios: tuple[str, ...] = CORE_SCENARIOS,
     workers: int = 2,
     train_steps: int = 2500,
     train_routes: int = TRAIN_ROUTES,

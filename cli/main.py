@@ -48,7 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
     routes.add_argument(
         "--out", type=output_folder, required=True, help="folder for the route files (maps under OUT/maps)"
     )
-    routes.add_argument("--scenarios", default="all", help="all, or a comma-separated list of scenario types")
+    routes.add_argument(
+        "--scenarios", default="all", help="all, core (the demo's 16 types) or a comma-separated list"
+    )
     routes.add_argument("--per-scenario", type=int, default=1, help="single-scenario routes per type")
     routes.add_argument("--multi", type=int, default=0, help="routes with three scenarios each")
     routes.add_argument("--seed", type=int, default=0)
@@ -149,7 +151,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo = groups.add_parser("demo", help="the main job on the embedded default, end to end")
     demo.add_argument("--out", type=output_folder, default="demo_out", help="folder for everything it writes")
     demo.add_argument("--seconds", type=finite_float, default=60.0, help="simulated seconds of traffic")
-    demo.add_argument("--scenarios", default="all", help="all, or a comma-separated list of scenario types")
+    demo.add_argument(
+        "--scenarios", default="core", help="core (the 16 types of its table), all, or a comma-separated list"
+    )
     demo.add_argument("--workers", type=int, default=2, help="parallel worker processes for driving")
     demo.add_argument("--train-steps", type=int, default=2500, help="training steps of the tiny model")
     demo.add_argument("--train-routes", type=int, help="train routes per scenario type (default 4)")

@@ -14,14 +14,17 @@ from cli.summary import table
 from datagen.errors import InputError
 from datagen.routes.file import RouteFile
 from datagen.routes.generate import GenerateConfig, GenerationError, iter_routes
-from datagen.scenarios import SCENARIOS
+from datagen.scenarios import CORE_SCENARIOS, SCENARIOS
 from datagen.worlds.highway_scenes import KINDS
 
 
 def scenario_names(arg: str, catalogue=SCENARIOS) -> tuple[str, ...]:
-    """The scenario types `--scenarios` names, from the SUMO catalogue or highway-env's KINDS."""
+    """The scenario types `--scenarios` names, from the SUMO catalogue or highway-env's KINDS:
+    `all`, `core` (the demo's and the driving benches' set) or a comma-separated list."""
     if arg == "all":
         return tuple(catalogue)
+    if arg == "core" and catalogue is SCENARIOS:
+        return CORE_SCENARIOS
     names = tuple(n.strip() for n in arg.split(",") if n.strip())
     unknown = [n for n in names if n not in catalogue]
     if unknown or not names:

@@ -158,3 +158,17 @@ def test_routes_command_writes_files_and_an_index(tmp_path, capsys):
     assert main(["datagen", "check", str(out)]) == 0
     assert main(["datagen", "routes", "--out", str(out), "--scenarios", "Nope"]) == 2
     assert "unknown scenario type 'Nope'" in capsys.readouterr().err
+
+
+def test_scenario_names_core_stays_the_demo_set():
+    """`--scenarios core` names the demo's and the driving benches' types, all in the catalogue,
+    so their tables stay comparable as types are added; an unknown name is refused."""
+    from cli.routes import scenario_names
+    from datagen.errors import InputError
+    from datagen.scenarios import CORE_SCENARIOS, SCENARIOS
+
+    assert scenario_names("core") == CORE_SCENARIOS
+    assert len(CORE_SCENARIOS) == 16 and set(CORE_SCENARIOS) <= set(SCENARIOS)
+    assert scenario_names("all") == tuple(SCENARIOS)
+    with pytest.raises(InputError, match="unknown scenario type 'Nope'"):
+        scenario_names("StopSign,Nope")

@@ -41,4 +41,8 @@ SCENARIOS: dict[str, type[Scenario]] = {
     )
 }
 
-__all__ = ["SCENARIOS", "Scenario", "ScenarioSpec"]
+# The 16 types the demo and the driving benches (bench/driving.py) train and evaluate on: their
+# figures stay comparable across commits as the catalogue grows (`--scenarios core`).
+CORE_SCENARIOS: tuple[str, ...] = tuple(SCENARIOS)
+
+__all__ = ["CORE_SCENARIOS", "SCENARIOS", "Scenario", "ScenarioSpec"]
