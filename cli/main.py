@@ -55,6 +55,13 @@ def build_parser() -> argparse.ArgumentParser:
     routes.add_argument("--multi", type=int, default=0, help="routes with three scenarios each")
     routes.add_argument("--seed", type=int, default=0)
     routes.add_argument("--split", choices=("train", "eval"), default="train")
+    routes.add_argument(
+        "--map",
+        type=Path,
+        metavar="SPEC",
+        help='put every route on this map (a map spec TOML, e.g. kind = "osm" or "opendrive" with a '
+        "file) instead of the split's pool of generated maps",
+    )
     _world_option(routes, "simulator the routes are for (highway: highway-env's scenarios)", "sumo")
     routes.set_defaults(run=_datagen_routes)
     check = dsub.add_parser("check", help="validate route files on their maps and summarise them")

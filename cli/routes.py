@@ -12,6 +12,7 @@ from tqdm import tqdm
 
 from cli.summary import table
 from datagen.errors import InputError
+from datagen.maps import MapSpec
 from datagen.routes.file import RouteFile
 from datagen.routes.generate import GenerateConfig, GenerationError, iter_routes
 from datagen.scenarios import CORE_SCENARIOS, SCENARIOS
@@ -67,8 +68,11 @@ def generate(args: argparse.Namespace) -> int:
     highway = args.world == "highway"
     if highway and args.multi:
         raise InputError("--multi: highway-env routes hold one scenario each (its environment)")
+    if highway and args.map:
+        raise InputError("--map: highway-env routes have no SUMO map (their scene is the environment)")
     names = scenario_names(args.scenarios, KINDS if highway else SCENARIOS)
-    cfg = GenerateConfig(names, args.per_scenario, args.multi, args.seed, args.split)
+    on = MapSpec.load(args.map) if args.map else None
+    cfg = GenerateConfig(names, args.per_scenario, args.multi, args.seed, args.split, on)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     total = len(cfg.scenarios) * cfg.per_scenario + cfg.multi
@@ -86,16 +90,22 @@ def generate(args: argparse.Namespace) -> int:
                 written.append(_written(route))
         except GenerationError as exc:
             raise InputError(f"--scenarios: {exc}") from None
+    placed = {t for w in written for t in w.scenarios}
+    if on is not None and not placed:
+        raise InputError(f"--map: {args.map}: none of {', '.join(names)} fits on that map")
     (out / "routes.json").write_text(
         json.dumps({"split": cfg.split, "seed": cfg.seed, "routes": [w.entry() for w in written]}, indent=1)
     )
     print(summary(written))
+    missing = [n for n in names if n not in placed]
+    if on is not None and missing:
+        print(f"\nNo room on {on.name} for: {', '.join(missing)}")
     print(f"\nWrote {len(written)} route files to {out}")
     return 0
 
 
 def _written(route: RouteFile) -> Written:
-    place = route.highway.env if route.highway else f"{route.map.kind}-{route.map.seed}"
+    place = route.highway.env if route.highway else route.map.name
     return Written(route.id, route.scenario_types, route.length_m, place, route.weather)
 
 

@@ -21,7 +21,12 @@ def map_summary(built: BuiltMap, roadmap: RoadMap) -> str:
     roads = Counter(ln.road for ln in driving)
     links = sum(len(t.links) for t in roadmap.traffic_lights.values())
     rows = [
-        ("map", f"{spec.kind}, seed {spec.seed}, size {spec.size}, block {spec.block:g} m"),
+        (
+            "map",
+            f"{spec.kind}, {spec.file} (sha256 {spec.sha256[:12]})"
+            if spec.is_imported
+            else f"{spec.kind}, seed {spec.seed}, size {spec.size}, block {spec.block:g} m",
+        ),
         ("file", str(built.net_file)),
         ("extent", f"{xmax - xmin:.0f} x {ymax - ymin:.0f} m"),
         ("roads", f"{len(roads)}, {sum(ln.length for ln in driving) / 1000:.1f} lane-km"),

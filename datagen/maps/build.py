@@ -7,6 +7,10 @@ netconvert build the network with sidewalks, crossings and walking areas. Everyt
 from the spec's seed, and the timestamp SUMO writes into its header is dropped, so the same spec
 gives a byte-identical file.
 
+Imported maps (OSM, OpenDRIVE): netconvert reads the file (datagen.maps.imported) with the options
+every map gets, so an imported town has the same kinds of lane, junction and control a generated one
+has; it is cached by the file's content.
+
 A map is built in a temporary folder inside the cache and renamed into place when complete, so
 parallel collectors that need the same map never see half of one.
 """
@@ -25,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from datagen.maps.highway import write_highway_plain
+from datagen.maps.imported import import_network
 from datagen.maps.spec import MapSpec
 from datagen.sumo_env import run_tool, sumo_version
 from expert.geometry import wrap_angle
@@ -33,6 +38,10 @@ NET_FILE = "map.net.xml"
 SPEC_FILE = "spec.json"
 LANE_WIDTH = 3.5
 SIDEWALK_WIDTH = 2.5
+# Sidewalks go on every generated town street; on an imported map only where the file has none and
+# the street is a town street (up to 50 km/h), as a real town has them.
+GENERATED_SIDEWALK_MAX_SPEED = 30.0
+IMPORTED_SIDEWALK_MAX_SPEED = 13.9
 # Two edges continue each other as one street when they meet at most this far from straight.
 STRAIGHT_DEG = 40.0
 
@@ -59,13 +68,11 @@ def build_map(spec: MapSpec, cache_dir: str | Path) -> BuiltMap:
     cache_dir.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=cache_dir))
     try:
-        plain = work / "plain"
-        if spec.is_town:
-            _write_town_plain(spec, work, plain)
-        else:
-            write_highway_plain(spec, plain)
         net = work / NET_FILE
-        run_tool("netconvert", _netconvert_args(spec, plain, net), cwd=work)
+        if spec.is_imported:
+            import_network(spec, net, _shared_args(spec), work)
+        else:
+            _generate(spec, work, net)
         _drop_generated_header(net)
         (work / SPEC_FILE).write_text(json.dumps(spec.to_dict(), indent=2, sort_keys=True) + "\n")
         for leftover in work.glob("plain*"):
@@ -80,39 +87,28 @@ def build_map(spec: MapSpec, cache_dir: str | Path) -> BuiltMap:
     return BuiltMap(spec, key, final / NET_FILE)
 
 
-def _netconvert_args(spec: MapSpec, plain: Path, net: Path) -> list[str]:
-    args = [
-        "--node-files",
-        f"{plain}.nod.xml",
-        "--edge-files",
-        f"{plain}.edg.xml",
-        "--output-file",
-        str(net),
-        "--default.lanewidth",
-        str(LANE_WIDTH),
-        "--junctions.corner-detail",
-        "5",
-        "--no-turnarounds.except-deadend",
-        "--tls.default-type",
-        "static",
-        "--seed",
-        str(spec.seed),
-        "--no-warnings",
-    ]
-    if spec.is_town and spec.sidewalks:
-        args += [
-            "--sidewalks.guess",
-            "--sidewalks.guess.max-speed",
-            "30",
-            "--sidewalks.guess.min-speed",
-            "0",
-            "--default.sidewalk-width",
-            str(SIDEWALK_WIDTH),
-            "--crossings.guess",
-            "--walkingareas",
-        ]
+def _generate(spec: MapSpec, work: Path, net: Path) -> None:
+    plain = work / "plain"
+    if spec.is_town:
+        _write_town_plain(spec, work, plain)
+    else:
+        write_highway_plain(spec, plain)
+    args = ["--node-files", f"{plain}.nod.xml", "--edge-files", f"{plain}.edg.xml", "--output-file", str(net)]
+    args += ["--default.lanewidth", str(LANE_WIDTH), "--seed", str(spec.seed), *_shared_args(spec)]
     if not spec.is_town:
         args += ["--ramps.guess"]
+    run_tool("netconvert", args, cwd=work)
+
+
+def _shared_args(spec: MapSpec) -> list[str]:
+    """The netconvert options of every map, generated or imported."""
+    args = ["--junctions.corner-detail", "5", "--no-turnarounds.except-deadend",
+            "--tls.default-type", "static", "--no-warnings"]  # fmt: skip
+    if spec.sidewalks and spec.kind != "highway":
+        max_speed = IMPORTED_SIDEWALK_MAX_SPEED if spec.is_imported else GENERATED_SIDEWALK_MAX_SPEED
+        args += ["--sidewalks.guess", "--sidewalks.guess.max-speed", f"{max_speed:g}",
+                 "--sidewalks.guess.min-speed", "0", "--default.sidewalk-width", str(SIDEWALK_WIDTH),
+                 "--crossings.guess", "--walkingareas"]  # fmt: skip
     return args
 
 

@@ -2,6 +2,12 @@
 
 A spec is read from TOML (a `[map]` table or top-level keys) or built in code. Everything that
 changes the built network is a field here, so equal specs give byte-identical networks.
+
+Two families of kind: generated (grid, spider, random, highway: netgenerate or our own plain XML,
+drawn from `seed`) and imported (osm, opendrive: netconvert reads `file`). Each family refuses the
+other's keys, so a spec never carries a setting that changes nothing. An imported spec carries the
+file's sha256: the cache keys on the content, not the path, and a route made on a file that has
+since changed is refused rather than driven on a different network.
 """
 
 from __future__ import annotations
@@ -9,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,6 +25,9 @@ from datagen.toml_io import read_toml
 from datagen.validate import is_integer, is_number, refuse_unknown_keys, suggestion, table_at
 
 KINDS = ("grid", "spider", "random", "highway")
+IMPORTED_KINDS = ("osm", "opendrive")
+GENERATED_KEYS = ("seed", "size", "block", "lanes", "speeds_kmh", "junctions")
+IMPORTED_KEYS = ("file", "sha256", "guess_lights")
 JUNCTION_TYPES = ("traffic_light", "allway_stop", "priority_stop", "priority")
 TOWN_SPEEDS_KMH = (30.0, 80.0)
 HIGHWAY_SPEEDS_KMH = (60.0, 130.0)
@@ -25,16 +35,22 @@ HIGHWAY_SPEEDS_KMH = (60.0, 130.0)
 
 @dataclass(frozen=True)
 class MapSpec:
-    """Parameters of a generated map.
+    """Parameters of a generated or an imported map.
 
-    kind      grid | spider | random (towns) or highway (a motorway with an on- and an off-ramp).
+    kind      grid | spider | random (towns), highway (a motorway with an on- and an off-ramp),
+              or osm | opendrive (a file netconvert imports).
     size      grid: junctions per side; spider: rings; random: about sqrt(junctions);
               highway: interchanges, each an on-ramp followed by an off-ramp.
     block     metres between junctions (towns) or between interchanges (highway).
     lanes     (min, max) lanes per direction, drawn per street.
     speeds_kmh  (min, max) speed limit, drawn per street in steps of 10 km/h.
     junctions   share of each control type among junctions where three or more roads meet.
-    sidewalks   sidewalks on every town street, with crossings at junctions.
+    sidewalks   sidewalks on every town street, with crossings at junctions; on an imported map,
+                the file's own sidewalks and crossings, and netconvert's guess where it has none.
+    file        imported: the OSM or OpenDRIVE file (absolute once loaded from a spec file).
+    sha256      imported: the file's content hash; filled in when absent, checked when given.
+    guess_lights  imported: netconvert also guesses traffic lights at busy junctions the file
+                leaves unsignalised (the file's own lights are always kept).
     """
 
     kind: str = "grid"
@@ -52,6 +68,9 @@ class MapSpec:
         }
     )
     sidewalks: bool = True
+    file: str = ""
+    sha256: str = ""
+    guess_lights: bool = False
 
     def __post_init__(self) -> None:
         problem = self._problem()
@@ -59,8 +78,14 @@ class MapSpec:
             raise ValueError(problem)
 
     def _problem(self) -> str | None:
-        if self.kind not in KINDS:
-            return f"kind must be one of {', '.join(KINDS)}, got {self.kind!r}"
+        if self.kind not in KINDS + IMPORTED_KINDS:
+            return f"kind must be one of {', '.join(KINDS + IMPORTED_KINDS)}, got {self.kind!r}"
+        if not isinstance(self.sidewalks, bool):
+            return f"sidewalks must be true or false, got {self.sidewalks!r}"
+        if self.is_imported:
+            return self._imported_problem()
+        if self.file or self.sha256 or self.guess_lights:
+            return f"file, sha256 and guess_lights apply to {' and '.join(IMPORTED_KINDS)} maps only"
         if not is_integer(self.seed) or self.seed < 0:
             return f"seed must be a non-negative integer, got {self.seed!r}"
         lo_size, hi_size = (1, 4) if self.kind == "highway" else (2, 12)
@@ -90,26 +115,72 @@ class MapSpec:
             return f"junctions shares must be finite non-negative numbers with a positive sum, got {shares!r}"
         return None
 
+    def _imported_problem(self) -> str | None:
+        """An imported spec names a readable file whose content is `sha256` (filled in here when
+        absent: a frozen record that always knows its content)."""
+        if not isinstance(self.file, str) or not self.file:
+            return f"file must name the {self.kind} file to import, got {self.file!r}"
+        if not isinstance(self.guess_lights, bool):
+            return f"guess_lights must be true or false, got {self.guess_lights!r}"
+        try:
+            digest = file_sha256(self.file)
+        except OSError as exc:
+            return f"file {self.file}: cannot read it ({exc.strerror or exc})"
+        if not self.sha256:
+            object.__setattr__(self, "sha256", digest)
+        elif self.sha256 != digest:
+            return (
+                f"file {self.file} has changed since this spec was written (sha256 {digest[:12]}..., "
+                f"the spec says {str(self.sha256)[:12]}...): make the routes again on the new file"
+            )
+        return None
+
     @property
     def is_town(self) -> bool:
-        return self.kind != "highway"
+        """A generated town (sidewalks, streets drawn from the seed); not a highway, not a file."""
+        return self.kind in KINDS and self.kind != "highway"
+
+    @property
+    def is_imported(self) -> bool:
+        return self.kind in IMPORTED_KINDS
+
+    @property
+    def name(self) -> str:
+        """A short name for summaries: the kind and seed, or the kind and the file's name."""
+        return f"{self.kind}-{Path(self.file).name}" if self.is_imported else f"{self.kind}-{self.seed}"
 
     def to_dict(self) -> dict[str, Any]:
+        """The spec as its file holds it: only the keys of its kind's family."""
         d = dataclasses.asdict(self)
         d["lanes"], d["speeds_kmh"] = list(self.lanes), list(self.speeds_kmh)
         d["junctions"] = dict(sorted(self.junctions.items()))
+        for key in GENERATED_KEYS if self.is_imported else IMPORTED_KEYS:
+            del d[key]
         return d
 
     def key(self, builder_version: str) -> str:
-        """Cache key: the spec's content plus whatever else changes the built file."""
-        blob = json.dumps({"spec": self.to_dict(), "builder": builder_version}, sort_keys=True)
+        """Cache key: the spec's content plus whatever else changes the built file; for an imported
+        map the file's content (sha256), not where it lies."""
+        content = {k: v for k, v in self.to_dict().items() if k != "file"}
+        blob = json.dumps({"spec": content, "builder": builder_version}, sort_keys=True)
         return f"{self.kind}-{hashlib.sha256(blob.encode()).hexdigest()[:16]}"
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], source: str = "map spec") -> MapSpec:
-        """Build a spec from parsed TOML/JSON; any problem becomes one InputError naming `source`."""
+    def from_dict(cls, data: dict[str, Any], source: str = "map spec", base: Path | None = None) -> MapSpec:
+        """Build a spec from parsed TOML/JSON; any problem becomes one InputError naming `source`.
+        A relative `file` is taken from `base` (the spec file's folder), else the working folder."""
         refuse_unknown_keys(data, (f.name for f in dataclasses.fields(cls)), source)
+        imported = data.get("kind") in IMPORTED_KINDS
+        foreign = sorted(set(data) & set(GENERATED_KEYS if imported else IMPORTED_KEYS))
+        if foreign:
+            family = ", ".join(IMPORTED_KINDS if not imported else KINDS)
+            raise InputError(
+                f"{source}: {foreign[0]} does not apply to kind {data.get('kind', 'grid')!r} "
+                f"(only to {family} maps)"
+            )
         values = dict(data)
+        if imported and isinstance(values.get("file"), str) and values["file"]:
+            values["file"] = os.path.abspath(Path(base or ".") / values["file"])
         for name in ("lanes", "speeds_kmh"):
             if name in values:
                 if not isinstance(values[name], (list, tuple)):
@@ -125,4 +196,13 @@ class MapSpec:
     @classmethod
     def load(cls, path: str | Path) -> MapSpec:
         data = read_toml(path)
-        return cls.from_dict(table_at(data, "map", str(path), default=data), source=str(path))
+        table = table_at(data, "map", str(path), default=data)
+        return cls.from_dict(table, source=str(path), base=Path(path).parent)
+
+
+def file_sha256(path: str | Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()

@@ -165,7 +165,7 @@ class RouteFile:
             weather=f.choice("weather", WEATHERS),
             world=world,
             length_m=f.number("length_m", 0.0, 100_000.0, required=False) or 0.0,
-            map=None if highway else MapSpec.from_dict(f.table("map"), source=f"{source}: map"),
+            map=None if highway else MapSpec.from_dict(f.table("map"), f"{source}: map", Path(source).parent),
             highway=highway,
             roads=tuple(roads),
             start_lane=ego.string("start_lane"),

@@ -3,7 +3,8 @@
 For a scenario type it draws a map from the split's pool, walks the road graph at random, asks the
 type where on that walk it fits (`Scenario.candidates`), and cuts the walk down to the stretch from
 `pre_distance` before the trigger to `post_distance` after it. Train and eval draw from disjoint
-map seeds and route seeds, so evaluation never sees a training map.
+map seeds and route seeds, so evaluation never sees a training map; a configuration with its own
+`map` (an imported town, say) puts every route on that one map instead.
 """
 
 from __future__ import annotations
@@ -69,6 +70,7 @@ class GenerateConfig:
     multi: int = 0
     seed: int = 0
     split: str = "train"
+    map: MapSpec | None = None  # every route on this map rather than the split's pool
 
 
 def generate_routes(cfg: GenerateConfig, map_cache: Path, progress=None) -> list[RouteFile]:
@@ -78,21 +80,35 @@ def generate_routes(cfg: GenerateConfig, map_cache: Path, progress=None) -> list
 
 def iter_routes(cfg: GenerateConfig, map_cache: Path, progress=None) -> Iterator[RouteFile]:
     """The routes of `generate_routes` one at a time, so a large set is written as it is made
-    rather than held in memory until the end."""
+    rather than held in memory until the end.
+
+    On the split's pool a type that cannot be placed is an error (the pool is made to host every
+    type); on a map of the user's own (`cfg.map`) it is skipped: a real town need not have a
+    motorway merge."""
     for name in cfg.scenarios:
         for k in range(cfg.per_scenario):
             rid = f"{name}-{cfg.split}-{k:04d}"
-            yield single_route(
-                SCENARIOS[name], rid, route_seed(cfg.split, cfg.seed, rid), cfg.split, map_cache
-            )
+            try:
+                route = single_route(
+                    SCENARIOS[name], rid, route_seed(cfg.split, cfg.seed, rid), cfg.split, map_cache, cfg.map
+                )
+            except GenerationError:
+                if cfg.map is None:
+                    raise
+                break
+            yield route
             if progress:
                 progress()
     counts = dict.fromkeys(cfg.scenarios, 0)
     for k in range(cfg.multi):
         rid = f"multi-{cfg.split}-{k:04d}"
-        route = multi_route(
-            cfg.scenarios, counts, rid, route_seed(cfg.split, cfg.seed, rid), cfg.split, map_cache
-        )
+        seed = route_seed(cfg.split, cfg.seed, rid)
+        try:
+            route = multi_route(cfg.scenarios, counts, rid, seed, cfg.split, map_cache, cfg.map)
+        except GenerationError:
+            if cfg.map is None:
+                raise
+            return
         for t in route.scenario_types:
             counts[t] += 1
         yield route
@@ -100,10 +116,13 @@ def iter_routes(cfg: GenerateConfig, map_cache: Path, progress=None) -> Iterator
             progress()
 
 
-def single_route(cls: type[Scenario], rid: str, seed: int, split: str, map_cache: Path) -> RouteFile:
+def single_route(
+    cls: type[Scenario], rid: str, seed: int, split: str, map_cache: Path, on: MapSpec | None = None
+) -> RouteFile:
+    """A route centred on one scenario of type `cls`, on a map of the split's pool (or on `on`)."""
     rng = random.Random(seed)
     for _ in range(ATTEMPTS):
-        spec = rng.choice(map_pool(split, rng.choice(cls.worlds)))
+        spec = rng.choice([on] if on else map_pool(split, rng.choice(cls.worlds)))
         roadmap = load_roadmap(build_map(spec, map_cache).net_file)
         walk = _walk(roadmap, rng, 900.0)
         if walk is None:
@@ -133,11 +152,19 @@ def single_route(cls: type[Scenario], rid: str, seed: int, split: str, map_cache
             route,
             [ScenarioSpec(cls.name, round(t, 2), cls.draw_params(rng))],
         )
-    raise GenerationError(f"could not place {cls.name} on any {split} map in {ATTEMPTS} attempts")
+    raise GenerationError(
+        f"could not place {cls.name} on {on.name if on else f'any {split} map'} in {ATTEMPTS} attempts"
+    )
 
 
 def multi_route(
-    names: tuple[str, ...], counts: dict[str, int], rid: str, seed: int, split: str, map_cache: Path
+    names: tuple[str, ...],
+    counts: dict[str, int],
+    rid: str,
+    seed: int,
+    split: str,
+    map_cache: Path,
+    on: MapSpec | None = None,
 ) -> RouteFile:
     """Three scenarios on one route; the types used least so far go first, to keep counts balanced."""
     rng = random.Random(seed)
@@ -146,7 +173,7 @@ def multi_route(
     ]  # not ParkingExit: it starts a route
     for _ in range(ATTEMPTS):
         family = rng.choice(sorted({w for c in classes for w in c.worlds}))
-        spec = rng.choice(map_pool(split, family))
+        spec = rng.choice([on] if on else map_pool(split, family))
         roadmap = load_roadmap(build_map(spec, map_cache).net_file)
         walk = _walk(roadmap, rng, 1600.0)
         if walk is None:
