@@ -100,7 +100,7 @@ def _netconvert(spec: MapSpec, args: list[str], work: Path) -> None:
     try:
         run_tool("netconvert", args, cwd=work)
     except RuntimeError as exc:
-        raise InputError(f"{spec.file}: netconvert cannot import it ({exc})") from None
+        raise InputError(f"{spec.file}: not an {spec.kind} file netconvert can import ({exc})") from None
 
 
 def _stop_junctions(spec: MapSpec, root: ET.Element, net) -> dict[str, str]:

@@ -131,7 +131,8 @@ class MapSpec:
         elif self.sha256 != digest:
             return (
                 f"file {self.file} has changed since this spec was written (sha256 {digest[:12]}..., "
-                f"the spec says {str(self.sha256)[:12]}...): make the routes again on the new file"
+                f"the spec says {str(self.sha256)[:12]}...): restore the file, or remove sha256 and "
+                f"make the routes on it again"
             )
         return None
 
