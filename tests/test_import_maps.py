@@ -213,6 +213,15 @@ def test_opendrive_junction_keeps_the_files_signals(tmp_path, signal, control):
     assert roads_after(roadmap, "1_1") == {"-2", "-3", "-4"}
 
 
+def test_without_sidewalks_an_import_has_roads_alone(tmp_path):
+    write(tmp_path, "town.osm", osm_town())
+    spec = MapSpec.load(spec_file(tmp_path, "osm", "town.osm", "sidewalks = false\n"))
+    roadmap = load_roadmap(build_map(spec, tmp_path / "maps").net_file)
+    assert {lane.kind for lane in roadmap.lanes.values()} == {LaneKind.DRIVING}
+    controls = {jid: j.control for jid, j in roadmap.junctions.items()}
+    assert controls["5"] == "traffic_light" and controls["2"] == "priority_stop"
+
+
 def test_guess_lights_adds_lights_where_the_file_has_none(tmp_path):
     write(tmp_path, "fast.xodr", opendrive_cross(None, speed_kmh=70.0))
     plain = MapSpec.load(spec_file(tmp_path, "opendrive", "fast.xodr"))

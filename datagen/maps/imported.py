@@ -2,10 +2,11 @@
 
 netconvert reads the roads, lanes, speed limits and traffic lights the file has (OSM
 `highway=traffic_signals` nodes, OpenDRIVE dynamic signals), the sidewalks and crossings it has
-(OSM tags; OpenDRIVE sidewalk lanes through SUMO's pedestrian typemaps), and guesses sidewalks and
-crossings on the streets that lack them (and, with `guess_lights`, lights at busy junctions). It
-keeps only what cars or walkers use, and only the largest connected part, so background traffic
-can route between any two roads.
+(OSM tags and footways; OpenDRIVE sidewalk lanes, through SUMO's pedestrian typemaps), and guesses
+sidewalks and crossings on the town streets that lack them; `sidewalks = false` imports the roads
+alone. With `guess_lights` it also guesses lights at busy junctions the file leaves unsignalised.
+It keeps only what cars (and walkers) use, and only the largest connected part, so background
+traffic can route between any two roads.
 
 netconvert does not read stop signs from either format (SUMO issue #15675 for OSM), so they are
 read here and set as junction types in a second netconvert pass over the imported network: an OSM
@@ -30,14 +31,16 @@ from datagen.maps.spec import MapSpec
 from datagen.sumo_env import run_tool, sumo_home
 
 ROOT_TAG = {"osm": "osm", "opendrive": "OpenDRIVE"}
-TYPEMAPS = {
-    "osm": ("osmNetconvert.typ.xml", "osmNetconvertPedestrians.typ.xml"),
-    "opendrive": ("opendriveNetconvert.typ.xml", "opendriveNetconvertPedestrians.typ.xml"),
+TYPEMAP = {"osm": "osmNetconvert.typ.xml", "opendrive": "opendriveNetconvert.typ.xml"}
+# Footways and sidewalk lanes: read only where the spec asks for sidewalks.
+PEDESTRIAN_TYPEMAP = {
+    "osm": "osmNetconvertPedestrians.typ.xml",
+    "opendrive": "opendriveNetconvertPedestrians.typ.xml",
 }
 # SUMO's recommended OSM import (docs: Networks/Import/OpenStreetMap): join the clusters of nodes
 # OSM draws at one crossroads, turn signal nodes around a junction into its light.
-OSM_ARGS = ["--geometry.remove", "--ramps.guess", "--junctions.join", "--tls.guess-signals", "--tls.join",
-            "--osm.sidewalks", "--osm.crossings"]  # fmt: skip
+OSM_ARGS = ["--geometry.remove", "--ramps.guess", "--junctions.join", "--tls.guess-signals", "--tls.join"]
+OSM_PEDESTRIAN_ARGS = ["--osm.sidewalks", "--osm.crossings"]
 # Turns through OpenDRIVE junctions follow the file's connecting roads, not a spline of SUMO's.
 OPENDRIVE_ARGS = ["--opendrive.internal-shapes"]
 STOP_SIGNAL_TYPES = {"206"}  # OpenDRIVE signal types that are a stop sign (German StVO code)
@@ -48,19 +51,21 @@ def import_network(spec: MapSpec, net: Path, shared_args: list[str], work: Path)
     """Write the network of `spec`'s file to `net`; `shared_args` are the options every map gets."""
     root = _read_source(spec)
     first = work / "imported.net.xml"
+    typemaps = [TYPEMAP[spec.kind], *([PEDESTRIAN_TYPEMAP[spec.kind]] if spec.sidewalks else [])]
     args = [
         f"--{'osm' if spec.kind == 'osm' else 'opendrive'}-files",
         spec.file,
         "--type-files",
-        ",".join(str(sumo_home() / "data" / "typemap" / name) for name in TYPEMAPS[spec.kind]),
+        ",".join(str(sumo_home() / "data" / "typemap" / name) for name in typemaps),
         "--output-file",
         str(first),
         "--keep-edges.by-vclass",
-        "passenger,pedestrian",
+        "passenger,pedestrian" if spec.sidewalks else "passenger",
         "--remove-edges.isolated",
         "--keep-edges.components",
         "1",
         *(OSM_ARGS if spec.kind == "osm" else OPENDRIVE_ARGS),
+        *(OSM_PEDESTRIAN_ARGS if spec.kind == "osm" and spec.sidewalks else []),
         *(["--tls.guess"] if spec.guess_lights else []),
         *shared_args,
     ]

@@ -46,7 +46,8 @@ class MapSpec:
     speeds_kmh  (min, max) speed limit, drawn per street in steps of 10 km/h.
     junctions   share of each control type among junctions where three or more roads meet.
     sidewalks   sidewalks on every town street, with crossings at junctions; on an imported map,
-                the file's own sidewalks and crossings, and netconvert's guess where it has none.
+                the file's own sidewalks, footways and crossings, and netconvert's guess on the
+                town streets that have none; false imports the roads alone.
     file        imported: the OSM or OpenDRIVE file (absolute once loaded from a spec file).
     sha256      imported: the file's content hash; filled in when absent, checked when given.
     guess_lights  imported: netconvert also guesses traffic lights at busy junctions the file
