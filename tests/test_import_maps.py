@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -305,6 +306,19 @@ def test_routes_on_an_imported_map_name_it_and_skip_what_does_not_fit(osm_routes
     assert route.map.kind == "osm" and route.map.file.endswith("town.osm") and len(route.map.sha256) == 64
     assert main(["datagen", "check", str(files[0])]) == 0
     assert "1 route files valid" in capsys.readouterr().out
+
+
+@pytest.mark.e2e
+def test_a_route_whose_map_file_has_changed_is_refused(osm_routes, tmp_path, capsys):
+    original = osm_routes / "StopSign-train-0000.toml"
+    moved = write(tmp_path, "town.osm", Path(RouteFile.load(original).map.file).read_text())
+    text = re.sub(r'file = ".*"', f'file = "{moved.name}"', original.read_text())
+    route = write(tmp_path, original.name, text)
+    assert RouteFile.load(route).map.file == str(moved)  # a relative path is the route file's neighbour
+    moved.write_text(moved.read_text().replace('v="30"', 'v="40"'))
+    assert main(["datagen", "check", str(route), "--maps", str(osm_routes / "maps")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(route) in err[0] and "has changed since" in err[0], err
 
 
 @pytest.mark.e2e

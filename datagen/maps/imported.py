@@ -27,7 +27,7 @@ from pathlib import Path
 import sumolib
 
 from datagen.errors import InputError
-from datagen.maps.spec import MapSpec
+from datagen.maps.spec import MapSpec, file_sha256
 from datagen.sumo_env import run_tool, sumo_home
 
 ROOT_TAG = {"osm": "osm", "opendrive": "OpenDRIVE"}
@@ -70,6 +70,8 @@ def import_network(spec: MapSpec, net: Path, shared_args: list[str], work: Path)
         *shared_args,
     ]
     _netconvert(spec, args, work)
+    if file_sha256(spec.file) != spec.sha256:  # else the cache would hold new content under the old key
+        raise InputError(f"{spec.file}: changed while it was being imported (its sha256 is not the spec's)")
     stops = _stop_junctions(spec, root, sumolib.net.readNet(str(first)))
     if not stops:
         first.rename(net)

@@ -13,6 +13,7 @@ since changed is refused rather than driven on a different network.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -117,12 +118,14 @@ class MapSpec:
         return None
 
     def _imported_problem(self) -> str | None:
-        """An imported spec names a readable file whose content is `sha256` (filled in here when
-        absent: a frozen record that always knows its content)."""
+        """An imported spec names a readable file whose content is `sha256`. The path is made
+        absolute and the hash filled in here when absent: a frozen record that always knows its
+        file and the content it was made from, wherever it is written to and read back."""
         if not isinstance(self.file, str) or not self.file:
             return f"file must name the {self.kind} file to import, got {self.file!r}"
         if not isinstance(self.guess_lights, bool):
             return f"guess_lights must be true or false, got {self.guess_lights!r}"
+        object.__setattr__(self, "file", os.path.abspath(self.file))
         try:
             digest = file_sha256(self.file)
         except OSError as exc:
@@ -203,6 +206,14 @@ class MapSpec:
 
 
 def file_sha256(path: str | Path) -> str:
+    """The file's content hash. Every route file of an imported map checks its file on load, so a
+    hash is remembered per (path, size, modification time) rather than read again each time."""
+    stat = os.stat(path)
+    return _sha256_of(os.path.abspath(path), stat.st_size, stat.st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=64)
+def _sha256_of(path: str, size: int, mtime_ns: int) -> str:
     digest = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
