@@ -49,7 +49,8 @@ class MapSpec:
     sidewalks   sidewalks on every town street, with crossings at junctions; on an imported map,
                 the file's own sidewalks, footways and crossings, and netconvert's guess on the
                 town streets that have none; false imports the roads alone.
-    file        imported: the OSM or OpenDRIVE file (absolute once loaded from a spec file).
+    file        imported: the OSM or OpenDRIVE file (made absolute; a spec file's own is taken
+                relative to its folder).
     sha256      imported: the file's content hash; filled in when absent, checked when given.
     guess_lights  imported: netconvert also guesses traffic lights at busy junctions the file
                 leaves unsignalised (the file's own lights are always kept).
