@@ -8,8 +8,14 @@ trainings of the same model for the same number of steps and batch size:
   (b) uniform over the usable frames, waypoints + path
   (c) buckets, waypoints only (the path loss switched off; the agent steers along the waypoints)
 and each drives the eval routes. Prints each arm's mean and spread (min-max over seeds) of DS,
-DS(B2D) and RC, and for each ablation whether the difference of the means exceeds the spread or
-the spread hides it. Writes OUT/recipe.json. Not part of CI: it takes tens of minutes.
+DS(B2D) and RC, the routes blocked at their start and the held-out waypoint error at 1 s, and for
+each ablation whether the difference of the means exceeds the spread or the spread hides it.
+Writes OUT/<study>.json. Not part of CI: it takes tens of minutes.
+
+`--study ego-state` asks instead whether the open-loop error says how well a model drives: the
+recipe against the same model without the acceleration input, and with the acceleration also
+added to every waypoint query (a direct path from the ego's state to its plan, which lowers the
+held-out error the most).
 """
 
 from __future__ import annotations
@@ -23,16 +29,39 @@ from driving import evaluate, prepare, train  # bench/driving.py, this script's 
 
 from cli.report import machine
 
-ARMS = {
-    "buckets, waypoints + path": ["--sampling", "buckets"],
-    "uniform, waypoints + path": ["--sampling", "uniform"],
-    "buckets, waypoints only": ["--sampling", "buckets", "--path-loss", "0"],
+RECIPE = "buckets, waypoints + path"  # the recipe's arm, the same runs in both studies
+# study: (arms and their train flags, ablations as (title, the recipe's arm, the other arm))
+STUDIES = {
+    "recipe": (
+        {
+            RECIPE: [],
+            "uniform, waypoints + path": ["--sampling", "uniform"],
+            "buckets, waypoints only": ["--sampling", "buckets", "--path-loss", "0"],
+        },
+        (
+            ("Data sampling", RECIPE, "uniform, waypoints + path"),
+            ("Output representation", RECIPE, "buckets, waypoints only"),
+        ),
+    ),
+    "ego-state": (
+        {
+            RECIPE: [],  # the acceleration in the measurement token, beside the speed
+            "no acceleration input": ["--accel", "none"],
+            "acceleration to each waypoint": ["--accel", "queries"],
+        },
+        (
+            ("Acceleration input", RECIPE, "no acceleration input"),
+            ("Waypoint shortcut", RECIPE, "acceleration to each waypoint"),
+        ),
+    ),
 }
-ABLATIONS = (
-    ("Data sampling", "buckets, waypoints + path", "uniform, waypoints + path"),
-    ("Output representation", "buckets, waypoints + path", "buckets, waypoints only"),
+SHOWN = (
+    ("driving_score", "DS"),
+    ("driving_score_b2d", "DS(B2D)"),
+    ("route_completion", "RC"),
+    ("blocked_at_start", "blocked"),
+    ("val_waypoint_l2_1s", "L2 1 s"),
 )
-SHOWN = (("driving_score", "DS"), ("driving_score_b2d", "DS(B2D)"), ("route_completion", "RC"))
 
 
 def main() -> None:
@@ -46,15 +75,17 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--seeds", type=int, default=2, help="training seeds per arm (at least 2)")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--study", choices=tuple(STUDIES), default="recipe")
     args = parser.parse_args()
     if args.seeds < 2:
         parser.error("--seeds must be at least 2: a spread needs two runs")
     out: Path = args.out
     print(f"machine: {machine()}", flush=True)
     index, routes = prepare(out, args.per_scenario, args.eval_per_scenario, args.workers)
-    results: dict[str, list[dict]] = {name: [] for name in ARMS}
+    arms, ablations = STUDIES[args.study]
+    results: dict[str, list[dict]] = {name: [] for name in arms}
     for seed in range(args.seeds):
-        for name, flags in ARMS.items():
+        for name, flags in arms.items():
             slug = name.replace(", ", "_").replace(" + ", "+").replace(" ", "_")
             folder = out / "runs" / f"{slug}-seed{seed}"
             common = ["--model", args.model, "--encoder", args.encoder, "--steps", str(args.steps)]
@@ -69,20 +100,22 @@ def main() -> None:
                 str(seed),
             ]
             train(index, folder, [*common, "--checkpoint-every", "1000", "--val-every", "1000", *flags])
-            results[name].append(
-                evaluate(routes, str(folder / "checkpoint.pt"), folder / "eval", args.workers)
-            )
-    (out / "recipe.json").write_text(
+            driven = evaluate(routes, str(folder / "checkpoint.pt"), folder / "eval", args.workers)
+            trained = json.loads((folder / "train.json").read_text())
+            results[name].append({**driven, "val_waypoint_l2_1s": trained["val_waypoint_l2_1s"]})
+    (out / f"{args.study}.json").write_text(
         json.dumps({"args": {k: str(v) for k, v in vars(args).items()}, "results": results}, indent=1)
     )
-    routes_n = results[next(iter(ARMS))][0]["routes"]
+    routes_n = results[next(iter(arms))][0]["routes"]
     print(
         f"\n  {args.model} {args.encoder}, {args.steps} steps of {args.batch_size}, {args.seeds} seeds, "
         f"{routes_n} eval routes; machine: {machine()}"
     )
-    for title, ours, other in ABLATIONS:
+    for title, ours, other in ablations:
         print(table(results, [ours, other], title))
         print("  " + verdict(results, ours, other))
+        (a, *_), (b, *_) = (spread(results[n], "val_waypoint_l2_1s") for n in (ours, other))
+        print(f"  held-out waypoint error at 1 s: {ours} {a:.2f} m, {other} {b:.2f} m")
 
 
 def spread(runs: list[dict], key: str) -> tuple[float, float, float]:

@@ -239,10 +239,7 @@ def drive_eval(out: Path, workers: int, summary: dict) -> dict[str, dict]:
         folder = out / "eval" / name.replace("+", "_")
         scores, _ = evaluate(eval_routes, Drive(make_agent, folder, workers, record))
         results[name] = summarise(scores)
-        summary[f"eval_{name}"] = {k: results[name][k] for k in SHOWN}
-        summary[f"eval_{name}"]["blocked_at_start"] = sum(
-            s.status == "Failed - Agent got blocked" and s.route_completion < 1.0 for s in scores
-        )
+        summary[f"eval_{name}"] = {k: results[name][k] for k in (*SHOWN, "blocked_at_start")}
     print(agents_table(list(results.items())))
     plot_summaries(results, out / "eval.png")
     return results

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from datagen.validate import finite_float, output_folder
-from model.model import CONFIGURATIONS, ENCODERS, SIZES
+from model.model import ACCEL, CONFIGURATIONS, ENCODERS, SIZES
 from model.shard_cache import DEFAULT_CAP
 
 
@@ -86,6 +86,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--path-loss", type=finite_float, default=1.0, help="weight of the path loss (0: waypoints only)"
     )
     parser.add_argument(
+        "--accel",
+        choices=tuple(ACCEL),
+        default="token",
+        help="the ego's acceleration: beside the speed (token), not read (none), or also added to every"
+        " waypoint query (queries: bench/recipe.py --study ego-state)",
+    )
+    parser.add_argument(
         "--no-horizon-weighting",
         dest="horizon_weighting",
         action="store_false",
@@ -131,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
         log_every=args.log_every,
         snapshots=args.snapshots,
         val_every=args.val_every,
+        accel=args.accel,
         val_fraction=args.val_fraction,
         sampling=args.sampling,
         buckets=args.buckets,

@@ -183,6 +183,10 @@ def summarise(scores: list[RouteScore]) -> dict:
         "infractions": dict(sorted(counts.items())),
         "infractions_per_km": {k: v / km for k, v in sorted(counts.items())},
         "statuses": dict(Counter(s.status for s in scores)),
+        # routes an agent never got going on: a model that learned to stay where it stands
+        "blocked_at_start": sum(
+            s.status == "Failed - Agent got blocked" and s.route_completion < 1.0 for s in scores
+        ),
         "per_scenario": {t: table_row(group) for t, group in sorted(by_type.items())},
     }
 

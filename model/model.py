@@ -31,14 +31,16 @@ Also tried on the demo's data and dropped (2,500 steps, one run each, the demo's
 and the learning curve's 32): the measurement token added to every query, a direct path from the
 speed and acceleration to the outputs, lowered the held-out error at 1 s from 0.67 m to 0.55 m but
 drove worse (DS(B2D) 39.2 -> 28.7 on the 32 routes, routes blocked at their start 4 -> 7): the more
-directly the outputs read the ego's own speed, the more surely a standing car predicts that it
-stays (the inertia of behaviour cloning, Codevilla et al., ICCV 2019). At a standstill the model
-predicts "wait about 0.75 s, then go" whatever it sees; on held-out routes it predicts the same
-2.6 m of travel in 2.5 s where the expert stayed and where it pulled away, so no rule on the
-model's far waypoints can tell a start from a wait. The front camera alone (no shifted views):
-0.56 m, but DS(B2D) 22.4 on the 16 routes, for the shifted views are what teach a recovery, which
-the held-out error does not see. An L1 loss: the path improved (0.49 m -> 0.37 m at 1 s) but the
-waypoints stayed at the constant-speed guess (0.81 m).
+directly the outputs read the ego's own state, the more surely a standing car predicts that it
+stays (the inertia of behaviour cloning, Codevilla et al., ICCV 2019; "ego status" shortcuts, Li
+et al., CVPR 2024). `accel_queries` keeps the sharpest such shortcut as an arm of
+`bench/recipe.py --study ego-state`, which measures over seeds what it does open- and closed-loop.
+At a standstill the model predicts "wait about 0.75 s, then go" whatever it sees; on held-out
+routes it predicts the same 2.6 m of travel in 2.5 s where the expert stayed and where it pulled
+away, so no rule on the model's far waypoints can tell a start from a wait. The front camera alone
+(no shifted views): 0.56 m, but DS(B2D) 22.4 on the 16 routes, for the shifted views are what teach
+a recovery, which the held-out error does not see. An L1 loss: the path improved (0.49 m -> 0.37 m
+at 1 s) but the waypoints stayed at the constant-speed guess (0.81 m).
 
 The ViT mirrors CLIP's vision tower (pre-norm, a class token, learned positions, a pre- and a
 post-LayerNorm), so pretrained CLIP weights load into it (model/clip.py). With `encoder="cnn"` a
@@ -73,6 +75,15 @@ MEASUREMENTS = 5  # two target points (x, y) and the speed; the acceleration mak
 
 ENCODERS = ("vit", "cnn")
 
+# How the model reads the ego's measured acceleration (`--accel`), the ego-state study's arms:
+# in the measurement token beside the speed (the recipe), not at all, or also added to every
+# waypoint query (a shortcut from the ego's state to its plan).
+ACCEL = {
+    "token": {"accel_input": True, "accel_queries": False},
+    "none": {"accel_input": False, "accel_queries": False},
+    "queries": {"accel_input": True, "accel_queries": True},
+}
+
 
 @dataclass(frozen=True)
 class ModelConfig:
@@ -104,6 +115,9 @@ class ModelConfig:
     speed_prior: bool = True
     # The ego's measured longitudinal acceleration as a sixth measurement (see the docstring)
     accel_input: bool = True
+    # Also the acceleration added to every waypoint query: a direct path from the ego's state to its
+    # plan, for the ego-state study (bench/recipe.py --study ego-state); it drives worse (docstring)
+    accel_queries: bool = False
     waypoint_dt: float = WAYPOINT_DT
     horizon_weighting: bool = True  # point k's squared error weighs 1/k (see the module docstring)
 
@@ -112,6 +126,8 @@ class ModelConfig:
             raise ValueError(f"configuration must be one of {CONFIGURATIONS}, got {self.configuration!r}")
         if self.encoder not in ENCODERS:
             raise ValueError(f"encoder must be one of {ENCODERS}, got {self.encoder!r}")
+        if self.accel_queries and not self.accel_input:
+            raise ValueError("accel_queries needs accel_input: it lifts the measured acceleration")
         if self.tile % self.patch or (self.grid * self.tiles) % 2 or (self.grid * self.rear_tiles) % 2:
             raise ValueError("tiles must hold a whole number of patches, an even number across")
         if self.encoder == "cnn" and self.patch != 4 * 2 ** len(self.cnn_widths):
@@ -320,6 +336,7 @@ class CarLLaVA(nn.Module):
         measured = MEASUREMENTS + int(cfg.accel_input)
         self.measurement_norm = nn.BatchNorm1d(measured)
         self.measurement = mlp(measured, cfg.dim, cfg.dim)
+        self.accel_query = nn.Linear(1, cfg.dim) if cfg.accel_queries else None
         self.queries = nn.Parameter(torch.randn(cfg.path_points + cfg.waypoints, cfg.dim) * 0.02)
         self.blocks = nn.ModuleList(LlamaBlock(cfg) for _ in range(cfg.layers))
         self.norm = RMSNorm(cfg.dim)
@@ -365,8 +382,13 @@ class CarLLaVA(nn.Module):
         if cfg.accel_input:
             measured.append(batch["accel"].view(b, 1))
         measurements = torch.cat(measured, dim=1)
-        tokens.append(self.measurement(self.measurement_norm(measurements.float())).unsqueeze(1))
-        tokens.append(self.queries.expand(b, -1, -1))
+        normed = self.measurement_norm(measurements.float())
+        tokens.append(self.measurement(normed).unsqueeze(1))
+        queries = self.queries.expand(b, -1, -1)
+        if self.accel_query is not None:
+            lift = self.accel_query(normed[:, -1:]).unsqueeze(1)  # the normalised acceleration
+            queries = torch.cat([queries[:, : cfg.path_points], queries[:, cfg.path_points :] + lift], dim=1)
+        tokens.append(queries)
         x = torch.cat(tokens, dim=1)
         cos, sin = rotary(x.shape[1], cfg.dim // cfg.heads, cfg.rope_base, x.device)
         for block in self.blocks:

@@ -36,7 +36,16 @@ from model.distributed import (
     pick_device,
 )
 from model.metrics import LossWindow, MetricsLog, read_metrics
-from model.model import ENCODERS, CarLLaVA, ModelConfig, build_model, count_parameters, describe, model_config
+from model.model import (
+    ACCEL,
+    ENCODERS,
+    CarLLaVA,
+    ModelConfig,
+    build_model,
+    count_parameters,
+    describe,
+    model_config,
+)
 from model.shard_cache import DEFAULT_CAP
 from model.train_data import TrainData, make_sampler
 from model.validation import held_out_routes, straight_on, validate
@@ -87,6 +96,7 @@ class TrainConfig:
     sampling: str = "buckets"  # or "uniform": every usable frame equally likely (the recipe's baseline)
     buckets: Path | None = None  # other bucket thresholds / weights (TOML); default: the index's own
     path_loss: float = 1.0  # 0: waypoints only (the output ablation)
+    accel: str = "token"  # the ego's acceleration: "token" (beside the speed), "none", or "queries" (ACCEL)
     horizon_weighting: bool = True  # each point's squared error weighted by 1/k (model/model.py)
     camera: str = "mixed"  # front | augmented | mixed (see model/dataset.py)
     equalize_night: bool = False
@@ -120,6 +130,8 @@ class TrainConfig:
             raise InputError(f"--lr must be positive, got {self.lr}")
         if self.encoder not in ENCODERS:
             raise InputError(f"--encoder must be one of {', '.join(ENCODERS)}, got {self.encoder!r}")
+        if self.accel not in ACCEL:
+            raise InputError(f"--accel must be one of {', '.join(ACCEL)}, got {self.accel!r}")
         if any(not math.isfinite(m) or m <= 0 for m in self.snapshots):
             raise InputError(f"--snapshots: minutes must be positive numbers, got {self.snapshots}")
         if self.clip_weights is not None and self.encoder != "vit":
@@ -293,6 +305,7 @@ def _configs(cfg: TrainConfig) -> tuple[ModelConfig, DatasetConfig]:
         configuration=cfg.configuration,
         path_loss=cfg.path_loss,
         horizon_weighting=cfg.horizon_weighting,
+        **ACCEL[cfg.accel],
     )
     dcfg = DatasetConfig(
         camera=cfg.camera,

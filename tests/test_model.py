@@ -259,3 +259,19 @@ def test_missing_or_mismatched_weights_are_clear_errors(hf_clip, tmp_path):
     torch.save({"weight": torch.zeros(3)}, other)
     with pytest.raises(InputError, match="not a CLIP vision checkpoint"):
         load_clip_vision(vit, other)
+
+
+def test_accel_queries_hand_the_acceleration_to_the_waypoints_past_the_measurement_token():
+    """`--accel queries` (the ego-state study's shortcut): with the measurement token silenced, two
+    cars alike but for their acceleration still get different waypoints, and only then."""
+    for queries in (False, True):
+        model = build_model(model_config("tiny", accel_queries=queries, speed_prior=False)).eval()
+        torch.nn.init.zeros_(model.measurement[-1].weight)
+        torch.nn.init.zeros_(model.measurement[-1].bias)
+        data = {k: v[:1].expand(2, *v.shape[1:]) for k, v in batch(n=2).items()}
+        data["accel"] = torch.tensor([-3.0, 3.0])
+        with torch.no_grad():
+            wp = model(data)["waypoints"]
+        assert torch.allclose(wp[0], wp[1]) != queries
+    with pytest.raises(ValueError, match="accel_queries needs accel_input"):
+        model_config("tiny", accel_queries=True, accel_input=False)

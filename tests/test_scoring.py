@@ -238,3 +238,20 @@ def test_a_result_written_under_the_old_rules_is_driven_again():
     assert load_score(record).scoring == "lb2"
     del record["scoring"], record["status_b2d"], record["route_completion_b2d"], record["infractions_b2d"]
     assert load_score(record).scoring == "unofficial"  # evaluate re-drives what is not scored by --scoring
+
+
+def test_the_summary_counts_the_routes_an_agent_never_got_going_on():
+    """`blocked_at_start`: blocked with under 1 % done (a model that learned to stay where it stands),
+    not a route blocked further on, nor one completed."""
+    from datagen.scoring import RouteScore, summarise
+
+    def route(status: str, rc: float) -> RouteScore:
+        return RouteScore("r", ["StopSign"], status, rc, 1.0, rc, rc, 200.0, 2.0 * rc, 60.0)
+
+    scores = [
+        route("Failed - Agent got blocked", 0.0),
+        route("Failed - Agent got blocked", 0.5),
+        route("Failed - Agent got blocked", 40.0),
+        route("Completed", 100.0),
+    ]
+    assert summarise(scores)["blocked_at_start"] == 2

@@ -297,3 +297,14 @@ def test_bad_input_exits_2_with_one_line(index, tmp_path, capsys):
         assert main(["train", "--index", str(index), "--out", str(tmp_path / "r"), *flags]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and problem in err[0], err
+
+
+def test_accel_picks_how_the_model_reads_the_acceleration(tmp_path):
+    """`--accel`: the ego-state study's three arms become the model's configuration; anything else
+    is refused before a run starts."""
+    arms = {"token": (True, False), "none": (False, False), "queries": (True, True)}
+    for accel, (reads, lifts) in arms.items():
+        mcfg, _ = trainer._configs(trainer.TrainConfig(index=tmp_path / "i", out=tmp_path / "o", accel=accel))
+        assert (mcfg.accel_input, mcfg.accel_queries) == (reads, lifts)
+    with pytest.raises(InputError, match="--accel must be one of token, none, queries"):
+        trainer.TrainConfig(index=tmp_path / "i", out=tmp_path / "o", accel="both")
