@@ -127,10 +127,11 @@ def table(results: dict[str, list[dict]], names: list[str], title: str) -> str:
     head = f"  {title:<28}" + "".join(f"{label + ' mean [min, max]':>28}" for _, label in SHOWN)
     lines = [head]
     for name in names:
-        cells = "".join(
-            f"{f'{m:.1f} [{lo:.1f}, {hi:.1f}]':>28}"
-            for m, lo, hi in (spread(results[name], k) for k, _ in SHOWN)
-        )
+        cells = ""
+        for key, _ in SHOWN:
+            m, lo, hi = spread(results[name], key)
+            d = 2 if key.startswith("val_") else 1  # metres to the centimetre, scores to a tenth
+            cells += f"{f'{m:.{d}f} [{lo:.{d}f}, {hi:.{d}f}]':>28}"
         lines.append(f"  {name:<28}{cells}")
     return "\n".join(lines)
 
