@@ -14,7 +14,7 @@ from expert.forecast import MIN_WALKER_SPEED, Tracks, forecast_vehicles, forecas
 from expert.geometry import boxes_corners, pairwise_overlap, wrap_angle
 from expert.path import DensePath
 from expert.plan import LeadingType, Source
-from expert.route import Route
+from expert.route import Command, Route
 from expert.swerve import Swerve
 from expert.world import EgoState, Lane, WorldView
 
@@ -26,6 +26,16 @@ class HazardForecaster:
         self.times = np.arange(1, int(round(cfg.horizon / cfg.forecast_step)) + 1) * cfg.forecast_step
         self.waiting_walkers: set[str] = set()  # walkers standing still for us (see walker_hazards)
         self._track_of: tuple = (None, None)  # (view, ego_track of it)
+        self.lane_changes = lane_changes(route)
+
+    def _changing_to(self, s: float, speed: float) -> int:
+        """The side (+1 left, -1 right, 0 none) of a route lane change the ego's forecast track
+        reaches and the ego has not yet gone into: until then it can still wait for a gap."""
+        reach = s + max(speed, self.cfg.min_track_speed) * self.cfg.horizon
+        for start, side in self.lane_changes:
+            if start - self.cfg.change_begun <= reach and s <= start + self.cfg.change_begun:
+                return side
+        return 0
 
     def ego_track(
         self, view: WorldView, s: float, swerve: Swerve | None
@@ -48,7 +58,11 @@ class HazardForecaster:
         if len(idx) == 0:
             return []
         heading = np.array([math.cos(ego.yaw), math.sin(ego.yaw)])
-        ahead = (tracks.xy[idx] - (ego.x, ego.y)) @ heading > -ego.length
+        rel = tracks.xy[idx] - (ego.x, ego.y)
+        ahead = rel @ heading > -ego.length
+        side = self._changing_to(s, view.ego.speed)
+        if side:  # about to move into the next lane: who comes up behind in it matters too
+            ahead |= side * (rel @ np.array([-heading[1], heading[0]])) > self.cfg.change_lateral
         idx = idx[ahead & np.array([view.vehicles.ids[i] != lead_id for i in idx], dtype=bool)]
         if len(idx) == 0:
             return []
@@ -229,3 +243,13 @@ class HazardForecaster:
             lengths, widths
         )
         return lengths, widths, reach
+
+
+def lane_changes(route: Route) -> list[tuple[float, int]]:
+    """(arc length where it starts, side: +1 left, -1 right) of each lane change the route blends in."""
+    sides = {Command.CHANGE_LANE_LEFT: 1, Command.CHANGE_LANE_RIGHT: -1}
+    out = []
+    for i, command in enumerate(route.commands):
+        if command in sides and (i == 0 or route.commands[i - 1] != command):
+            out.append((float(route.s[i]), sides[command]))
+    return out
