@@ -82,6 +82,11 @@ TIMEOUT_TYPES = frozenset(
         "NonSignalizedJunction",
         "ParkingExit",
         "HighwayMerge",
+        "EnterActorFlow",
+        "MergerIntoSlowTraffic",
+        "HighwayExit",
+        "InterurbanActorFlow",
+        "InterurbanAdvancedActorFlow",
     }
 )
 # Types that have a TwoWays variant (the ego passes an obstacle through the oncoming lane): while it

@@ -2,6 +2,13 @@
 counterparts, each placing its actors relative to a trigger point on the route."""
 
 from datagen.scenarios.base import Scenario, ScenarioSpec
+from datagen.scenarios.flows import (
+    EnterActorFlow,
+    HighwayExit,
+    InterurbanActorFlow,
+    InterurbanAdvancedActorFlow,
+    MergerIntoSlowTraffic,
+)
 from datagen.scenarios.junctions import (
     NonSignalizedJunction,
     OppositeVehicleTakingPriority,
@@ -38,11 +45,16 @@ SCENARIOS: dict[str, type[Scenario]] = {
         HighwayMerge,
         HighwayCutIn,
         YieldToEmergencyVehicle,
+        EnterActorFlow,
+        MergerIntoSlowTraffic,
+        HighwayExit,
+        InterurbanActorFlow,
+        InterurbanAdvancedActorFlow,
     )
 }
 
 # The 16 types the demo and the driving benches (bench/driving.py) train and evaluate on: their
 # figures stay comparable across commits as the catalogue grows (`--scenarios core`).
-CORE_SCENARIOS: tuple[str, ...] = tuple(SCENARIOS)
+CORE_SCENARIOS: tuple[str, ...] = tuple(SCENARIOS)[:16]
 
 __all__ = ["CORE_SCENARIOS", "SCENARIOS", "Scenario", "ScenarioSpec"]

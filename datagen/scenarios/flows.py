@@ -1,0 +1,291 @@
+"""Scenarios about streams of traffic (Leaderboard 2.0's actor-flow family): entering a highway into
+a flow, merging into slow traffic, cutting across a flow to leave the highway, and turning left
+across (and into) the flows of an interurban road.
+
+A flow is CARLA's ActorFlow: vehicles inserted into SUMO at the start of a source lane one after
+another, each once the last has moved a drawn 20-50 m (jittered) from the source, driven by SUMO at
+the flow's speed along a fixed way, for as long as the scenario runs. The lane starts full
+(`initial_actors`), so the stream is there as the ego arrives; background traffic is kept off the
+source road, as the leaderboard's scenarios clear their source lanes. As the leaderboard's flows
+(constant velocity, ignoring vehicles, lights and signs), a flow vehicle holds its speed and brakes
+for nobody, the ego included, until it reaches the flow's last road (its sink), where SUMO drives it
+again: the ego must find a gap, the flow makes none.
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass, field
+
+from datagen.scenarios.actors import add_vehicle
+from datagen.scenarios.base import Movement, Scenario, crossing_movements, straight_on
+from datagen.scenarios.junctions import _approaches, _passage
+from datagen.worlds.traffic import BACKGROUND_PREFIX
+from expert.hazards import lane_changes
+from expert.roadgraph import approaches
+from expert.route import Command, JunctionPassage, Route, junction_passages
+from expert.world import RoadMap, WorldView
+
+START_M = 3.0  # front bumper of a new flow vehicle this far into its source lane
+FILL_BEFORE_END_M = 40.0  # the initial vehicles stop this far before the source lane's end
+BLIND = 0b00110  # SUMO speed mode: max accel and decel only (no safe speed, right of way or lights)
+DEFAULT_SPEED_MODE = 0b11111
+EXIT_WITHIN = 150.0  # HighwayExit: the lane change right starts this close before the off-ramp
+
+
+@dataclass
+class ActorFlow:
+    """A stream of vehicles along `roads`, entering lane `lane_index` of the first at `speed`,
+    spaced by a gap drawn from `gap` (metres, front to front) each time."""
+
+    scenario: Scenario
+    name: str
+    roads: list[str]
+    lane_index: int
+    speed: float
+    gap: tuple[float, float]
+    ids: list[str] = field(default_factory=list)
+    blind: list[str] = field(default_factory=list)  # those still driving blind, before the sink
+    next_gap: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.rng = random.Random(f"{self.scenario.rng.random()}-{self.name}")
+        self.lane = self.scenario.map.lanes[f"{self.roads[0]}_{self.lane_index}"]
+        self.speed = min(self.speed, self.lane.speed_limit)
+        self.scenario.world.close_road(self.roads[0])
+        self.next_gap = self.rng.uniform(*self.gap)
+
+    def fill(self) -> None:
+        """Clear the source lane of background traffic and fill it with the flow (`initial_actors`)."""
+        sim = self.scenario.sim
+        for vid in sim.lane.getLastStepVehicleIDs(self.lane.id):
+            if vid.startswith(BACKGROUND_PREFIX):
+                sim.vehicle.remove(vid)
+        front = self.lane.length - FILL_BEFORE_END_M
+        while front >= START_M:
+            self._insert(front)
+            front -= self.rng.uniform(*self.gap)
+
+    def step(self, view: WorldView) -> None:
+        """Keep the flow blind until its sink; insert the next vehicle once the last is `next_gap`
+        from the source (or gone from it)."""
+        sim = self.scenario.sim.vehicle
+        for vid in list(self.blind):
+            if vid not in view.vehicles.ids:
+                if vid not in sim.getIDList():  # arrived
+                    self.blind.remove(vid)
+                continue
+            if sim.getRoadID(vid) == self.roads[-1]:
+                sim.setSpeedMode(vid, DEFAULT_SPEED_MODE)
+                sim.setSpeed(vid, -1)
+                self.blind.remove(vid)
+            else:  # SUMO resets the speed mode of a vehicle as it is inserted
+                sim.setSpeedMode(vid, BLIND)
+        if self.ids:
+            last = self.ids[-1]
+            if last not in view.vehicles.ids and last in sim.getIDList():
+                return  # SUMO has not found room to insert it yet
+            on_source = last in view.vehicles.ids and sim.getRoadID(last) == self.roads[0]
+            if on_source and sim.getLanePosition(last) - START_M < self.next_gap:
+                return
+        self._insert(START_M)
+        self.next_gap = self.rng.uniform(*self.gap)
+
+    def _insert(self, front: float) -> None:
+        vid = f"{self.scenario.prefix}.{self.name}.{len(self.ids)}"
+        add_vehicle(self.scenario.world, vid, self.roads, self.lane_index, front, self.speed)
+        sim = self.scenario.sim.vehicle
+        sim.setLaneChangeMode(vid, 0)  # a flow keeps to its lane
+        sim.setSpeedMode(vid, BLIND)
+        sim.setSpeed(vid, self.speed)
+        self.ids.append(vid)
+        self.blind.append(vid)
+
+
+class _FlowScenario(Scenario):
+    """Flows that run from setup until the ego is `end_after` metres past the trigger."""
+
+    end_after = 40.0
+
+    def flows(self) -> list[ActorFlow]:
+        raise NotImplementedError
+
+    def setup(self) -> None:
+        self.actor_flows = self.flows()
+        for flow in self.actor_flows:
+            flow.fill()
+
+    def tick(self, view: WorldView, ego_s: float) -> None:
+        if ego_s > self.trigger_s + self.end_after:
+            return
+        for flow in self.actor_flows:
+            flow.step(view)
+
+    def gap(self) -> tuple[float, float]:
+        return (self.p["min_gap"], self.p["max_gap"])
+
+    def movement_flow(self, name: str, m: Movement) -> ActorFlow:
+        """A flow along a movement through a junction, from its road's lane of that movement."""
+        lane = self.map.lanes[m.lane]
+        return ActorFlow(self, name, list(m.roads), lane.index, self.p["speed"], self.gap())
+
+    def lane_flows(self, roads: list[str], lane_indices, speed: float) -> list[ActorFlow]:
+        return [ActorFlow(self, f"flow{i}", roads, i, speed, self.gap()) for i in lane_indices]
+
+
+# Highway: the on-ramp and the off-ramp ------------------------------------------------------------
+
+
+def _ramp_merge(route: Route, roadmap: RoadMap, trigger_s: float) -> tuple[JunctionPassage, list[str]]:
+    """The passage from the on-ramp nearest the trigger and the mainline road (then its
+    continuation past the merge) that the on-ramp joins."""
+    passage = _passage(route, roadmap, trigger_s)
+    ramp = roadmap.lanes[passage.entry_lane].road
+    mainline = next(r for r in approaches(roadmap, passage.junction) if r != ramp)
+    return passage, _onwards(roadmap, mainline)
+
+
+def _onwards(roadmap: RoadMap, road: str, count: int = 3) -> list[str]:
+    """`road` and up to `count - 1` roads straight on after it: a flow drives well past the place
+    it is for, rather than ending (vanishing) there."""
+    roads = [road]
+    while len(roads) < count and (ahead := straight_on(roadmap, roads[-1])) is not None:
+        roads.append(ahead[1])
+    return roads
+
+
+class EnterActorFlow(_FlowScenario):
+    name = "EnterActorFlow"
+    summary = "the ego joins a highway from the on-ramp into a continuous flow on every lane"
+    worlds = ("highway",)
+    pre_distance = (120.0, 220.0)
+    defaults = {"speed": 20.0, "min_gap": 22.0, "max_gap": 50.0}
+
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        return [
+            (p.s_in, p.s_in)
+            for p in junction_passages(route, roadmap)
+            if roadmap.lanes[p.entry_lane].road.startswith("onramp")
+        ]
+
+    def flows(self) -> list[ActorFlow]:
+        _, roads = _ramp_merge(self.route, self.map, self.trigger_s)
+        lanes = [ln.index for ln in self.map.lanes.values() if ln.road == roads[0]]
+        return self.lane_flows(roads, sorted(lanes), self.p["speed"])
+
+
+class MergerIntoSlowTraffic(EnterActorFlow):
+    name = "MergerIntoSlowTraffic"
+    summary = "the ego joins a highway from the on-ramp into a slow, dense flow in the lane it merges into"
+    defaults = {"speed": 7.0, "min_gap": 14.0, "max_gap": 26.0}
+
+    def flows(self) -> list[ActorFlow]:
+        _, roads = _ramp_merge(self.route, self.map, self.trigger_s)
+        return self.lane_flows(roads, [0], self.p["speed"])
+
+
+class HighwayExit(_FlowScenario):
+    name = "HighwayExit"
+    summary = "to take the exit the ego must change into the right lane through a fast flow in it"
+    worlds = ("highway",)
+    pre_distance = (110.0, 160.0)
+    defaults = {"speed": 19.0, "min_gap": 24.0, "max_gap": 50.0}
+    end_after = 10.0
+
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        # The start of the route's lane change right that leads to an off-ramp.
+        exits = [
+            p.s_in
+            for p in junction_passages(route, roadmap)
+            if roadmap.lanes[p.exit_lane].road.startswith("offramp")
+        ]
+        return [
+            (s, s)
+            for s, side in lane_changes(route)
+            if side < 0 and any(0.0 < exit_s - s < EXIT_WITHIN for exit_s in exits)
+        ]
+
+    def flows(self) -> list[ActorFlow]:
+        lane = self.map.lanes[self.route.lane_at(self.trigger_s + 1.0)]  # the lane changed into
+        return self.lane_flows(_onwards(self.map, lane.road), [lane.index], self.p["speed"])
+
+
+# Interurban junctions: turning left off and onto a road with flows -------------------------------
+
+
+def _unsignalised_left(roadmap: RoadMap, p: JunctionPassage) -> bool:
+    junction = roadmap.junctions.get(p.junction)
+    return (
+        p.command is Command.LEFT
+        and junction is not None
+        and junction.control == "priority"
+        and p.entry_lane not in roadmap.lane_signals
+        and roadmap.lanes[p.via_lane].must_yield
+    )
+
+
+class InterurbanActorFlow(_FlowScenario):
+    name = "InterurbanActorFlow"
+    summary = "the ego turns left off a priority road at an unsignalised junction across an oncoming flow"
+    defaults = {"speed": 10.0, "min_gap": 20.0, "max_gap": 50.0}
+
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        out = []
+        for p in junction_passages(route, roadmap):
+            if _unsignalised_left(roadmap, p) and _oncoming(roadmap, route, p) is not None:
+                out.append((p.s_in, p.s_in))
+        return out
+
+    def flows(self) -> list[ActorFlow]:
+        passage = _passage(self.route, self.map, self.trigger_s)
+        return [self.movement_flow("oncoming", _oncoming(self.map, self.route, passage))]
+
+
+def _oncoming(roadmap: RoadMap, route: Route, p: JunctionPassage) -> Movement | None:
+    """The opposite road's straight-on movement across the ego's left turn, with priority."""
+    opposite, _ = _approaches(roadmap, p)
+    return next(
+        (
+            m
+            for m in crossing_movements(roadmap, route, p)
+            if m.roads[0] == opposite and m.turn is Command.STRAIGHT and m.priority
+        ),
+        None,
+    )
+
+
+class InterurbanAdvancedActorFlow(_FlowScenario):
+    name = "InterurbanAdvancedActorFlow"
+    summary = (
+        "the ego turns left from a minor road onto a priority road: across the flow from the left, "
+        "into the flow from the right"
+    )
+    defaults = {"speed": 10.0, "min_gap": 20.0, "max_gap": 50.0}
+
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        return [
+            (p.s_in, p.s_in)
+            for p in junction_passages(route, roadmap)
+            if _unsignalised_left(roadmap, p) and len(_main_road_flows(roadmap, route, p)) == 2
+        ]
+
+    def flows(self) -> list[ActorFlow]:
+        passage = _passage(self.route, self.map, self.trigger_s)
+        movements = _main_road_flows(self.map, self.route, passage)
+        return [self.movement_flow(f"main{k}", m) for k, m in enumerate(movements)]
+
+
+def _main_road_flows(roadmap: RoadMap, route: Route, p: JunctionPassage) -> list[Movement]:
+    """The two straight-on movements of the crossing road with priority over the ego: one crossing
+    its path (from the left), one that its path merges into (from the right)."""
+    _, crossing = _approaches(roadmap, p)
+    out, roads = [], set()
+    for m in crossing_movements(roadmap, route, p):
+        if m.roads[0] in crossing and m.turn is Command.STRAIGHT and m.priority and m.roads[0] not in roads:
+            out.append(m)
+            roads.add(m.roads[0])
+    return out
