@@ -84,7 +84,6 @@ TIMEOUT_TYPES = frozenset(
         "HighwayMerge",
         "EnterActorFlow",
         "MergerIntoSlowTraffic",
-        "HighwayExit",
         "InterurbanActorFlow",
         "InterurbanAdvancedActorFlow",
     }

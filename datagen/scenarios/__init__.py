@@ -4,7 +4,6 @@ counterparts, each placing its actors relative to a trigger point on the route."
 from datagen.scenarios.base import Scenario, ScenarioSpec
 from datagen.scenarios.flows import (
     EnterActorFlow,
-    HighwayExit,
     InterurbanActorFlow,
     InterurbanAdvancedActorFlow,
     MergerIntoSlowTraffic,
@@ -47,7 +46,6 @@ SCENARIOS: dict[str, type[Scenario]] = {
         YieldToEmergencyVehicle,
         EnterActorFlow,
         MergerIntoSlowTraffic,
-        HighwayExit,
         InterurbanActorFlow,
         InterurbanAdvancedActorFlow,
     )

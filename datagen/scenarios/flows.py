@@ -1,6 +1,6 @@
 """Scenarios about streams of traffic (Leaderboard 2.0's actor-flow family): entering a highway into
-a flow, merging into slow traffic, cutting across a flow to leave the highway, and turning left
-across (and into) the flows of an interurban road.
+a flow, merging into slow traffic, and turning left across (and into) the flows of an interurban
+road.
 
 A flow is CARLA's ActorFlow: vehicles inserted into SUMO at the start of a source lane one after
 another, each once the last has moved a drawn 20-50 m (jittered) from the source, driven by SUMO at
@@ -21,7 +21,6 @@ from datagen.scenarios.actors import add_vehicle
 from datagen.scenarios.base import Movement, Scenario, crossing_movements, straight_on
 from datagen.scenarios.junctions import _approaches, _passage
 from datagen.worlds.traffic import BACKGROUND_PREFIX
-from expert.hazards import lane_changes
 from expert.roadgraph import approaches
 from expert.route import Command, JunctionPassage, Route, junction_passages
 from expert.world import RoadMap, WorldView
@@ -30,7 +29,6 @@ START_M = 3.0  # front bumper of a new flow vehicle this far into its source lan
 FILL_BEFORE_END_M = 40.0  # the initial vehicles stop this far before the source lane's end
 BLIND = 0b00110  # SUMO speed mode: max accel and decel only (no safe speed, right of way or lights)
 DEFAULT_SPEED_MODE = 0b11111
-EXIT_WITHIN = 150.0  # HighwayExit: the lane change right starts this close before the off-ramp
 
 
 @dataclass
@@ -183,33 +181,6 @@ class MergerIntoSlowTraffic(EnterActorFlow):
     def flows(self) -> list[ActorFlow]:
         _, roads = _ramp_merge(self.route, self.map, self.trigger_s)
         return self.lane_flows(roads, [0], self.p["speed"])
-
-
-class HighwayExit(_FlowScenario):
-    name = "HighwayExit"
-    summary = "to take the exit the ego must change into the right lane through a fast flow in it"
-    worlds = ("highway",)
-    pre_distance = (110.0, 160.0)
-    defaults = {"speed": 19.0, "min_gap": 24.0, "max_gap": 50.0}
-    end_after = 10.0
-
-    @classmethod
-    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
-        # The start of the route's lane change right that leads to an off-ramp.
-        exits = [
-            p.s_in
-            for p in junction_passages(route, roadmap)
-            if roadmap.lanes[p.exit_lane].road.startswith("offramp")
-        ]
-        return [
-            (s, s)
-            for s, side in lane_changes(route)
-            if side < 0 and any(0.0 < exit_s - s < EXIT_WITHIN for exit_s in exits)
-        ]
-
-    def flows(self) -> list[ActorFlow]:
-        lane = self.map.lanes[self.route.lane_at(self.trigger_s + 1.0)]  # the lane changed into
-        return self.lane_flows(_onwards(self.map, lane.road), [lane.index], self.p["speed"])
 
 
 # Interurban junctions: turning left off and onto a road with flows -------------------------------
