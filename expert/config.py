@@ -68,11 +68,19 @@ class HazardConfig:
     vehicle_growth: float = 0.5  # ...and grows this much per second of horizon
     walker_growth: float = 0.2
     stop_short: float = 1.0  # stop this far short of where the ego's track meets a conflict
-    # Before a lane change on the route (a merge from an acceleration lane, a lane change to an exit)
-    # vehicles behind the ego in the lane it moves into are forecast too, while the change has
-    # gone no more than `change_begun` metres: they are beside it offset `change_lateral` or more.
-    change_begun: float = 5.0
+    # Before a lane change on the route (hazards.merge_hazards): vehicles in the lane moved into,
+    # offset `change_lateral` to that plus `merge_lane_width` beside the ego, from `merge_lookahead`
+    # seconds before the change until a share `change_begun` of it is done (the ego's side still
+    # short of the lane line); the ego is taken to accelerate at `merge_accel` through the change,
+    # and must end it `merge_gap` metres ahead of them, plus `merge_closing_time` seconds of
+    # whatever speed they still close in at.
+    merge_lookahead: float = 3.0
+    change_begun: float = 0.3
     change_lateral: float = 1.5
+    merge_lane_width: float = 3.5
+    merge_accel: float = 2.0
+    merge_gap: float = 4.0
+    merge_closing_time: float = 1.5
     reach_margin: float = 1.0  # the walkers' cheap pre-test keeps this margin
     waited_for: float = 4.0  # a walker who stood still this long while we stood waits for us
     standing_walker: float = 0.1  # m/s: a walker slower than this stands...

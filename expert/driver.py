@@ -115,6 +115,7 @@ class Expert:
         out = []
         if not pushing_on:
             out += self.hazards.vehicle_hazards(view, s, swerve, vehicles, "" if lead is None else lead.id)
+        out += self.hazards.merge_hazards(view, s, vehicles)  # pushing into a closing car is no way out
         out += self.hazards.walker_hazards(view, s, swerve, walkers, waited)
         out += self.junctions.signals(view, s)
         out += self.junctions.stop_signs(view, s, vehicles, waited)

@@ -14,6 +14,7 @@ from expert.forecast import MIN_WALKER_SPEED, Tracks, forecast_vehicles, forecas
 from expert.geometry import boxes_corners, pairwise_overlap, wrap_angle
 from expert.path import DensePath
 from expert.plan import LeadingType, Source
+from expert.relation import ALONG_YAW
 from expert.route import Command, Route
 from expert.swerve import Swerve
 from expert.world import EgoState, Lane, WorldView
@@ -27,15 +28,6 @@ class HazardForecaster:
         self.waiting_walkers: set[str] = set()  # walkers standing still for us (see walker_hazards)
         self._track_of: tuple = (None, None)  # (view, ego_track of it)
         self.lane_changes = lane_changes(route)
-
-    def _changing_to(self, s: float, speed: float) -> int:
-        """The side (+1 left, -1 right, 0 none) of a route lane change the ego's forecast track
-        reaches and the ego has not yet gone into: until then it can still wait for a gap."""
-        reach = s + max(speed, self.cfg.min_track_speed) * self.cfg.horizon
-        for start, side in self.lane_changes:
-            if start - self.cfg.change_begun <= reach and s <= start + self.cfg.change_begun:
-                return side
-        return 0
 
     def ego_track(
         self, view: WorldView, s: float, swerve: Swerve | None
@@ -58,11 +50,7 @@ class HazardForecaster:
         if len(idx) == 0:
             return []
         heading = np.array([math.cos(ego.yaw), math.sin(ego.yaw)])
-        rel = tracks.xy[idx] - (ego.x, ego.y)
-        ahead = rel @ heading > -ego.length
-        side = self._changing_to(s, view.ego.speed)
-        if side:  # about to move into the next lane: who comes up behind in it matters too
-            ahead |= side * (rel @ np.array([-heading[1], heading[0]])) > self.cfg.change_lateral
+        ahead = (tracks.xy[idx] - (ego.x, ego.y)) @ heading > -ego.length
         idx = idx[ahead & np.array([view.vehicles.ids[i] != lead_id for i in idx], dtype=bool)]
         if len(idx) == 0:
             return []
@@ -86,6 +74,59 @@ class HazardForecaster:
                 )
             )
         return out
+
+    def merge_hazards(self, view: WorldView, s: float, tracks: Tracks) -> list[Candidate]:
+        """Before a route lane change (from an acceleration lane, towards an exit): vehicles behind
+        or beside the ego in the lane it moves into that would be closer than a safe gap behind it
+        when the change is done (the ego accelerating at `merge_accel` meanwhile) hold it before
+        the change; the car that comes up from behind then passes, and the ego merges behind it.
+        Looked at from `merge_lookahead` seconds before the change until a share `change_begun` of
+        it is done (the ego not yet over the lane line), while it can still wait; the box forecast
+        sees only what is ahead."""
+        cfg, ego = self.cfg, view.ego
+        change = self._change_ahead(s, ego.speed)
+        if change is None:
+            return []
+        start, end, side = change
+        idx = tracks.near(ego.x, ego.y, cfg.vehicle_radius)
+        if len(idx) == 0:
+            return []
+        heading = np.array([math.cos(ego.yaw), math.sin(ego.yaw)])
+        rel = tracks.xy[idx] - (ego.x, ego.y)
+        along, lateral = rel @ heading, side * (rel @ np.array([-heading[1], heading[0]]))
+        rel_yaw = wrap_angle(tracks.yaw[idx] - ego.yaw)
+        there = (lateral > cfg.change_lateral) & (lateral < cfg.change_lateral + cfg.merge_lane_width)
+        there &= (along < ego.length) & (np.abs(rel_yaw) < ALONG_YAW)
+        if not there.any():
+            return []
+        d = max(end - s, 0.0)  # the ego's travel to the end of the change...
+        v0, a = ego.speed, cfg.merge_accel
+        v_end = math.sqrt(v0 * v0 + 2.0 * a * d)
+        t_end = (v_end - v0) / a  # ...and the time it takes, accelerating
+        speed = tracks.speed[idx] * np.cos(rel_yaw)
+        lengths = (ego.length + view.vehicles.length[idx]) / 2
+        gap_then = d - along - speed * t_end - lengths  # behind the ego's rear when it is in the lane
+        need = cfg.merge_gap + cfg.merge_closing_time * np.maximum(speed - v_end, 0.0)
+        return [
+            Candidate(
+                LeadingType.VEHICLE,
+                view.vehicles.ids[idx[j]],
+                max(start - s, 0.0),
+                relative_yaw=float(rel_yaw[j]),
+                source=Source.FORECAST,
+                detail=view.vehicles.kinds[idx[j]].value,
+            )
+            for j in (there & (gap_then < need)).nonzero()[0]
+        ]
+
+    def _change_ahead(self, s: float, speed: float) -> tuple[float, float, int] | None:
+        """The route lane change the ego is about to make and can still wait for, if any."""
+        cfg = self.cfg
+        soon = s + max(speed, cfg.min_track_speed) * cfg.merge_lookahead
+        for start, end, side in self.lane_changes:
+            if start <= soon and s <= start + cfg.change_begun * (end - start):
+                return start, end, side
+        return None
 
     def walker_hazards(
         self, view: WorldView, s: float, swerve: Swerve | None, tracks: Tracks, waited: float
@@ -245,11 +286,14 @@ class HazardForecaster:
         return lengths, widths, reach
 
 
-def lane_changes(route: Route) -> list[tuple[float, int]]:
-    """(arc length where it starts, side: +1 left, -1 right) of each lane change the route blends in."""
+def lane_changes(route: Route) -> list[tuple[float, float, int]]:
+    """(arc length where it starts, where it ends, side: +1 left, -1 right) of each lane change the
+    route blends in."""
     sides = {Command.CHANGE_LANE_LEFT: 1, Command.CHANGE_LANE_RIGHT: -1}
     out = []
     for i, command in enumerate(route.commands):
         if command in sides and (i == 0 or route.commands[i - 1] != command):
-            out.append((float(route.s[i]), sides[command]))
-    return out
+            out.append([float(route.s[i]), float(route.s[i]), sides[command]])
+        if command in sides:
+            out[-1][1] = float(route.s[i])
+    return [tuple(c) for c in out]

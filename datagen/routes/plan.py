@@ -17,7 +17,8 @@ from expert.roadgraph import connections, road_lanes, turn_of
 from expert.route import ROUTE_SPACING, Command, Route
 from expert.world import RoadMap
 
-LANE_CHANGE_LENGTH = 30.0  # metres over which a route lane change is blended
+LANE_CHANGE_LENGTH = 30.0  # metres over which a route lane change is blended, at least...
+LANE_CHANGE_TIME = 2.5  # ...or this many seconds at the lane's limit (a highway change is longer)
 LANE_CHANGE_END_GAP = 10.0  # the change completes this far before the lane's end
 TARGET_SPACING = 200.0  # Leaderboard 2.0: target points at most this far apart
 
@@ -76,7 +77,8 @@ def _along_road(roadmap: RoadMap, current: str, target: str) -> list[_Piece]:
     n = max(2, int(np.ceil(lane.length / ROUTE_SPACING)) + 1)
     u = np.linspace(0.0, 1.0, n)
     a, b = _resample_fraction(lane.centre, u), _resample_fraction(other.centre, u)
-    change = min(LANE_CHANGE_LENGTH, 0.6 * lane.length) / max(lane.length, 1e-6)
+    blend = max(LANE_CHANGE_LENGTH, LANE_CHANGE_TIME * lane.speed_limit)
+    change = min(blend, 0.6 * lane.length) / max(lane.length, 1e-6)
     u1 = max(change, 1.0 - LANE_CHANGE_END_GAP / max(lane.length, 1e-6))
     u0 = u1 - change
     w = np.clip((u - u0) / max(u1 - u0, 1e-9), 0.0, 1.0)

@@ -109,9 +109,23 @@ class _FlowScenario(Scenario):
         raise NotImplementedError
 
     def setup(self) -> None:
+        self.clear_ego_entry()
         self.actor_flows = self.flows()
         for flow in self.actor_flows:
             flow.fill()
+
+    def clear_ego_entry(self) -> None:
+        """No background traffic on the ego's way to the trigger, nor more onto its last road
+        there (the leaderboard's flow scenarios clear the ego's entry: a background car that
+        cannot find a gap in a flow would otherwise stand in front of the ego)."""
+        sim = self.sim
+        last = self.route.index_at(self.trigger_s)
+        lanes = {lane for lane in self.route.lanes[: last + 1] if self.map.lanes[lane].junction is None}
+        for lane in lanes:
+            for vid in sim.lane.getLastStepVehicleIDs(lane):
+                if vid.startswith(BACKGROUND_PREFIX):
+                    sim.vehicle.remove(vid)
+        self.world.close_road(self.map.lanes[self.route.lanes[last]].road)
 
     def tick(self, view: WorldView, ego_s: float) -> None:
         if ego_s > self.trigger_s + self.end_after:
@@ -127,7 +141,10 @@ class _FlowScenario(Scenario):
         lane = self.map.lanes[m.lane]
         return ActorFlow(self, name, list(m.roads), lane.index, self.p["speed"], self.gap())
 
-    def lane_flows(self, roads: list[str], lane_indices, speed: float) -> list[ActorFlow]:
+    def lane_flows(self, roads: list[str], lane_indices) -> list[ActorFlow]:
+        """Flows along `roads` on the given lanes of the first, at `speed_factor` of its limit."""
+        limit = self.map.lanes[f"{roads[0]}_{lane_indices[0]}"].speed_limit
+        speed = self.p["speed_factor"] * limit
         return [ActorFlow(self, f"flow{i}", roads, i, speed, self.gap()) for i in lane_indices]
 
 
@@ -157,7 +174,10 @@ class EnterActorFlow(_FlowScenario):
     summary = "the ego joins a highway from the on-ramp into a continuous flow on every lane"
     worlds = ("highway",)
     pre_distance = (120.0, 220.0)
-    defaults = {"speed": 20.0, "min_gap": 22.0, "max_gap": 50.0}
+    # The flow at 55 % of the limit, slower than the expert's cruise (72 %, at most 20 m/s): a flow
+    # brakes for nobody, so a merging car must be able to end up at its speed (LB2's routes set
+    # flow_speed per route).
+    defaults = {"speed_factor": 0.55, "min_gap": 20.0, "max_gap": 50.0}
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
@@ -170,17 +190,17 @@ class EnterActorFlow(_FlowScenario):
     def flows(self) -> list[ActorFlow]:
         _, roads = _ramp_merge(self.route, self.map, self.trigger_s)
         lanes = [ln.index for ln in self.map.lanes.values() if ln.road == roads[0]]
-        return self.lane_flows(roads, sorted(lanes), self.p["speed"])
+        return self.lane_flows(roads, sorted(lanes))
 
 
 class MergerIntoSlowTraffic(EnterActorFlow):
     name = "MergerIntoSlowTraffic"
     summary = "the ego joins a highway from the on-ramp into a slow, dense flow in the lane it merges into"
-    defaults = {"speed": 7.0, "min_gap": 14.0, "max_gap": 26.0}
+    defaults = {"speed_factor": 0.3, "min_gap": 14.0, "max_gap": 26.0}
 
     def flows(self) -> list[ActorFlow]:
         _, roads = _ramp_merge(self.route, self.map, self.trigger_s)
-        return self.lane_flows(roads, [0], self.p["speed"])
+        return self.lane_flows(roads, [0])
 
 
 # Interurban junctions: turning left off and onto a road with flows -------------------------------
