@@ -85,7 +85,6 @@ TIMEOUT_TYPES = frozenset(
         "EnterActorFlow",
         "MergerIntoSlowTraffic",
         "InterurbanActorFlow",
-        "InterurbanAdvancedActorFlow",
     }
 )
 # Types that have a TwoWays variant (the ego passes an obstacle through the oncoming lane): while it

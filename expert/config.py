@@ -208,6 +208,7 @@ class ExpertConfig:
     standing_speed: float = 0.1  # below this the ego stands (waiting, stuck)
     stuck_ticks: int = 170  # standing this long for a forecast conflict: push on...
     push_on: float = 2.0  # ...ignoring forecast conflicts and right of way for this many seconds
+    stuck_on_speed: float = 1.0  # a conflict counts towards stuck_ticks while its car is slower than this
     reason_margin: float = 0.5  # the commentary gives the limit's reason within this of the desired speed
     waiting_speed: float = 1.0  # below this, held behind an obstacle, the commentary says it waits
     changed_route: float = 0.1  # a committed swerve shifting the path more than this: changed_route

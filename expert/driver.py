@@ -43,7 +43,7 @@ class Expert:
         self.route, self.map, self.dt = route, roadmap, dt
         self.cfg = cfg = config or ExpertConfig()
         self.path = DensePath(route, roadmap, cfg.speed)
-        self.junctions = JunctionRules(route, roadmap, cfg.junctions)
+        self.junctions = JunctionRules(route, roadmap, cfg.junctions, self.path)
         crossings = [(cs, roadmap.lanes[lane]) for cs, lane in route_crossings(route, roadmap)]
         self.hazards = HazardForecaster(route, self.path, crossings, cfg.hazards)
         self.swerves = SwervePlanner(route, roadmap, self.path, cfg.swerve)
@@ -126,12 +126,15 @@ class Expert:
 
     def _unblock(self, view: WorldView, decision: Decision) -> None:
         """Push on after standing too long for a forecast conflict that never clears (a car waiting
-        for us). Never against a car coming head-on while out in the oncoming lane: pushing on
-        there is the collision the wait avoids."""
+        for us: it stands too). Never against a car coming head-on while out in the oncoming lane,
+        nor into one that is moving (a stream of traffic with priority): pushing on there is the
+        collision the wait avoids."""
         cfg, c = self.cfg, decision.chosen
         sw = self.swerves.obstacle
         passing = sw is not None and sw.committed and self.ego_s > sw.a0
         conflict = c is not None and c.type is LeadingType.VEHICLE and c.source is not Source.AHEAD
+        if conflict and c.id in view.vehicles.ids:
+            conflict = view.vehicles.speed[view.vehicles.index(c.id)] < cfg.stuck_on_speed
         head_on = passing and conflict and cfg.relation.oncoming(abs(c.relative_yaw))
         standing = view.ego.speed < cfg.standing_speed and decision.target < cfg.standing_speed
         self.stuck = self.stuck + 1 if (standing and conflict and not head_on) else 0

@@ -14,6 +14,7 @@ from expert.config import JunctionConfig
 from expert.forecast import Tracks
 from expert.geometry import wrap_angle
 from expert.idm import comfortable_decel
+from expert.path import DensePath
 from expert.plan import LeadingType, Source
 from expert.roadgraph import approaches
 from expert.route import JunctionPassage, Route, junction_passages
@@ -35,9 +36,15 @@ class StopState:
 
 
 class JunctionRules:
-    def __init__(self, route: Route, roadmap: RoadMap, cfg: JunctionConfig) -> None:
+    def __init__(self, route: Route, roadmap: RoadMap, cfg: JunctionConfig, path: DensePath) -> None:
         self.map, self.cfg = roadmap, cfg
         self.passages = junction_passages(route, roadmap)
+        # The speed the ego can hold through each passage (a tight turn is slower than
+        # crossing_speed): the time it needs to cross is worked out at no more than this.
+        self.turn_speed = {
+            p.s_in: float(path.v_curve[path.index(np.arange(p.s_in, p.s_out + 1e-9, 0.5))].min())
+            for p in self.passages
+        }
         self._approaches = {p.junction: approaches(roadmap, p.junction) for p in self.passages}
         self.stops: dict[int, StopState] = {}  # passage index -> the ego at its stop sign
         self.stop_queue: dict[str, dict[str, float]] = {}  # junction -> vehicle -> when it stopped at a line
@@ -150,10 +157,8 @@ class JunctionRules:
         ego_road = self.map.lanes[p.entry_lane].road
         distance = cfg.cross_fraction * (p.s_out - s) + cfg.cross_extra
         margin = cfg.gap_margin if waited < cfg.patience else cfg.patient_gap_margin
-        t_clear = (
-            max(distance / max(view.ego.speed, cfg.crossing_speed), math.sqrt(2 * distance / cfg.start_accel))
-            + margin
-        )
+        speed = min(max(view.ego.speed, cfg.crossing_speed), self.turn_speed[p.s_in])
+        t_clear = max(distance / speed, math.sqrt(2 * distance / cfg.start_accel)) + margin
         out = []
         signals = self.map.lane_signals
         for road, a in self._approaches[p.junction].items():

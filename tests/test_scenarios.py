@@ -59,7 +59,7 @@ def lateral_to_route(episode: Episode, xy, hint: float) -> tuple[float, float]:
 
 def test_catalogue_has_the_sixteen_types():
     assert len(CORE_SCENARIOS) == 16 and set(CORE_SCENARIOS) <= set(SCENARIOS)
-    flows = {"EnterActorFlow", "MergerIntoSlowTraffic", "InterurbanActorFlow", "InterurbanAdvancedActorFlow"}
+    flows = {"EnterActorFlow", "MergerIntoSlowTraffic", "InterurbanActorFlow"}
     assert flows <= set(SCENARIOS) - set(CORE_SCENARIOS)
     assert all(cls.summary and cls.worlds for cls in SCENARIOS.values())
 

@@ -5,7 +5,6 @@ from datagen.scenarios.base import Scenario, ScenarioSpec
 from datagen.scenarios.flows import (
     EnterActorFlow,
     InterurbanActorFlow,
-    InterurbanAdvancedActorFlow,
     MergerIntoSlowTraffic,
 )
 from datagen.scenarios.junctions import (
@@ -47,7 +46,6 @@ SCENARIOS: dict[str, type[Scenario]] = {
         EnterActorFlow,
         MergerIntoSlowTraffic,
         InterurbanActorFlow,
-        InterurbanAdvancedActorFlow,
     )
 }
 

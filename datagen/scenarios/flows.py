@@ -1,6 +1,5 @@
 """Scenarios about streams of traffic (Leaderboard 2.0's actor-flow family): entering a highway into
-a flow, merging into slow traffic, and turning left across (and into) the flows of an interurban
-road.
+a flow, merging into slow traffic, and turning left off an interurban road across an oncoming flow.
 
 A flow is CARLA's ActorFlow: vehicles inserted into SUMO at the start of a source lane one after
 another, each once the last has moved a drawn 20-50 m (jittered) from the source, driven by SUMO at
@@ -139,7 +138,8 @@ class _FlowScenario(Scenario):
     def movement_flow(self, name: str, m: Movement) -> ActorFlow:
         """A flow along a movement through a junction, from its road's lane of that movement."""
         lane = self.map.lanes[m.lane]
-        return ActorFlow(self, name, list(m.roads), lane.index, self.p["speed"], self.gap())
+        speed = self.p["speed_factor"] * lane.speed_limit
+        return ActorFlow(self, name, list(m.roads), lane.index, speed, self.gap())
 
     def lane_flows(self, roads: list[str], lane_indices) -> list[ActorFlow]:
         """Flows along `roads` on the given lanes of the first, at `speed_factor` of its limit."""
@@ -174,10 +174,10 @@ class EnterActorFlow(_FlowScenario):
     summary = "the ego joins a highway from the on-ramp into a continuous flow on every lane"
     worlds = ("highway",)
     pre_distance = (120.0, 220.0)
-    # The flow at 55 % of the limit, slower than the expert's cruise (72 %, at most 20 m/s): a flow
-    # brakes for nobody, so a merging car must be able to end up at its speed (LB2's routes set
-    # flow_speed per route).
-    defaults = {"speed_factor": 0.55, "min_gap": 20.0, "max_gap": 50.0}
+    # Leaderboard 2.0's training routes run this flow at 15-20 m/s, 15-70 m apart; here 55 % of the
+    # limit, below the expert's cruise (72 %, at most 20 m/s): a flow brakes for nobody, so a car
+    # that merges must be able to end up at its speed.
+    defaults = {"speed_factor": 0.55, "min_gap": 20.0, "max_gap": 60.0}
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
@@ -196,6 +196,7 @@ class EnterActorFlow(_FlowScenario):
 class MergerIntoSlowTraffic(EnterActorFlow):
     name = "MergerIntoSlowTraffic"
     summary = "the ego joins a highway from the on-ramp into a slow, dense flow in the lane it merges into"
+    # LB2's training routes: 10-12 m/s, 10-40 m apart; here 30 % of the limit (7-9 m/s), 14-26 m.
     defaults = {"speed_factor": 0.3, "min_gap": 14.0, "max_gap": 26.0}
 
     def flows(self) -> list[ActorFlow]:
@@ -220,7 +221,7 @@ def _unsignalised_left(roadmap: RoadMap, p: JunctionPassage) -> bool:
 class InterurbanActorFlow(_FlowScenario):
     name = "InterurbanActorFlow"
     summary = "the ego turns left off a priority road at an unsignalised junction across an oncoming flow"
-    defaults = {"speed": 10.0, "min_gap": 20.0, "max_gap": 50.0}
+    defaults = {"speed_factor": 0.9, "min_gap": 40.0, "max_gap": 90.0}  # LB2: 20 m/s, 35-120 m
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
@@ -246,37 +247,3 @@ def _oncoming(roadmap: RoadMap, route: Route, p: JunctionPassage) -> Movement | 
         ),
         None,
     )
-
-
-class InterurbanAdvancedActorFlow(_FlowScenario):
-    name = "InterurbanAdvancedActorFlow"
-    summary = (
-        "the ego turns left from a minor road onto a priority road: across the flow from the left, "
-        "into the flow from the right"
-    )
-    defaults = {"speed": 10.0, "min_gap": 20.0, "max_gap": 50.0}
-
-    @classmethod
-    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
-        return [
-            (p.s_in, p.s_in)
-            for p in junction_passages(route, roadmap)
-            if _unsignalised_left(roadmap, p) and len(_main_road_flows(roadmap, route, p)) == 2
-        ]
-
-    def flows(self) -> list[ActorFlow]:
-        passage = _passage(self.route, self.map, self.trigger_s)
-        movements = _main_road_flows(self.map, self.route, passage)
-        return [self.movement_flow(f"main{k}", m) for k, m in enumerate(movements)]
-
-
-def _main_road_flows(roadmap: RoadMap, route: Route, p: JunctionPassage) -> list[Movement]:
-    """The two straight-on movements of the crossing road with priority over the ego: one crossing
-    its path (from the left), one that its path merges into (from the right)."""
-    _, crossing = _approaches(roadmap, p)
-    out, roads = [], set()
-    for m in crossing_movements(roadmap, route, p):
-        if m.roads[0] in crossing and m.turn is Command.STRAIGHT and m.priority and m.roads[0] not in roads:
-            out.append(m)
-            roads.add(m.roads[0])
-    return out
