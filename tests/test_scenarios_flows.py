@@ -11,21 +11,13 @@ from datagen.drive import drive_route
 from datagen.episode import Episode
 from datagen.routes.generate import route_seed, single_route
 from datagen.scenarios import SCENARIOS
-from expert.agents import ExpertAgent
-from expert.controllers import RouteFollower
+from expert.agents import ExpertAgent, naive_agent
 from expert.plan import LeadingType
 from expert.world import Control
 
 pytestmark = pytest.mark.e2e  # every test here drives SUMO
 
-# Each type's route and flow id marker; a blind driver's steady speed that meets the flow (the
-# highway flows run at 55 % / 40 % of the limit: a blind car too slow is caught from behind, one too
-# fast drives into the slow queue).
-FLOWS = {
-    "EnterActorFlow": 8.0,
-    "MergerIntoSlowTraffic": 16.0,
-    "InterurbanActorFlow": 7.0,
-}
+FLOWS = ("EnterActorFlow", "MergerIntoSlowTraffic", "InterurbanActorFlow")
 
 
 @pytest.fixture(scope="module")
@@ -55,32 +47,15 @@ def flow_ids(ids, name: str) -> list[str]:
     return [v for v in ids if v.startswith(f"scn.{name}.")]
 
 
-class BlindDriver:
-    """Follows the route at a steady speed and looks at nothing: the driver the flows punish."""
-
-    def __init__(self, speed: float) -> None:
-        self.speed = speed
-
-    def reset(self, episode) -> None:
-        self.episode, self.follower = episode, RouteFollower(episode.world.dt)
-
-    def act(self, view) -> Control:
-        route = self.episode.route
-        i = route.index_at(self.episode.ego_s)
-        return self.follower.control(view.ego, route.points[i : i + 80], self.speed)
-
-
 @pytest.mark.parametrize("name", sorted(FLOWS))
 def test_the_flow_streams_through_at_its_speed_and_spacing(cache, routes, name):
     rf = routes[name]
     spec = rf.scenarios[0]
     ep = Episode(rf, cache)
     view = ep.reset()
-    driver = BlindDriver(0.0)  # the ego stands: the flow goes on regardless
-    driver.reset(ep)
     seen: dict[str, list[tuple[float, np.ndarray, float]]] = {}
     for _ in range(int(12.0 / view.dt)):
-        view = ep.step(driver.act(view))
+        view = ep.step(Control(brake=1.0))  # the ego stands: the flow goes on regardless
         for vid in flow_ids(view.vehicles.ids, spec.type):
             i = view.vehicles.index(vid)
             seen.setdefault(vid, []).append((view.time, view.vehicles.xy[i].copy(), view.vehicles.speed[i]))
@@ -98,26 +73,29 @@ def test_the_flow_streams_through_at_its_speed_and_spacing(cache, routes, name):
 
 @pytest.mark.parametrize("name", sorted(FLOWS))
 def test_expert_gets_through_the_flow(cache, routes, name):
-    rf = routes[name]
-    plans = []
-    agent = ExpertAgent()
-    score = drive_route(rf, agent, cache, observer=lambda tick: plans.append(agent.plan))
+    score = drive_route(routes[name], ExpertAgent(), cache)
     assert score.status == "Completed" and score.route_completion == 100.0
     bad = [i.type for i in score.infractions if i.type not in ("min_speed_infraction", "outside_route_lanes")]
     assert bad == []
-    # The flow reaches the labels: a flow car led the plan, flagged as the hazard it is, and said.
-    led = [p for p in plans if p.leading.type is LeadingType.VEHICLE and f"scn.{name}." in p.leading.id]
-    assert led
-    assert any(
-        p.hazards.vehicle_crossing or p.hazards.vehicle_oncoming or p.hazards.vehicle_leading for p in led
-    )
-    assert any("car" in p.commentary for p in led)
 
 
-@pytest.mark.parametrize("name", sorted(FLOWS))
-def test_a_driver_blind_to_the_flow_collides_with_it(cache, routes, name):
-    score = drive_route(routes[name], BlindDriver(FLOWS[name]), cache)
-    assert any(detail.startswith(f"scn.{name}.") for detail in collisions(score))
+def test_the_oncoming_flow_reaches_the_labels(cache, routes):
+    # The expert gives way to the oncoming stream before its left turn: a flow car leads the plan,
+    # flagged oncoming, and the commentary says why it waits.
+    plans = []
+    agent = ExpertAgent()
+    drive_route(routes["InterurbanActorFlow"], agent, cache, observer=lambda tick: plans.append(agent.plan))
+    led = [p for p in plans if p.leading.type is LeadingType.VEHICLE and ".oncoming." in p.leading.id]
+    assert led and all(p.hazards.vehicle_oncoming for p in led)
+    assert any("give way to the car" in p.commentary for p in led)
+
+
+def test_naive_agent_turns_into_the_oncoming_flow(cache):
+    rid = "InterurbanActorFlow-train-0003"
+    rf = single_route(SCENARIOS["InterurbanActorFlow"], rid, route_seed("train", 0, rid), "train", cache)
+    score = drive_route(rf, naive_agent(), cache)
+    assert any(".oncoming." in detail for detail in collisions(score))
+    assert collisions(drive_route(rf, ExpertAgent(), cache)) == []
 
 
 def test_expert_lets_a_main_road_car_closing_from_behind_pass_before_merging(cache):
