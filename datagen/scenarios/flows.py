@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from datagen.scenarios.actors import add_vehicle
 from datagen.scenarios.base import Movement, Scenario, crossing_movements, straight_on
 from datagen.scenarios.junctions import _approaches, _passage
+from datagen.scenarios.vehicles import onramp_merges
 from datagen.worlds.traffic import BACKGROUND_PREFIX
 from expert.roadgraph import approaches
 from expert.route import Command, JunctionPassage, Route, junction_passages
@@ -181,11 +182,7 @@ class EnterActorFlow(_FlowScenario):
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
-        return [
-            (p.s_in, p.s_in)
-            for p in junction_passages(route, roadmap)
-            if roadmap.lanes[p.entry_lane].road.startswith("onramp")
-        ]
+        return onramp_merges(route, roadmap)
 
     def flows(self) -> list[ActorFlow]:
         _, roads = _ramp_merge(self.route, self.map, self.trigger_s)

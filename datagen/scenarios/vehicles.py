@@ -147,6 +147,15 @@ class YieldToEmergencyVehicle(Scenario):
         v.setSignals(self.ev, 0b1 << 11)  # the emergency blue light bit
 
 
+def onramp_merges(route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+    """Where the route enters a junction from an on-ramp (the merge onto the highway)."""
+    return [
+        (p.s_in, p.s_in)
+        for p in junction_passages(route, roadmap)
+        if roadmap.lanes[p.entry_lane].road.startswith("onramp")
+    ]
+
+
 class HighwayMerge(Scenario):
     name = "HighwayMerge"
     summary = "the ego enters a highway from the on-ramp into flowing traffic"
@@ -156,11 +165,7 @@ class HighwayMerge(Scenario):
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
-        return [
-            (p.s_in, p.s_in)
-            for p in junction_passages(route, roadmap)
-            if roadmap.lanes[p.entry_lane].road.startswith("onramp")
-        ]
+        return onramp_merges(route, roadmap)
 
     def setup(self) -> None:
         passage = min(junction_passages(self.route, self.map), key=lambda p: abs(p.s_in - self.trigger_s))
