@@ -82,6 +82,9 @@ TIMEOUT_TYPES = frozenset(
         "NonSignalizedJunction",
         "ParkingExit",
         "HighwayMerge",
+        "EnterActorFlow",
+        "MergerIntoSlowTraffic",
+        "InterurbanActorFlow",
     }
 )
 # Types that have a TwoWays variant (the ego passes an obstacle through the oncoming lane): while it

@@ -1,0 +1,246 @@
+"""Scenarios about streams of traffic (Leaderboard 2.0's actor-flow family): entering a highway into
+a flow, merging into slow traffic, and turning left off an interurban road across an oncoming flow.
+
+A flow is CARLA's ActorFlow: vehicles inserted into SUMO at the start of a source lane one after
+another, each once the last has moved a drawn 20-50 m (jittered) from the source, driven by SUMO at
+the flow's speed along a fixed way, for as long as the scenario runs. The lane starts full
+(`initial_actors`), so the stream is there as the ego arrives; background traffic is kept off the
+source road, as the leaderboard's scenarios clear their source lanes. As the leaderboard's flows
+(constant velocity, ignoring vehicles, lights and signs), a flow vehicle holds its speed and brakes
+for nobody, the ego included, until it reaches the flow's last road (its sink), where SUMO drives it
+again: the ego must find a gap, the flow makes none.
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass, field
+
+from datagen.scenarios.actors import add_vehicle
+from datagen.scenarios.base import Movement, Scenario, crossing_movements, straight_on
+from datagen.scenarios.junctions import _approaches, _passage
+from datagen.scenarios.vehicles import onramp_merges
+from datagen.worlds.traffic import BACKGROUND_PREFIX
+from expert.roadgraph import approaches
+from expert.route import Command, JunctionPassage, Route, junction_passages
+from expert.world import RoadMap, WorldView
+
+START_M = 3.0  # front bumper of a new flow vehicle this far into its source lane
+FILL_BEFORE_END_M = 40.0  # the initial vehicles stop this far before the source lane's end
+BLIND = 0b00110  # SUMO speed mode: max accel and decel only (no safe speed, right of way or lights)
+DEFAULT_SPEED_MODE = 0b11111
+
+
+@dataclass
+class ActorFlow:
+    """A stream of vehicles along `roads`, entering lane `lane_index` of the first at `speed`,
+    spaced by a gap drawn from `gap` (metres, front to front) each time."""
+
+    scenario: Scenario
+    name: str
+    roads: list[str]
+    lane_index: int
+    speed: float
+    gap: tuple[float, float]
+    ids: list[str] = field(default_factory=list)
+    blind: list[str] = field(default_factory=list)  # those still driving blind, before the sink
+    next_gap: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.rng = random.Random(f"{self.scenario.rng.random()}-{self.name}")
+        self.lane = self.scenario.map.lanes[f"{self.roads[0]}_{self.lane_index}"]
+        self.speed = min(self.speed, self.lane.speed_limit)
+        self.scenario.world.close_road(self.roads[0])
+        self.next_gap = self.rng.uniform(*self.gap)
+
+    def fill(self) -> None:
+        """Clear the source lane of background traffic and fill it with the flow (`initial_actors`)."""
+        sim = self.scenario.sim
+        for vid in sim.lane.getLastStepVehicleIDs(self.lane.id):
+            if vid.startswith(BACKGROUND_PREFIX):
+                sim.vehicle.remove(vid)
+        front = self.lane.length - FILL_BEFORE_END_M
+        while front >= START_M:
+            self._insert(front)
+            front -= self.rng.uniform(*self.gap)
+
+    def step(self, view: WorldView) -> None:
+        """Keep the flow blind until its sink; insert the next vehicle once the last is `next_gap`
+        from the source (or gone from it)."""
+        sim = self.scenario.sim.vehicle
+        for vid in list(self.blind):
+            if vid not in view.vehicles.ids:
+                if vid not in sim.getIDList():  # arrived
+                    self.blind.remove(vid)
+                continue
+            if sim.getRoadID(vid) == self.roads[-1]:
+                sim.setSpeedMode(vid, DEFAULT_SPEED_MODE)
+                sim.setSpeed(vid, -1)
+                self.blind.remove(vid)
+            else:  # SUMO resets the speed mode of a vehicle as it is inserted
+                sim.setSpeedMode(vid, BLIND)
+        if self.ids:
+            last = self.ids[-1]
+            if last not in view.vehicles.ids and last in sim.getIDList():
+                return  # SUMO has not found room to insert it yet
+            on_source = last in view.vehicles.ids and sim.getRoadID(last) == self.roads[0]
+            if on_source and sim.getLanePosition(last) - START_M < self.next_gap:
+                return
+        self._insert(START_M)
+        self.next_gap = self.rng.uniform(*self.gap)
+
+    def _insert(self, front: float) -> None:
+        vid = f"{self.scenario.prefix}.{self.name}.{len(self.ids)}"
+        add_vehicle(self.scenario.world, vid, self.roads, self.lane_index, front, self.speed)
+        sim = self.scenario.sim.vehicle
+        sim.setLaneChangeMode(vid, 0)  # a flow keeps to its lane
+        sim.setSpeedMode(vid, BLIND)
+        sim.setSpeed(vid, self.speed)
+        self.ids.append(vid)
+        self.blind.append(vid)
+
+
+class _FlowScenario(Scenario):
+    """Flows that run from setup until the ego is `end_after` metres past the trigger."""
+
+    end_after = 40.0
+
+    def flows(self) -> list[ActorFlow]:
+        raise NotImplementedError
+
+    def setup(self) -> None:
+        self.clear_ego_entry()
+        self.actor_flows = self.flows()
+        for flow in self.actor_flows:
+            flow.fill()
+
+    def clear_ego_entry(self) -> None:
+        """No background traffic on the ego's way to the trigger, nor more onto its last road
+        there (the leaderboard's flow scenarios clear the ego's entry: a background car that
+        cannot find a gap in a flow would otherwise stand in front of the ego)."""
+        sim = self.sim
+        last = self.route.index_at(self.trigger_s)
+        lanes = {lane for lane in self.route.lanes[: last + 1] if self.map.lanes[lane].junction is None}
+        for lane in lanes:
+            for vid in sim.lane.getLastStepVehicleIDs(lane):
+                if vid.startswith(BACKGROUND_PREFIX):
+                    sim.vehicle.remove(vid)
+        self.world.close_road(self.map.lanes[self.route.lanes[last]].road)
+
+    def tick(self, view: WorldView, ego_s: float) -> None:
+        if ego_s > self.trigger_s + self.end_after:
+            return
+        for flow in self.actor_flows:
+            flow.step(view)
+
+    def gap(self) -> tuple[float, float]:
+        return (self.p["min_gap"], self.p["max_gap"])
+
+    def movement_flow(self, name: str, m: Movement) -> ActorFlow:
+        """A flow along a movement through a junction, from its road's lane of that movement."""
+        lane = self.map.lanes[m.lane]
+        speed = self.p["speed_factor"] * lane.speed_limit
+        return ActorFlow(self, name, list(m.roads), lane.index, speed, self.gap())
+
+    def lane_flows(self, roads: list[str], lane_indices) -> list[ActorFlow]:
+        """Flows along `roads` on the given lanes of the first, at `speed_factor` of its limit."""
+        limit = self.map.lanes[f"{roads[0]}_{lane_indices[0]}"].speed_limit
+        speed = self.p["speed_factor"] * limit
+        return [ActorFlow(self, f"flow{i}", roads, i, speed, self.gap()) for i in lane_indices]
+
+
+# Highway: the on-ramp and the off-ramp ------------------------------------------------------------
+
+
+def _ramp_merge(route: Route, roadmap: RoadMap, trigger_s: float) -> tuple[JunctionPassage, list[str]]:
+    """The passage from the on-ramp nearest the trigger and the mainline road (then its
+    continuation past the merge) that the on-ramp joins."""
+    passage = _passage(route, roadmap, trigger_s)
+    ramp = roadmap.lanes[passage.entry_lane].road
+    mainline = next(r for r in approaches(roadmap, passage.junction) if r != ramp)
+    return passage, _onwards(roadmap, mainline)
+
+
+def _onwards(roadmap: RoadMap, road: str, count: int = 3) -> list[str]:
+    """`road` and up to `count - 1` roads straight on after it: a flow drives well past the place
+    it is for, rather than ending (vanishing) there."""
+    roads = [road]
+    while len(roads) < count and (ahead := straight_on(roadmap, roads[-1])) is not None:
+        roads.append(ahead[1])
+    return roads
+
+
+class EnterActorFlow(_FlowScenario):
+    name = "EnterActorFlow"
+    summary = "the ego joins a highway from the on-ramp into a continuous flow on every lane"
+    worlds = ("highway",)
+    pre_distance = (120.0, 220.0)
+    # Leaderboard 2.0's training routes run this flow at 15-20 m/s, 15-70 m apart; here 55 % of the
+    # limit, below the expert's cruise (72 %, at most 20 m/s): a flow brakes for nobody, so a car
+    # that merges must be able to end up at its speed.
+    defaults = {"speed_factor": 0.55, "min_gap": 20.0, "max_gap": 60.0}
+
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        return onramp_merges(route, roadmap)
+
+    def flows(self) -> list[ActorFlow]:
+        _, roads = _ramp_merge(self.route, self.map, self.trigger_s)
+        lanes = [ln.index for ln in self.map.lanes.values() if ln.road == roads[0]]
+        return self.lane_flows(roads, sorted(lanes))
+
+
+class MergerIntoSlowTraffic(EnterActorFlow):
+    name = "MergerIntoSlowTraffic"
+    summary = "the ego joins a highway from the on-ramp into a slow, dense flow in the lane it merges into"
+    # LB2's training routes: 10-12 m/s, 10-40 m apart; here 30 % of the limit (7-9 m/s), 14-26 m.
+    defaults = {"speed_factor": 0.3, "min_gap": 14.0, "max_gap": 26.0}
+
+    def flows(self) -> list[ActorFlow]:
+        _, roads = _ramp_merge(self.route, self.map, self.trigger_s)
+        return self.lane_flows(roads, [0])
+
+
+# Interurban junctions: turning left off and onto a road with flows -------------------------------
+
+
+def _unsignalised_left(roadmap: RoadMap, p: JunctionPassage) -> bool:
+    junction = roadmap.junctions.get(p.junction)
+    return (
+        p.command is Command.LEFT
+        and junction is not None
+        and junction.control == "priority"
+        and p.entry_lane not in roadmap.lane_signals
+        and roadmap.lanes[p.via_lane].must_yield
+    )
+
+
+class InterurbanActorFlow(_FlowScenario):
+    name = "InterurbanActorFlow"
+    summary = "the ego turns left off a priority road at an unsignalised junction across an oncoming flow"
+    defaults = {"speed_factor": 0.9, "min_gap": 40.0, "max_gap": 90.0}  # LB2: 20 m/s, 35-120 m
+
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        out = []
+        for p in junction_passages(route, roadmap):
+            if _unsignalised_left(roadmap, p) and _oncoming(roadmap, route, p) is not None:
+                out.append((p.s_in, p.s_in))
+        return out
+
+    def flows(self) -> list[ActorFlow]:
+        passage = _passage(self.route, self.map, self.trigger_s)
+        return [self.movement_flow("oncoming", _oncoming(self.map, self.route, passage))]
+
+
+def _oncoming(roadmap: RoadMap, route: Route, p: JunctionPassage) -> Movement | None:
+    """The opposite road's straight-on movement across the ego's left turn, with priority."""
+    opposite, _ = _approaches(roadmap, p)
+    return next(
+        (
+            m
+            for m in crossing_movements(roadmap, route, p)
+            if m.roads[0] == opposite and m.turn is Command.STRAIGHT and m.priority
+        ),
+        None,
+    )

@@ -1,0 +1,107 @@
+"""The traffic-flow scenarios (EnterActorFlow, MergerIntoSlowTraffic, InterurbanActorFlow) and the
+expert's merge onto a highway, in real SUMO: the flows do their part, the expert gets through them
+with no collision, and a driver blind to them does not."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from datagen.drive import drive_route
+from datagen.episode import Episode
+from datagen.routes.generate import route_seed, single_route
+from datagen.scenarios import SCENARIOS
+from expert.agents import ExpertAgent, naive_agent
+from expert.plan import LeadingType
+from expert.world import Control
+
+pytestmark = pytest.mark.e2e  # every test here drives SUMO
+
+FLOWS = ("EnterActorFlow", "MergerIntoSlowTraffic", "InterurbanActorFlow")
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("flow-maps")
+
+
+@pytest.fixture(scope="module")
+def routes(cache):
+    made = {}
+    for name in FLOWS:
+        rid = f"{name}-train-0000"
+        made[name] = single_route(SCENARIOS[name], rid, route_seed("train", 0, rid), "train", cache)
+    return made
+
+
+def eval_route(cache, name: str, seed: int, k: int):
+    rid = f"{name}-eval-{k:04d}"
+    return single_route(SCENARIOS[name], rid, route_seed("eval", seed, rid), "eval", cache)
+
+
+def collisions(score) -> list[str]:
+    return [i.detail for i in score.infractions if i.type.startswith("collisions")]
+
+
+def flow_ids(ids, name: str) -> list[str]:
+    return [v for v in ids if v.startswith(f"scn.{name}.")]
+
+
+@pytest.mark.parametrize("name", sorted(FLOWS))
+def test_the_flow_streams_through_at_its_speed_and_spacing(cache, routes, name):
+    rf = routes[name]
+    spec = rf.scenarios[0]
+    ep = Episode(rf, cache)
+    view = ep.reset()
+    seen: dict[str, list[tuple[float, np.ndarray, float]]] = {}
+    for _ in range(int(12.0 / view.dt)):
+        view = ep.step(Control(brake=1.0))  # the ego stands: the flow goes on regardless
+        for vid in flow_ids(view.vehicles.ids, spec.type):
+            i = view.vehicles.index(vid)
+            seen.setdefault(vid, []).append((view.time, view.vehicles.xy[i].copy(), view.vehicles.speed[i]))
+    assert len(seen) >= 3
+    flow = ep.scenarios[0].actor_flows[0]
+    # Blind until the sink: every flow car holds the flow's speed on its source road.
+    on_source = [v for vid in flow.ids[:3] for _, _, v in seen.get(vid, [])[5:40]]
+    assert on_source and np.allclose(on_source, flow.speed, atol=0.3)
+    # New cars enter one drawn gap behind the last (front to front, along the source lane).
+    starts = [seen[vid][0] for vid in flow.ids if vid in seen]
+    entered = [(t, xy) for t, xy, _ in starts if t > 1.0]  # inserted at the source, not the fill
+    gaps = [flow.speed * (b[0] - a[0]) for a, b in zip(entered, entered[1:], strict=False)]
+    assert gaps and min(gaps) >= spec.params["min_gap"] - 2.0 and max(gaps) <= spec.params["max_gap"] + 4.0
+
+
+@pytest.mark.parametrize("name", sorted(FLOWS))
+def test_expert_gets_through_the_flow(cache, routes, name):
+    score = drive_route(routes[name], ExpertAgent(), cache)
+    assert score.status == "Completed" and score.route_completion == 100.0
+    bad = [i.type for i in score.infractions if i.type not in ("min_speed_infraction", "outside_route_lanes")]
+    assert bad == []
+
+
+def test_the_oncoming_flow_reaches_the_labels(cache, routes):
+    # The expert gives way to the oncoming stream before its left turn: a flow car leads the plan,
+    # flagged oncoming, and the commentary says why it waits.
+    plans = []
+    agent = ExpertAgent()
+    drive_route(routes["InterurbanActorFlow"], agent, cache, observer=lambda tick: plans.append(agent.plan))
+    led = [p for p in plans if p.leading.type is LeadingType.VEHICLE and ".oncoming." in p.leading.id]
+    assert led and all(p.hazards.vehicle_oncoming for p in led)
+    assert any("give way to the car" in p.commentary for p in led)
+
+
+def test_naive_agent_turns_into_the_oncoming_flow(cache):
+    rid = "InterurbanActorFlow-train-0003"
+    rf = single_route(SCENARIOS["InterurbanActorFlow"], rid, route_seed("train", 0, rid), "train", cache)
+    score = drive_route(rf, naive_agent(), cache)
+    assert any(".oncoming." in detail for detail in collisions(score))
+    assert collisions(drive_route(rf, ExpertAgent(), cache)) == []
+
+
+def test_expert_lets_a_main_road_car_closing_from_behind_pass_before_merging(cache):
+    # An eval route of a seed the expert was not tuned on (issue 21): on the acceleration lane a
+    # main-road car closes from behind at twice the ego's speed just as the route's lane change
+    # begins. The expert looked only ahead and changed lanes into its side.
+    rf = eval_route(cache, "HighwayMerge", 36770, 1)
+    score = drive_route(rf, ExpertAgent(), cache)
+    assert score.status == "Completed" and collisions(score) == []
