@@ -5,12 +5,13 @@ clock, the same for the same route file); its messages are logged at `start + ti
 stable, readable instant derived from the route file alone, so a route collected twice (or driven by
 the expert and by a model, `eval --record`) lines up on Foxglove's timeline, and two routes never
 share one: route number k (the digits that end its id, 0 where there are none) starts on day k after
-EPOCH, at the half hour of the day its scenario type and split own:
+EPOCH, in the ten minutes of the day its scenario type and split own:
 
-    HardBrake-train-0003: 4 January 2025, 12:00 UTC (day 3; HardBrake is ROUTE_TYPES[12], slot 2 * 12 + 0)
+    HardBrake-train-0003: 4 January 2025, 05:40 UTC (day 3; HardBrake is ROUTE_TYPES[17], slot 2 * 17 + 0)
 
-A route longer than SLOT_S (none is close: Leaderboard 2.0's timeout ends a 200 m route within
-about 9 minutes) would run into the next slot on the timeline, nothing worse. Shards of schema 2
+A day holds 72 types of two splits each. A route longer than SLOT_S (an expert's 200 m route takes
+about a minute; Leaderboard 2.0's timeout ends it within about 9) would run into the next slot on
+the timeline, nothing worse. Shards of schema 2
 were logged from 0 (1 January 1970); `shard_start_ns` reads either.
 """
 
@@ -28,10 +29,10 @@ if TYPE_CHECKING:
 
 EPOCH_NS = 1_735_689_600 * 10**9  # 2025-01-01T00:00:00Z
 DAY_S = 86_400
-SLOT_S = 1_800  # one half hour of a day per (scenario type, split)
-# Every type a route can have, in a fixed order: each new type goes at the end, so the slots of
-# the ones before it stay where they are.
-ROUTE_TYPES = ("multi", *SCENARIOS, *HIGHWAY_TYPES)
+SLOT_S = 600  # ten minutes of a day per (scenario type, split)
+# Every type a route can have, in a fixed order: the SUMO catalogue last, where new types are added,
+# so the slots of the ones before them stay where they are.
+ROUTE_TYPES = ("multi", *HIGHWAY_TYPES, *SCENARIOS)
 START_KEY = "start_time_ns"  # the `dataset` metadata record's key for a shard's start
 _NUMBER = re.compile(r"(\d+)$")
 
