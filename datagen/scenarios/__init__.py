@@ -4,8 +4,12 @@ counterparts, each placing its actors relative to a trigger point on the route."
 from datagen.scenarios.base import Scenario, ScenarioSpec
 from datagen.scenarios.junctions import (
     NonSignalizedJunction,
+    NonSignalizedJunctionLeftTurn,
+    NonSignalizedJunctionRightTurn,
     OppositeVehicleTakingPriority,
+    PriorityAtJunction,
     SignalizedJunctionLeftTurn,
+    SignalizedJunctionRightTurn,
     SignalizedJunctionStraight,
     StopSign,
 )
@@ -44,5 +48,15 @@ SCENARIOS: dict[str, type[Scenario]] = {
 # The 16 types the demo and the driving benches (bench/driving.py) train and evaluate on: their
 # figures stay comparable across commits as the catalogue grows (`--scenarios core`).
 CORE_SCENARIOS: tuple[str, ...] = tuple(SCENARIOS)
+
+SCENARIOS |= {
+    cls.name: cls
+    for cls in (
+        SignalizedJunctionRightTurn,
+        NonSignalizedJunctionLeftTurn,
+        NonSignalizedJunctionRightTurn,
+        PriorityAtJunction,
+    )
+}
 
 __all__ = ["CORE_SCENARIOS", "SCENARIOS", "Scenario", "ScenarioSpec"]

@@ -11,6 +11,7 @@ jittered parameters.
 from __future__ import annotations
 
 import random
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, ClassVar
 
@@ -19,7 +20,7 @@ import numpy as np
 from datagen.scenarios.actors import IGNORE_RULES, add_vehicle
 from datagen.validate import is_integer
 from expert.roadgraph import approaches, connections, next_roads
-from expert.route import Command, JunctionPassage, Route
+from expert.route import Command, JunctionPassage, Route, junction_passages
 from expert.world import RoadMap, WorldView
 
 if TYPE_CHECKING:
@@ -132,16 +133,19 @@ class Scenario:
         count: int,
         headway: float,
         rules: bool = True,
+        type_id: str = "scn_car",
     ) -> list[str]:
-        """Vehicles along `movement`, timed at the point where it crosses the ego's route: the first
-        is to reach it `lead_time` seconds before the ego at its current speed, the others follow
-        `headway` seconds apart; `sync_arrivals` then keeps the first on time (CARLA's junction
-        scenarios likewise synchronise their adversary's arrival with the ego's)."""
+        """Vehicles (of SUMO type `type_id`) along `movement`, timed at the point where it crosses
+        the ego's route: the first is to reach it `lead_time` seconds before the ego at its current
+        speed, the others follow `headway` seconds apart; `sync_arrivals` then keeps the first on
+        time (CARLA's junction scenarios likewise synchronise their adversary's arrival with the ego's)."""
         seconds = (
             self.time_to(view, ego_s, movement.ego_at) - lead_time - movement.theirs_in / max(speed, 0.1)
         )
         lane = self.map.lanes[movement.lane]
-        ids = self._spawn_on(lane, list(movement.roads), max(seconds, 0.5), speed, count, headway, rules)
+        ids = self._spawn_on(
+            lane, list(movement.roads), max(seconds, 0.5), speed, count, headway, rules, type_id
+        )
         if ids:
             meet = self.route.point_at(movement.ego_at)
             self.arrivals.append(Arrival(ids[0], meet, movement.ego_at, lead_time, speed))
@@ -165,7 +169,15 @@ class Scenario:
             self.sim.vehicle.setSpeed(sync.vid, float(speed))
 
     def _spawn_on(
-        self, lane, roads: list[str], seconds: float, speed: float, count: int, headway: float, rules: bool
+        self,
+        lane,
+        roads: list[str],
+        seconds: float,
+        speed: float,
+        count: int,
+        headway: float,
+        rules: bool,
+        type_id: str = "scn_car",
     ) -> list[str]:
         ids = []
         for k in range(count):
@@ -173,7 +185,7 @@ class Scenario:
             if front < 1.0:
                 break
             vid = f"{self.prefix}.{roads[0]}.{k}"
-            add_vehicle(self.world, vid, roads, lane.index, front, speed)
+            add_vehicle(self.world, vid, roads, lane.index, front, speed, type_id)
             if not rules:
                 self.sim.vehicle.setSpeedMode(vid, IGNORE_RULES)
             ids.append(vid)
@@ -213,6 +225,14 @@ def straight_stretches(route: Route, roadmap: RoadMap, min_length: float) -> lis
                     out.append((s0, s1, lane.id))
             start = i
     return out
+
+
+def junction_triggers(
+    route: Route, roadmap: RoadMap, keep: Callable[[JunctionPassage], bool]
+) -> list[tuple[float, float]]:
+    """Triggers at the stop lines of the junction passages `keep` accepts (the junction types'
+    candidates)."""
+    return [(p.s_in, p.s_in) for p in junction_passages(route, roadmap) if keep(p)]
 
 
 def straight_on(roadmap: RoadMap, road: str) -> list[str] | None:

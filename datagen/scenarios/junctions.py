@@ -1,14 +1,19 @@
-"""Junction scenarios: lights, unprotected turns, right of way, red-light runners, stop signs."""
+"""Junction scenarios: lights, unprotected turns, right of way, red-light runners, stop signs,
+and turns that must find a gap in a stream with right of way."""
 
 from __future__ import annotations
+
+from typing import ClassVar
 
 from datagen.scenarios.actors import IGNORE_RULES
 from datagen.scenarios.base import (
     Movement,
     Scenario,
     crossing_movements,
+    junction_triggers,
     straight_on,
 )
+from expert.geometry import cross2
 from expert.roadgraph import approaches, turn_of
 from expert.route import Command, JunctionPassage, Route, junction_passages
 from expert.world import RoadMap, TrafficLight, WorldView
@@ -52,12 +57,14 @@ class _LightScenario(Scenario):
         self.opposite, self.crossing = _approaches(self.map, self.passage)
         self.released = False
 
-    def green_for(self, roads: list[str], permissive_left: bool = False) -> dict[str, str]:
+    def green_for(self, roads: list[str], yielding: tuple[Command, ...] = ()) -> dict[str, str]:
+        """Green for the lanes of `roads`: permissive ("g", give way) for the turns in `yielding`,
+        protected ("G") for the others."""
         letters = {}
         for link in self.light.links:
             if self.map.lanes[link.from_lane].road in roads:
                 turn = turn_of(self.map, link.from_lane, link.to_lane)
-                letters[link.from_lane] = "g" if permissive_left and turn is Command.LEFT else "G"
+                letters[link.from_lane] = "g" if turn in yielding else "G"
         return letters
 
     def give_back(self, green_for_ego: bool) -> None:
@@ -135,7 +142,7 @@ class SignalizedJunctionLeftTurn(_LightScenario):
     def setup(self) -> None:
         super().setup()
         _set_signals(
-            self.sim, self.light, self.green_for([self.ego_road, self.opposite], permissive_left=True)
+            self.sim, self.light, self.green_for([self.ego_road, self.opposite], yielding=(Command.LEFT,))
         )
         self.spawned = False
 
@@ -270,3 +277,149 @@ class StopSign(Scenario):
             for road in self.others:
                 self.spawn_towards(road, max(seconds, 0.5), self.p["speed"], int(self.p["count"]), 3.0)
             self.spawned = True
+
+
+class PriorityAtJunction(_LightScenario):
+    name = "PriorityAtJunction"
+    summary = "the ego's light is held green, every other approach red, until it has crossed the junction"
+    defaults = {"hold_from": 80.0}
+
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        return junction_triggers(route, roadmap, lambda p: p.entry_lane in roadmap.lane_signals)
+
+    def setup(self) -> None:
+        super().setup()
+        self.holding = False
+
+    def tick(self, view: WorldView, ego_s: float) -> None:
+        # LB2 freezes the lights as the ego comes near (a support scenario: the ego keeps its speed
+        # through the junction), not for the whole route: the other approaches queue only meanwhile.
+        if not self.holding and self.passage.s_in - ego_s <= self.p["hold_from"]:
+            _set_signals(self.sim, self.light, self.green_for([self.ego_road]))
+            self.holding = True
+        self.release_after_passage(ego_s)
+
+
+# SUMO speed-mode bit 5: do not give way to vehicles already inside the junction either. A stream
+# that yielded to an ego cutting in would make cutting in safe, and the scenario a test of nothing.
+TAKE_WAY = IGNORE_RULES | 1 << 5
+
+
+class _YieldingTurn(Scenario):
+    """The ego turns where it must give way, and a stream of vehicles with right of way crosses or
+    joins its path there, the first timed to reach the meeting point `lead_time` seconds before the
+    ego, the others `headway` seconds apart (LB2's JunctionLeftTurn / JunctionRightTurn, whose
+    ActorFlow the ego must find a gap in). The stream drives on regardless: it has the way."""
+
+    turn: ClassVar[Command]  # the ego's movement
+    side: ClassVar[str]  # where the stream comes from (`_approach_from`)
+    defaults = {"count": 4, "speed": 9.0, "headway": 2.0, "lead_time": 0.2, "spawn_distance": 45.0}
+
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        return junction_triggers(
+            route,
+            roadmap,
+            lambda p: p.command is cls.turn and cls.controlled(roadmap, p) and cls.stream(roadmap, route, p),
+        )
+
+    @classmethod
+    def controlled(cls, roadmap: RoadMap, passage: JunctionPassage) -> bool:
+        """An unsignalised junction where the ego's movement gives way (not an all-way stop, where
+        nobody has right of way)."""
+        junction = roadmap.junctions.get(passage.junction)
+        return (
+            junction is not None
+            and junction.control in ("priority", "priority_stop")
+            and roadmap.lanes[passage.via_lane].must_yield
+        )
+
+    @classmethod
+    def stream(cls, roadmap: RoadMap, route: Route, passage: JunctionPassage) -> Movement | None:
+        """The movement the stream takes: straight on from `source` with right of way."""
+        source = _approach_from(roadmap, passage, cls.side)
+        return next(
+            (
+                m
+                for m in crossing_movements(roadmap, route, passage)
+                if m.roads[0] == source and m.turn is Command.STRAIGHT and cls.has_way(m)
+            ),
+            None,
+        )
+
+    @classmethod
+    def has_way(cls, movement: Movement) -> bool:
+        return movement.priority
+
+    def setup(self) -> None:
+        self.passage = _passage(self.route, self.map, self.trigger_s)
+        self.movement = self.stream(self.map, self.route, self.passage)
+        self.spawned = False
+        self.pending: set[str] = set()  # stream vehicles not inserted yet
+
+    def tick(self, view: WorldView, ego_s: float) -> None:
+        if not self.spawned and self.passage.s_in - ego_s <= self.p["spawn_distance"]:
+            p = self.p
+            count, headway = int(p["count"]), p["headway"]
+            self.pending |= set(
+                self.spawn_to_meet(
+                    view, ego_s, self.movement, p["lead_time"], p["speed"], count, headway, rules=False
+                )
+            )
+            self.spawned = True
+        for vid in [v for v in self.pending if v in view.vehicles.ids]:
+            self.sim.vehicle.setSpeedMode(vid, TAKE_WAY)  # SUMO resets it at insertion
+            self.pending.discard(vid)
+        self.sync_arrivals(view, ego_s)
+
+
+def _approach_from(roadmap: RoadMap, passage: JunctionPassage, side: str) -> str | None:
+    """The approach road facing the ego ("opposite"), or coming from its left ("left": heading
+    across it, towards the ego's right)."""
+    opposite, crossing = _approaches(roadmap, passage)
+    if side == "opposite":
+        return opposite
+    roads = approaches(roadmap, passage.junction)
+    heading = roads[roadmap.lanes[passage.entry_lane].road].heading
+    return next((r for r in crossing if cross2(heading, roads[r].heading) < 0), None)
+
+
+class NonSignalizedJunctionLeftTurn(_YieldingTurn):
+    name = "NonSignalizedJunctionLeftTurn"
+    summary = "left turn at an unsignalised junction across a stream of oncoming traffic with right of way"
+    turn, side = Command.LEFT, "opposite"
+
+
+class NonSignalizedJunctionRightTurn(_YieldingTurn):
+    name = "NonSignalizedJunctionRightTurn"
+    summary = "right turn at an unsignalised junction into a stream from the left with right of way"
+    turn, side = Command.RIGHT, "left"
+
+
+class SignalizedJunctionRightTurn(_YieldingTurn, _LightScenario):
+    name = "SignalizedJunctionRightTurn"
+    summary = "right turn on a permissive green into a stream from the left that has its own green"
+    turn, side = Command.RIGHT, "left"
+
+    @classmethod
+    def controlled(cls, roadmap: RoadMap, passage: JunctionPassage) -> bool:
+        return passage.entry_lane in roadmap.lane_signals
+
+    @classmethod
+    def has_way(cls, movement: Movement) -> bool:
+        return True  # its light gives it the way: "G" while the ego's turn has "g"
+
+    def setup(self) -> None:
+        _LightScenario.setup(self)
+        _YieldingTurn.setup(self)
+        every = (Command.LEFT, Command.STRAIGHT, Command.RIGHT)
+        letters = {
+            **self.green_for([self.ego_road], yielding=every),
+            **self.green_for([self.movement.roads[0]]),
+        }
+        _set_signals(self.sim, self.light, letters)
+
+    def tick(self, view: WorldView, ego_s: float) -> None:
+        _YieldingTurn.tick(self, view, ego_s)
+        self.release_after_passage(ego_s)
