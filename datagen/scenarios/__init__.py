@@ -3,6 +3,7 @@ counterparts, each placing its actors relative to a trigger point on the route."
 
 from datagen.scenarios.base import Scenario, ScenarioSpec
 from datagen.scenarios.junctions import (
+    CrossingBicycleFlow,
     NonSignalizedJunction,
     NonSignalizedJunctionLeftTurn,
     NonSignalizedJunctionRightTurn,
@@ -14,6 +15,7 @@ from datagen.scenarios.junctions import (
     StopSign,
 )
 from datagen.scenarios.obstacles import Accident, ConstructionObstacle, ParkedObstacle, VehicleOpensDoor
+from datagen.scenarios.turns import BlockedIntersection, VehicleTurningRoute, VehicleTurningRoutePedestrian
 from datagen.scenarios.vehicles import (
     HardBrake,
     HighwayCutIn,
@@ -56,6 +58,10 @@ SCENARIOS |= {
         NonSignalizedJunctionLeftTurn,
         NonSignalizedJunctionRightTurn,
         PriorityAtJunction,
+        BlockedIntersection,
+        VehicleTurningRoute,
+        VehicleTurningRoutePedestrian,
+        CrossingBicycleFlow,
     )
 }
 

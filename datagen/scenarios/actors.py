@@ -1,5 +1,5 @@
 """SUMO-side actions the scenario types share: adding scripted vehicles, hiding lane blockers under
-static obstacles, and walkers moved along a scripted path.
+static obstacles, and walkers and riders moved along a scripted path.
 
 Static obstacles (parked cars, cones, accident wrecks) live in Python, in the WorldView, where the
 expert and the camera see them. SUMO does not: a hidden, stopped vehicle of the obstacle's length
@@ -19,12 +19,14 @@ from datagen.worlds.traffic import define_vtype
 
 if TYPE_CHECKING:
     from datagen.worlds.sumo import SumoWorld
+    from expert.world import Lane
 
 # vType id -> (vClass, length, width, height, max speed)
 SCENARIO_TYPES = {
     "scn_car": ("passenger", 4.6, 1.9, 1.5, 40.0),
     "scn_emergency": ("emergency", 6.5, 2.3, 2.6, 40.0),
     "scn_hidden": ("passenger", 1.0, 1.9, 1.0, 1.0),
+    "scn_bicycle": ("bicycle", 1.8, 0.65, 1.7, 10.0),
 }
 # SUMO speed-mode bits: safe speed, max accel, max decel; neither right of way nor red lights.
 IGNORE_RULES = 0b00111
@@ -111,28 +113,20 @@ def block_lane(world: SumoWorld, lane_id: str, s0: float, s1: float, name: str) 
     sim.vehicle.setSpeed(vid, 0.0)  # stays where it is inserted for the whole route
 
 
-class ScriptedWalker:
-    """A SUMO person moved along a fixed path at a fixed speed once started.
+class _ScriptedMover:
+    """An actor moved along a fixed path at a fixed speed once started, with moveToXY each tick:
+    a scenario's walker or rider must cross exactly where and when the scenario says, which SUMO's
+    own walkers (on sidewalks and crossings) and vehicles (on lanes) do not. It still exists in
+    SUMO, so SUMO's vehicles see it."""
 
-    SUMO's own walkers keep to sidewalks and crossings; a scenario walker must step out exactly
-    where and when the scenario says, so it is moved with moveToXY each tick (it still exists in
-    SUMO, so vehicles at a crossing see it).
-    """
-
-    def __init__(self, world: SumoWorld, pid: str, path: np.ndarray, speed: float) -> None:
-        self.world, self.pid = world, pid
+    def __init__(self, world: SumoWorld, aid: str, path: np.ndarray, speed: float) -> None:
+        self.world, self.aid = world, aid
         self.path = np.asarray(path, dtype=float)
         self.speed = speed
         seg = np.hypot(*np.diff(self.path, axis=0).T)
         self.cum = np.concatenate([[0.0], np.cumsum(seg)])
         self.walked = 0.0
         self.started = False
-        p = world.sim.person
-        x, y = self.path[0]
-        road = world.sim.simulation.convertRoad(float(x), float(y), isGeo=False, vClass="pedestrian")[0]
-        p.add(pid, road, 0.0)
-        p.appendWaitingStage(pid, 1e6)
-        self._place()
 
     @property
     def done(self) -> bool:
@@ -146,15 +140,71 @@ class ScriptedWalker:
             self.walked = min(self.cum[-1], self.walked + self.speed * dt)
         self._place()
 
-    def _place(self) -> None:
+    def _pose(self) -> tuple[float, float, float]:
+        """Front-centre (x, y) and yaw where the path has brought it."""
         s = self.walked
         x = float(np.interp(s, self.cum, self.path[:, 0]))
         y = float(np.interp(s, self.cum, self.path[:, 1]))
         k = min(int(np.searchsorted(self.cum, s, side="right")) - 1, len(self.path) - 2)
         d = self.path[k + 1] - self.path[k]
         yaw = float(np.arctan2(d[1], d[0]))
-        length = self.world.sim.person.getLength(self.pid)
-        fx, fy = front_from_centre(x, y, yaw, length)
+        fx, fy = front_from_centre(x, y, yaw, self._length())
+        return fx, fy, yaw
+
+    def _length(self) -> float:
+        raise NotImplementedError
+
+    def _place(self) -> None:
+        raise NotImplementedError
+
+
+class ScriptedWalker(_ScriptedMover):
+    """A SUMO person moved along a scripted path."""
+
+    def __init__(self, world: SumoWorld, pid: str, path: np.ndarray, speed: float) -> None:
+        super().__init__(world, pid, path, speed)
+        self.pid = pid
+        p = world.sim.person
+        x, y = self.path[0]
+        road = world.sim.simulation.convertRoad(float(x), float(y), isGeo=False, vClass="pedestrian")[0]
+        p.add(pid, road, 0.0)
+        p.appendWaitingStage(pid, 1e6)
+        self._place()
+
+    def _length(self) -> float:
+        return self.world.sim.person.getLength(self.pid)
+
+    def _place(self) -> None:
+        fx, fy, yaw = self._pose()
         self.world.sim.person.moveToXY(
             self.pid, "", fx, fy, sumo_angle(yaw), keepRoute=2, matchThreshold=MATCH_RADIUS
         )
+
+
+class ScriptedRider(_ScriptedMover):
+    """A SUMO bicycle moved along a scripted path (across a road, off its lanes' directions).
+    It is added standing on a lane (`front_s` metres along it) at its first step, not at reset
+    (a bicycle added while the world resets crashed libsumo in the reset's first step), and
+    placed on the path from the step after, once SUMO has inserted it."""
+
+    def __init__(
+        self, world: SumoWorld, vid: str, lane: Lane, front_s: float, path: np.ndarray, speed: float
+    ) -> None:
+        super().__init__(world, vid, path, speed)
+        self.vid, self.lane, self.front_s = vid, lane, front_s
+        self.added = False
+
+    def _length(self) -> float:
+        return SCENARIO_TYPES["scn_bicycle"][1]
+
+    def _place(self) -> None:
+        if not self.added:
+            add_vehicle(
+                self.world, self.vid, [self.lane.road], self.lane.index, self.front_s, 0.0, "scn_bicycle"
+            )
+            self.added = True
+            return
+        fx, fy, yaw = self._pose()
+        v = self.world.sim.vehicle
+        v.moveToXY(self.vid, "", -1, fx, fy, sumo_angle(yaw), keepRoute=2, matchThreshold=MATCH_RADIUS)
+        v.setPreviousSpeed(self.vid, self.speed if self.started and not self.done else 0.0)

@@ -306,14 +306,15 @@ class PriorityAtJunction(_LightScenario):
 TAKE_WAY = IGNORE_RULES | 1 << 5
 
 
-class _YieldingTurn(Scenario):
+class _Stream(Scenario):
     """The ego turns where it must give way, and a stream of vehicles with right of way crosses or
     joins its path there, the first timed to reach the meeting point `lead_time` seconds before the
     ego, the others `headway` seconds apart (LB2's JunctionLeftTurn / JunctionRightTurn, whose
     ActorFlow the ego must find a gap in). The stream drives on regardless: it has the way."""
 
-    turn: ClassVar[Command]  # the ego's movement
+    turns: ClassVar[tuple[Command, ...]]  # the ego's movement
     side: ClassVar[str]  # where the stream comes from (`_approach_from`)
+    vehicle_type: ClassVar[str] = "scn_car"
     defaults = {"count": 4, "speed": 9.0, "headway": 2.0, "lead_time": 0.2, "spawn_distance": 45.0}
 
     @classmethod
@@ -321,7 +322,7 @@ class _YieldingTurn(Scenario):
         return junction_triggers(
             route,
             roadmap,
-            lambda p: p.command is cls.turn and cls.controlled(roadmap, p) and cls.stream(roadmap, route, p),
+            lambda p: p.command in cls.turns and cls.controlled(roadmap, p) and cls.stream(roadmap, route, p),
         )
 
     @classmethod
@@ -337,13 +338,14 @@ class _YieldingTurn(Scenario):
 
     @classmethod
     def stream(cls, roadmap: RoadMap, route: Route, passage: JunctionPassage) -> Movement | None:
-        """The movement the stream takes: straight on from `source` with right of way."""
+        """The movement the stream takes: straight on from `side` with right of way, crossing or
+        joining the ego's path."""
         source = _approach_from(roadmap, passage, cls.side)
         return next(
             (
                 m
                 for m in crossing_movements(roadmap, route, passage)
-                if m.roads[0] == source and m.turn is Command.STRAIGHT and cls.has_way(m)
+                if source in (m.roads[0], None) and m.turn is Command.STRAIGHT and cls.has_way(m)
             ),
             None,
         )
@@ -364,7 +366,15 @@ class _YieldingTurn(Scenario):
             count, headway = int(p["count"]), p["headway"]
             self.pending |= set(
                 self.spawn_to_meet(
-                    view, ego_s, self.movement, p["lead_time"], p["speed"], count, headway, rules=False
+                    view,
+                    ego_s,
+                    self.movement,
+                    p["lead_time"],
+                    p["speed"],
+                    count,
+                    headway,
+                    rules=False,
+                    type_id=self.vehicle_type,
                 )
             )
             self.spawned = True
@@ -376,8 +386,10 @@ class _YieldingTurn(Scenario):
 
 def _approach_from(roadmap: RoadMap, passage: JunctionPassage, side: str) -> str | None:
     """The approach road facing the ego ("opposite"), or coming from its left ("left": heading
-    across it, towards the ego's right)."""
+    across it, towards the ego's right); None for "any"."""
     opposite, crossing = _approaches(roadmap, passage)
+    if side == "any":
+        return None
     if side == "opposite":
         return opposite
     roads = approaches(roadmap, passage.junction)
@@ -385,22 +397,20 @@ def _approach_from(roadmap: RoadMap, passage: JunctionPassage, side: str) -> str
     return next((r for r in crossing if cross2(heading, roads[r].heading) < 0), None)
 
 
-class NonSignalizedJunctionLeftTurn(_YieldingTurn):
+class NonSignalizedJunctionLeftTurn(_Stream):
     name = "NonSignalizedJunctionLeftTurn"
     summary = "left turn at an unsignalised junction across a stream of oncoming traffic with right of way"
-    turn, side = Command.LEFT, "opposite"
+    turns, side = (Command.LEFT,), "opposite"
 
 
-class NonSignalizedJunctionRightTurn(_YieldingTurn):
+class NonSignalizedJunctionRightTurn(_Stream):
     name = "NonSignalizedJunctionRightTurn"
     summary = "right turn at an unsignalised junction into a stream from the left with right of way"
-    turn, side = Command.RIGHT, "left"
+    turns, side = (Command.RIGHT,), "left"
 
 
-class SignalizedJunctionRightTurn(_YieldingTurn, _LightScenario):
-    name = "SignalizedJunctionRightTurn"
-    summary = "right turn on a permissive green into a stream from the left that has its own green"
-    turn, side = Command.RIGHT, "left"
+class _SignalisedStream(_Stream, _LightScenario):
+    """A stream at a light the scenario sets (`letters`) until the ego has crossed."""
 
     @classmethod
     def controlled(cls, roadmap: RoadMap, passage: JunctionPassage) -> bool:
@@ -408,18 +418,39 @@ class SignalizedJunctionRightTurn(_YieldingTurn, _LightScenario):
 
     @classmethod
     def has_way(cls, movement: Movement) -> bool:
-        return True  # its light gives it the way: "G" while the ego's turn has "g"
+        return True  # the light, not the junction's priorities, says who goes: see `letters`
+
+    def letters(self) -> dict[str, str]:
+        raise NotImplementedError
 
     def setup(self) -> None:
         _LightScenario.setup(self)
-        _YieldingTurn.setup(self)
-        every = (Command.LEFT, Command.STRAIGHT, Command.RIGHT)
-        letters = {
-            **self.green_for([self.ego_road], yielding=every),
-            **self.green_for([self.movement.roads[0]]),
-        }
-        _set_signals(self.sim, self.light, letters)
+        _Stream.setup(self)
+        _set_signals(self.sim, self.light, self.letters())
 
     def tick(self, view: WorldView, ego_s: float) -> None:
-        _YieldingTurn.tick(self, view, ego_s)
+        _Stream.tick(self, view, ego_s)
         self.release_after_passage(ego_s)
+
+
+class SignalizedJunctionRightTurn(_SignalisedStream):
+    name = "SignalizedJunctionRightTurn"
+    summary = "right turn on a permissive green into a stream from the left that has its own green"
+    turns, side = (Command.RIGHT,), "left"
+
+    def letters(self) -> dict[str, str]:
+        every = (Command.LEFT, Command.STRAIGHT, Command.RIGHT)
+        return self.green_for([self.ego_road], yielding=every) | self.green_for([self.movement.roads[0]])
+
+
+class CrossingBicycleFlow(_SignalisedStream):
+    name = "CrossingBicycleFlow"
+    summary = "the ego turns on green across a stream of bicycles that ride on through their red"
+    turns, side = (Command.LEFT, Command.RIGHT), "any"
+    vehicle_type = "scn_bicycle"
+    # LB2's flow: 10 m/s, 20-50 m apart; SUMO's bicycles on our car lanes ride at about 6 m/s.
+    defaults = {"count": 5, "speed": 6.0, "headway": 3.0, "lead_time": 0.2, "spawn_distance": 45.0}
+
+    def letters(self) -> dict[str, str]:
+        # LB2's bicycles ride a bike lane no light controls: here they ride on through their red.
+        return self.green_for([self.ego_road])
