@@ -174,6 +174,9 @@ class ScriptedWalker(_ScriptedMover):
     def _length(self) -> float:
         return self.world.sim.person.getLength(self.pid)
 
+    def remove(self) -> None:
+        self.world.sim.person.remove(self.pid)
+
     def _place(self) -> None:
         fx, fy, yaw = self._pose()
         self.world.sim.person.moveToXY(
@@ -196,6 +199,9 @@ class ScriptedRider(_ScriptedMover):
 
     def _length(self) -> float:
         return SCENARIO_TYPES["scn_bicycle"][1]
+
+    def remove(self) -> None:
+        self.world.sim.vehicle.remove(self.vid)
 
     def _place(self) -> None:
         if not self.added:

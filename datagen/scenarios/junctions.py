@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+import numpy as np
+
 from datagen.scenarios.actors import IGNORE_RULES
 from datagen.scenarios.base import (
     Movement,
@@ -18,9 +20,21 @@ from expert.roadgraph import approaches, turn_of
 from expert.route import Command, JunctionPassage, Route, junction_passages
 from expert.world import RoadMap, TrafficLight, WorldView
 
+U_TURN_COS = -0.7  # a movement turning the heading by more than about 135 degrees turns round
+
 
 def _passage(route: Route, roadmap: RoadMap, trigger_s: float) -> JunctionPassage:
     return min(junction_passages(route, roadmap), key=lambda p: abs(p.s_in - trigger_s))
+
+
+def turns_at(roadmap: RoadMap, passage: JunctionPassage, turns: tuple[Command, ...]) -> bool:
+    """Whether the ego turns through the passage as one of `turns`, and not round (a U-turn at the
+    end of a road is a "left" or "right" to the route's commands; it is not the turn at a crossing
+    these scenarios stage)."""
+    entry, leave = roadmap.lanes[passage.entry_lane].centre, roadmap.lanes[passage.exit_lane].centre
+    h_in, h_out = entry[-1] - entry[-2], leave[1] - leave[0]
+    cos = float(h_in @ h_out) / max(float(np.hypot(*h_in) * np.hypot(*h_out)), 1e-9)
+    return passage.command in turns and cos > U_TURN_COS
 
 
 def _approaches(roadmap: RoadMap, passage: JunctionPassage) -> tuple[str | None, list[str]]:
@@ -322,7 +336,11 @@ class _Stream(Scenario):
         return junction_triggers(
             route,
             roadmap,
-            lambda p: p.command in cls.turns and cls.controlled(roadmap, p) and cls.stream(roadmap, route, p),
+            lambda p: (
+                turns_at(roadmap, p, cls.turns)
+                and cls.controlled(roadmap, p)
+                and cls.stream(roadmap, route, p)
+            ),
         )
 
     @classmethod

@@ -9,7 +9,7 @@ import numpy as np
 
 from datagen.scenarios.actors import ScriptedRider, ScriptedWalker, add_vehicle
 from datagen.scenarios.base import Scenario, junction_triggers, through
-from datagen.scenarios.junctions import _passage
+from datagen.scenarios.junctions import _passage, turns_at
 from datagen.scenarios.walkers import _route_frame
 from expert.roadgraph import lane_position, reverse_road
 from expert.route import Command, JunctionPassage, Route
@@ -35,7 +35,9 @@ class BlockedIntersection(Scenario):
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
         reach = cls.defaults["blocker_distance"] * 1.1 + 8.0  # the jittered blocker, its length, a margin
         return junction_triggers(
-            route, roadmap, lambda p: p.command in TURNS and _on_exit_road(route, roadmap, p, 0.5, reach)
+            route,
+            roadmap,
+            lambda p: turns_at(roadmap, p, TURNS) and _on_exit_road(route, roadmap, p, 0.5, reach),
         )
 
     def setup(self) -> None:
@@ -85,9 +87,10 @@ def _width_left(roadmap: RoadMap, lane_id: str) -> float:
 
 class _CrossingAfterTurn(Scenario):
     """Someone waits at the right kerb of the road the ego turns into, `distance` metres past the
-    junction, and crosses the whole road as the ego comes: timed to reach the ego's lane centre
-    `margin` seconds before the ego would (LB2's VehicleTurningRoute: the adversary sets off as
-    the ego comes within its reaction time of the crossing point)."""
+    junction, and crosses the road as the ego comes: timed to reach the ego's lane centre `margin`
+    seconds before the ego would (LB2's VehicleTurningRoute: the adversary sets off as the ego
+    comes within its reaction time of the crossing point). Across, it leaves the world, as LB2's
+    does: where the far kerb is not known (a divided road) it would stand in a lane."""
 
     defaults: ClassVar[dict[str, float]]
 
@@ -97,7 +100,7 @@ class _CrossingAfterTurn(Scenario):
 
         def fits(p: JunctionPassage) -> bool:
             return (
-                p.command in TURNS
+                turns_at(roadmap, p, TURNS)
                 and _on_exit_road(route, roadmap, p, 0.5, d * 1.1 + 8.0)
                 and _kerb_lane(roadmap, route.lane_at(p.s_out + d))
             )
@@ -120,10 +123,16 @@ class _CrossingAfterTurn(Scenario):
         raise NotImplementedError
 
     def tick(self, view: WorldView, ego_s: float) -> None:
+        if self.actor is None:
+            return
         if not self.actor.started and (
             self.time_to(view, ego_s, self.cross_s) <= self.to_route / self.p["speed"] + self.p["margin"]
         ):
             self.actor.start()
+        if self.actor.done:
+            self.actor.remove()
+            self.actor = None
+            return
         self.actor.step(view.dt)
 
 
