@@ -264,7 +264,7 @@ class Expert:
                 c.source is Source.AHEAD and c.gap <= rule.leading_distance for c in vehicles
             ),
             vehicle_oncoming=any(
-                c.source is Source.FORECAST and rule.oncoming(abs(c.relative_yaw)) for c in vehicles
+                c.source is not Source.AHEAD and rule.oncoming(abs(c.relative_yaw)) for c in vehicles
             ),
             vehicle_crossing=any(
                 c.source is not Source.AHEAD and rule.crossing(abs(c.relative_yaw)) for c in vehicles

@@ -47,8 +47,9 @@ class Hazards:
     """Which kinds of hazard shaped the plan this tick (one flag each, as the buckets use them)."""
 
     vehicle_leading: bool = False  # a vehicle ahead on the path within 30 m
-    vehicle_oncoming: bool = False  # a forecast conflict with a vehicle heading towards the ego
-    vehicle_crossing: bool = False  # a forecast conflict with a vehicle crossing the ego's path
+    # A conflict, forecast or of right of way, with a vehicle heading towards the ego / across its path
+    vehicle_oncoming: bool = False
+    vehicle_crossing: bool = False
     walker: bool = False
     red_light: bool = False
     stop_sign: bool = False

@@ -3,6 +3,7 @@ and turns that must find a gap in a stream with right of way."""
 
 from __future__ import annotations
 
+import math
 from typing import ClassVar
 
 import numpy as np
@@ -104,7 +105,10 @@ class _LightScenario(Scenario):
 
 class SignalizedJunctionStraight(_LightScenario):
     name = "SignalizedJunctionStraight"
-    summary = "the light ahead turns yellow, then red, as the ego approaches to go straight"
+    summary = (
+        "the light ahead turns yellow, then red, as the ego approaches to go straight"
+        " (not an LB2 type: LB2's routes meet red lights along the way)"
+    )
     defaults = {"yellow_time": 3.0, "red_time": 20.0, "min_distance": 20.0}
 
     @classmethod
@@ -172,7 +176,10 @@ class SignalizedJunctionLeftTurn(_LightScenario):
 
 class OppositeVehicleTakingPriority(_LightScenario):
     name = "OppositeVehicleTakingPriority"
-    summary = "a crossing vehicle runs its red light into the junction the ego crosses on green"
+    summary = (
+        "a crossing vehicle runs its red light into the junction the ego crosses on green"
+        " (LB2's OppositeVehicleRunningRedLight)"
+    )
     defaults = {"speed": 11.0, "spawn_distance": 55.0, "lead_time": 0.3}
 
     @classmethod
@@ -267,7 +274,10 @@ def _priority_movements(roadmap: RoadMap, route: Route, passage: JunctionPassage
 
 class StopSign(Scenario):
     name = "StopSign"
-    summary = "an all-way or minor-road stop, with other vehicles arriving at the junction"
+    summary = (
+        "an all-way or minor-road stop, with other vehicles arriving at the junction"
+        " (not an LB2 type: LB2's routes meet stop signs along the way)"
+    )
     defaults = {"count": 1, "speed": 8.0, "lead_time": 0.5, "spawn_distance": 50.0}
 
     @classmethod
@@ -318,6 +328,9 @@ class PriorityAtJunction(_LightScenario):
 # SUMO speed-mode bit 5: do not give way to vehicles already inside the junction either. A stream
 # that yielded to an ego cutting in would make cutting in safe, and the scenario a test of nothing.
 TAKE_WAY = IGNORE_RULES | 1 << 5
+STREAM_LIMIT_SHARE = 0.85  # a stream drives at most this share of its road's limit
+SYNC_ROOM = 1.3  # the timed vehicle may go this much faster than the stream, to be on time
+RELEASE_AFTER = 4.0  # seconds after its timing ends that the timed vehicle drives on its own
 
 
 class _Stream(Scenario):
@@ -345,13 +358,14 @@ class _Stream(Scenario):
 
     @classmethod
     def controlled(cls, roadmap: RoadMap, passage: JunctionPassage) -> bool:
-        """An unsignalised junction where the ego's movement gives way (not an all-way stop, where
-        nobody has right of way)."""
+        """An unsignalised junction where the ego's movement gives way, with no stop sign (at one,
+        the ego stands for the sign as the stream passes: StopSign's case, not this one)."""
         junction = roadmap.junctions.get(passage.junction)
         return (
             junction is not None
-            and junction.control in ("priority", "priority_stop")
+            and junction.control == "priority"
             and roadmap.lanes[passage.via_lane].must_yield
+            and passage.entry_lane not in roadmap.lane_stop_signs
         )
 
     @classmethod
@@ -359,6 +373,8 @@ class _Stream(Scenario):
         """The movement the stream takes: straight on from `side` with right of way, crossing or
         joining the ego's path."""
         source = _approach_from(roadmap, passage, cls.side)
+        if source is None and cls.side != "any":
+            return None
         return next(
             (
                 m
@@ -377,29 +393,43 @@ class _Stream(Scenario):
         self.movement = self.stream(self.map, self.route, self.passage)
         self.spawned = False
         self.pending: set[str] = set()  # stream vehicles not inserted yet
+        self.speed = 0.0
+        self.timed: str | None = None  # the vehicle `sync_arrivals` times; its speed held after
+        self.release_at = math.inf
 
     def tick(self, view: WorldView, ego_s: float) -> None:
-        if not self.spawned and self.passage.s_in - ego_s <= self.p["spawn_distance"]:
-            p = self.p
-            count, headway = int(p["count"]), p["headway"]
-            self.pending |= set(
-                self.spawn_to_meet(
-                    view,
-                    ego_s,
-                    self.movement,
-                    p["lead_time"],
-                    p["speed"],
-                    count,
-                    headway,
-                    rules=False,
-                    type_id=self.vehicle_type,
-                )
+        p = self.p
+        if not self.spawned and self.passage.s_in - ego_s <= p["spawn_distance"]:
+            # Below the road's limit, which SUMO holds it to: `sync_arrivals` needs room to catch up.
+            self.speed = min(p["speed"], STREAM_LIMIT_SHARE * self.sim.lane.getMaxSpeed(self.movement.lane))
+            ids = self.spawn_to_meet(
+                view,
+                ego_s,
+                self.movement,
+                p["lead_time"],
+                self.speed,
+                int(p["count"]),
+                p["headway"],
+                rules=False,
+                type_id=self.vehicle_type,
             )
+            self.pending |= set(ids)
+            self.timed = ids[0] if ids else None
             self.spawned = True
         for vid in [v for v in self.pending if v in view.vehicles.ids]:
-            self.sim.vehicle.setSpeedMode(vid, TAKE_WAY)  # SUMO resets it at insertion
+            v = self.sim.vehicle
+            v.setSpeedMode(vid, TAKE_WAY)  # SUMO resets it at insertion
+            v.setMaxSpeed(vid, self.speed * (SYNC_ROOM if vid == self.timed else 1.0))
             self.pending.discard(vid)
         self.sync_arrivals(view, ego_s)
+        if self.timed and self.timed not in self.pending and not self.arrivals:
+            if self.release_at == math.inf:
+                self.release_at = view.time + RELEASE_AFTER
+            elif view.time >= self.release_at and self.timed in view.vehicles.ids:
+                # Through the meeting point: back to SUMO's driving, or the stream queues behind it.
+                self.sim.vehicle.setSpeed(self.timed, -1)
+                self.sim.vehicle.setMaxSpeed(self.timed, self.speed)
+                self.timed = None
 
 
 def _approach_from(roadmap: RoadMap, passage: JunctionPassage, side: str) -> str | None:
@@ -467,7 +497,7 @@ class CrossingBicycleFlow(_SignalisedStream):
     turns, side = (Command.LEFT, Command.RIGHT), "any"
     vehicle_type = "scn_bicycle"
     # LB2's flow: 10 m/s, 20-50 m apart; SUMO's bicycles on our car lanes ride at about 6 m/s.
-    defaults = {"count": 5, "speed": 6.0, "headway": 3.0, "lead_time": 0.2, "spawn_distance": 45.0}
+    defaults = {"count": 6, "speed": 6.0, "headway": 2.0, "lead_time": 0.2, "spawn_distance": 45.0}
 
     def letters(self) -> dict[str, str]:
         # LB2's bicycles ride a bike lane no light controls: here they ride on through their red.

@@ -33,7 +33,7 @@ def _actor_s(route: Route, view: WorldView, vid: str, hint: float) -> float | No
 
 class HardBrake(Scenario):
     name = "HardBrake"
-    summary = "the vehicle the ego follows brakes hard to a stop, then drives on"
+    summary = "the vehicle the ego follows brakes hard to a stop, then drives on (LB2's HardBreakRoute)"
     worlds = ("town", "highway")
     defaults = {"gap": 30.0, "cruise": 9.0, "decel": 7.0, "hold": 3.0}
 
@@ -149,7 +149,7 @@ class YieldToEmergencyVehicle(Scenario):
 
 class HighwayMerge(Scenario):
     name = "HighwayMerge"
-    summary = "the ego enters a highway from the on-ramp into flowing traffic"
+    summary = "the ego enters a highway from the on-ramp into flowing traffic (LB2's EnterActorFlow)"
     worlds = ("highway",)
     pre_distance = (120.0, 220.0)
     defaults = {"count": 4, "speed": 22.0, "headway": 2.0, "lead_time": 1.0, "spawn_time": 9.0}
