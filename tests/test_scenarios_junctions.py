@@ -1,5 +1,5 @@
 """The Leaderboard 2.0 junction types added for issue 21, in real SUMO, each on one generated route:
-its actors do their part (the ego blind, as in test_scenarios.py), the expert drives it cleanly
+its actors do their part (the ego blind, driven by test_scenarios.drive), the expert drives it cleanly
 with the hazard in its plan (the labels and commentary are made of the plan), and an agent that
 ignores the hazard fails it."""
 
@@ -17,11 +17,10 @@ from datagen.routes.generate import route_seed, single_route
 from datagen.scenarios import CORE_SCENARIOS, SCENARIOS
 from datagen.worlds.events import EventKind
 from expert.agents import ExpertAgent, naive_agent
-from expert.controllers import RouteFollower
 from expert.plan import LeadingType, Plan, Source
 from expert.roadgraph import approaches
-from expert.route import junction_passages
 from expert.world import ActorKind, Signal
+from tests.test_scenarios import drive, scenario_passage
 
 STREAMS = ("SignalizedJunctionRightTurn", "NonSignalizedJunctionLeftTurn", "NonSignalizedJunctionRightTurn")
 AFTER_TURN = ("VehicleTurningRoute", "VehicleTurningRoutePedestrian")
@@ -47,23 +46,6 @@ def made(cache):
     return out
 
 
-def blind(episode: Episode, speed: float, seconds: float = 45.0):
-    """Follow the route at `speed` blind to everything, yielding each view, to the end or `seconds`."""
-    follower = RouteFollower()
-    view = episode.reset()
-    for _ in range(int(seconds / view.dt)):
-        i = episode.route.index_at(episode.ego_s)
-        view = episode.step(follower.control(view.ego, episode.route.points[i : i + 80], speed))
-        yield view
-        if episode.finished:
-            return
-
-
-def scenario_passage(episode: Episode):
-    trigger = episode.file.scenarios[0].trigger_s
-    return next(p for p in junction_passages(episode.route, episode.map) if abs(p.s_in - trigger) < 1)
-
-
 def hit_by_scenario_actor(episode: Episode) -> bool:
     kinds = (EventKind.COLLISION_VEHICLE, EventKind.COLLISION_WALKER)
     return any(e.kind in kinds and e.other.startswith("scn.") for e in episode.world.events)
@@ -83,7 +65,7 @@ def test_the_stream_meets_an_ego_that_does_not_give_way(made, cache, name):
     passage = scenario_passage(ep)
     assert ep.map.lanes[passage.via_lane].must_yield or passage.entry_lane in ep.map.lane_signals
     signals = []
-    for view in blind(ep, 6.0):  # a turning speed
+    for view in drive(ep, 6.0):  # a turning speed
         if passage.entry_lane in ep.map.lane_signals and ep.ego_s < passage.s_in:
             signals.append(view.lane_signal(passage.entry_lane, ep.map.lanes[passage.exit_lane].road))
         if hit_by_scenario_actor(ep) or ep.ego_s > passage.s_out + 15.0:
@@ -101,7 +83,7 @@ def test_priority_at_junction_holds_every_other_approach_red(made, cache):
     exit_road = ep.map.lanes[passage.exit_lane].road
     others = [r for r in approaches(ep.map, passage.junction) if r != ego_road]
     checked = 0
-    for view in blind(ep, 8.0):
+    for view in drive(ep, 8.0):
         if passage.s_in - 5.0 < ep.ego_s < passage.s_out:
             assert view.lane_signal(passage.entry_lane, exit_road) is Signal.GREEN_PRIORITY
             for road in others:
@@ -121,7 +103,7 @@ def test_the_blocker_stands_in_the_exit_then_leaves(made, cache):
     passage = scenario_passage(ep)
     rf = ep.file.scenarios[0]
     stood, left_at, near_at = [], None, None
-    for view in blind(ep, 0.0, seconds=2.0):  # the ego stands at its start
+    for view in drive(ep, 0.0, seconds=2.0):  # the ego stands at its start
         (i,) = scenario_ids(view)
         s, lateral = ep.route.project(view.vehicles.xy[i], hint=passage.s_out + 8.0, window=40.0)
         stood.append((view.vehicles.speed[i], s, lateral))
@@ -129,7 +111,7 @@ def test_the_blocker_stands_in_the_exit_then_leaves(made, cache):
     assert speeds.max() < 0.05 and abs(lateral).max() < 0.5  # standing in the ego's exit lane...
     assert passage.s_out < s.min() - 2.0 < passage.s_out + 10.0  # ...just past the junction
     # Driven up to it (and into it, blind), it goes stop_time seconds after the ego came near.
-    for view in blind(ep, 6.0, seconds=60.0):
+    for view in drive(ep, 6.0, seconds=60.0):
         ids = scenario_ids(view)
         if near_at is None and ids and s.min() - (ep.ego_s + view.ego.length / 2) < 14.0:
             near_at = view.time
@@ -147,7 +129,7 @@ def test_someone_crosses_the_road_the_ego_turns_into(made, cache, name):
     ep = Episode(made[name], cache)
     passage = scenario_passage(ep)
     half = ep.map.lanes[passage.exit_lane].width / 2
-    for view in blind(ep, 7.0):
+    for view in drive(ep, 7.0):
         actors = view.walkers if name.endswith("Pedestrian") else view.vehicles
         for i, aid in enumerate(actors.ids):
             if not aid.startswith("scn."):
@@ -166,7 +148,7 @@ def test_bicycles_ride_through_their_red_across_the_egos_turn(made, cache):
     ep = Episode(made["CrossingBicycleFlow"], cache)
     passage = scenario_passage(ep)
     sim, through_red = ep.world.sim, set()
-    for view in blind(ep, 7.0):
+    for view in drive(ep, 7.0):
         for i in scenario_ids(view):
             assert view.vehicles.kinds[i] is ActorKind.BICYCLE
             lane = ep.map.lanes.get(sim.vehicle.getLaneID(view.vehicles.ids[i]))
