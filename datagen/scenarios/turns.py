@@ -3,8 +3,6 @@ crossing the road the ego turns into."""
 
 from __future__ import annotations
 
-from typing import ClassVar
-
 import numpy as np
 
 from datagen.scenarios.actors import ScriptedRider, ScriptedWalker, add_vehicle
@@ -91,8 +89,6 @@ class _CrossingAfterTurn(Scenario):
     seconds before the ego would (LB2's VehicleTurningRoute: the adversary sets off as the ego
     comes within its reaction time of the crossing point). Across, it leaves the world, as LB2's
     does: where the far kerb is not known (a divided road) it would stand in a lane."""
-
-    defaults: ClassVar[dict[str, float]]
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
