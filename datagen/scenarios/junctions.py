@@ -496,8 +496,8 @@ class CrossingBicycleFlow(_SignalisedStream):
     summary = "the ego turns on green across a stream of bicycles that ride on through their red"
     turns, side = (Command.LEFT, Command.RIGHT), "any"
     vehicle_type = "scn_bicycle"
-    # LB2's flow: 10 m/s, 20-50 m apart; SUMO's bicycles on our car lanes ride at about 6 m/s.
-    defaults = {"count": 6, "speed": 6.0, "headway": 2.0, "lead_time": 0.2, "spawn_distance": 45.0}
+    # LB2's flow: 10 m/s, 20-50 m apart (here 27 m); scn_bicycle rides at up to 10 m/s.
+    defaults = {"count": 5, "speed": 6.0, "headway": 2.5, "lead_time": 0.0, "spawn_distance": 45.0}
 
     def letters(self) -> dict[str, str]:
         # LB2's bicycles ride a bike lane no light controls: here they ride on through their red.
