@@ -57,10 +57,19 @@ def lateral_to_route(episode: Episode, xy, hint: float) -> tuple[float, float]:
     return episode.route.project(xy, hint=hint, window=80.0)
 
 
-def test_catalogue_has_the_sixteen_types():
-    assert len(CORE_SCENARIOS) == 16 and set(CORE_SCENARIOS) <= set(SCENARIOS)
-    flows = {"EnterActorFlow", "MergerIntoSlowTraffic", "InterurbanActorFlow"}
-    assert flows <= set(SCENARIOS) - set(CORE_SCENARIOS)
+def test_catalogue_has_the_core_types_and_the_leaderboards():
+    """The 16 core types (the demo's and the benches') and the Leaderboard 2.0 types added since,
+    by their leaderboard names: at least 34 in all."""
+    added = {
+        "EnterActorFlow", "MergerIntoSlowTraffic", "InterurbanActorFlow",
+        "SignalizedJunctionRightTurn", "NonSignalizedJunctionLeftTurn", "NonSignalizedJunctionRightTurn",
+        "PriorityAtJunction", "BlockedIntersection", "VehicleTurningRoute", "VehicleTurningRoutePedestrian",
+        "CrossingBicycleFlow",
+        "ParkedObstacleTwoWays", "AccidentTwoWays", "ConstructionObstacleTwoWays", "VehicleOpensDoorTwoWays",
+        "ParkingCutIn", "StaticCutIn", "ParkingCrossingPedestrian", "ControlLoss",
+    }  # fmt: skip
+    assert len(CORE_SCENARIOS) == 16 and set(CORE_SCENARIOS) | added == set(SCENARIOS)
+    assert len(SCENARIOS) >= 34 and tuple(SCENARIOS)[:16] == CORE_SCENARIOS
     assert all(cls.summary and cls.worlds for cls in SCENARIOS.values())
 
 

@@ -8,13 +8,19 @@ from datagen.scenarios.flows import (
     MergerIntoSlowTraffic,
 )
 from datagen.scenarios.junctions import (
+    CrossingBicycleFlow,
     NonSignalizedJunction,
+    NonSignalizedJunctionLeftTurn,
+    NonSignalizedJunctionRightTurn,
     OppositeVehicleTakingPriority,
+    PriorityAtJunction,
     SignalizedJunctionLeftTurn,
+    SignalizedJunctionRightTurn,
     SignalizedJunctionStraight,
     StopSign,
 )
 from datagen.scenarios.obstacles import Accident, ConstructionObstacle, ParkedObstacle, VehicleOpensDoor
+from datagen.scenarios.turns import BlockedIntersection, VehicleTurningRoute, VehicleTurningRoutePedestrian
 from datagen.scenarios.vehicles import (
     HardBrake,
     HighwayCutIn,
@@ -52,5 +58,19 @@ SCENARIOS: dict[str, type[Scenario]] = {
 # The 16 types the demo and the driving benches (bench/driving.py) train and evaluate on: their
 # figures stay comparable across commits as the catalogue grows (`--scenarios core`).
 CORE_SCENARIOS: tuple[str, ...] = tuple(SCENARIOS)[:16]
+
+SCENARIOS |= {
+    cls.name: cls
+    for cls in (
+        SignalizedJunctionRightTurn,
+        NonSignalizedJunctionLeftTurn,
+        NonSignalizedJunctionRightTurn,
+        PriorityAtJunction,
+        BlockedIntersection,
+        VehicleTurningRoute,
+        VehicleTurningRoutePedestrian,
+        CrossingBicycleFlow,
+    )
+}
 
 __all__ = ["CORE_SCENARIOS", "SCENARIOS", "Scenario", "ScenarioSpec"]
