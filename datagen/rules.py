@@ -82,12 +82,27 @@ TIMEOUT_TYPES = frozenset(
         "NonSignalizedJunction",
         "ParkingExit",
         "HighwayMerge",
+        "ParkedObstacleTwoWays",
+        "AccidentTwoWays",
+        "ConstructionObstacleTwoWays",
+        "VehicleOpensDoorTwoWays",
     }
 )
 # Types that have a TwoWays variant (the ego passes an obstacle through the oncoming lane): while it
 # runs, SwitchWrongDirectionTest(False) turns the wrong-direction part of OutsideRouteLanesTest off.
 # VehicleOpensDoor has a ScenarioTimeout in its TwoWays variant only (VehicleOpensDoorTwoWays).
-TWO_WAYS_TYPES = frozenset({"Accident", "ParkedObstacle", "ConstructionObstacle", "VehicleOpensDoor"})
+TWO_WAYS_TYPES = frozenset(
+    {
+        "Accident",
+        "ParkedObstacle",
+        "ConstructionObstacle",
+        "VehicleOpensDoor",
+        "ParkedObstacleTwoWays",
+        "AccidentTwoWays",
+        "ConstructionObstacleTwoWays",
+        "VehicleOpensDoorTwoWays",
+    }
+)
 
 
 def scenario_switches(name: str, two_way: bool) -> tuple[bool, bool]:

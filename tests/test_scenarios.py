@@ -11,7 +11,7 @@ import pytest
 
 from datagen.episode import Episode
 from datagen.routes.generate import route_seed, single_route
-from datagen.scenarios import SCENARIOS
+from datagen.scenarios import CORE_SCENARIOS, SCENARIOS
 from datagen.scenarios.actors import add_vehicle
 from datagen.worlds.events import EventKind
 from expert.controllers import RouteFollower
@@ -58,7 +58,14 @@ def lateral_to_route(episode: Episode, xy, hint: float) -> tuple[float, float]:
 
 
 def test_catalogue_has_the_sixteen_types():
-    assert len(SCENARIOS) == 16
+    assert len(CORE_SCENARIOS) == 16 and set(CORE_SCENARIOS) <= set(SCENARIOS)
+    lanes = {
+        "ParkedObstacleTwoWays",
+        "AccidentTwoWays",
+        "ConstructionObstacleTwoWays",
+        "VehicleOpensDoorTwoWays",
+    }
+    assert lanes <= set(SCENARIOS) - set(CORE_SCENARIOS)
     assert all(cls.summary and cls.worlds for cls in SCENARIOS.values())
 
 

@@ -9,7 +9,16 @@ from datagen.scenarios.junctions import (
     SignalizedJunctionStraight,
     StopSign,
 )
-from datagen.scenarios.obstacles import Accident, ConstructionObstacle, ParkedObstacle, VehicleOpensDoor
+from datagen.scenarios.obstacles import (
+    Accident,
+    AccidentTwoWays,
+    ConstructionObstacle,
+    ConstructionObstacleTwoWays,
+    ParkedObstacle,
+    ParkedObstacleTwoWays,
+    VehicleOpensDoor,
+    VehicleOpensDoorTwoWays,
+)
 from datagen.scenarios.vehicles import (
     HardBrake,
     HighwayCutIn,
@@ -38,11 +47,15 @@ SCENARIOS: dict[str, type[Scenario]] = {
         HighwayMerge,
         HighwayCutIn,
         YieldToEmergencyVehicle,
+        ParkedObstacleTwoWays,
+        AccidentTwoWays,
+        ConstructionObstacleTwoWays,
+        VehicleOpensDoorTwoWays,
     )
 }
 
 # The 16 types the demo and the driving benches (bench/driving.py) train and evaluate on: their
 # figures stay comparable across commits as the catalogue grows (`--scenarios core`).
-CORE_SCENARIOS: tuple[str, ...] = tuple(SCENARIOS)
+CORE_SCENARIOS: tuple[str, ...] = tuple(SCENARIOS)[:16]
 
 __all__ = ["CORE_SCENARIOS", "SCENARIOS", "Scenario", "ScenarioSpec"]

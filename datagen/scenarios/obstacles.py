@@ -9,6 +9,7 @@ background routing (a queue behind the obstacle would hide the scenario).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -17,12 +18,14 @@ from datagen.scenarios.base import Scenario, stretch_intervals
 from datagen.worlds.traffic import BACKGROUND_PREFIX
 from expert.roadgraph import lane_position, next_roads, reverse_road, road_lanes
 from expert.route import Command, Route
-from expert.world import RoadMap, StaticObstacle, WorldView
+from expert.world import Lane, RoadMap, StaticObstacle, WorldView
 
 CAR = (4.6, 1.9, 1.5)
 PASS_S = 8.0  # seconds a background car sent around an obstacle keeps to the next lane
 CONE = (0.4, 0.4, 0.7)
 SIGN = (0.3, 0.9, 1.2)
+ROAD_START = 1.0  # metres into its lane where an oncoming car can enter at the earliest
+OUT_IN_ONCOMING = 0.3  # metres left of its lane centre from which the ego counts as pulling out
 
 
 class _LaneBlocked(Scenario):
@@ -37,10 +40,12 @@ class _LaneBlocked(Scenario):
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
-        def passable(lane) -> bool:  # a lane to change into, or an oncoming lane to wait for
-            return lane.left is not None or reverse_road(roadmap, lane.road) is not None
+        return stretch_intervals(route, roadmap, 55.0, 25.0, lambda lane: cls.passable(roadmap, lane))
 
-        return stretch_intervals(route, roadmap, 55.0, 25.0, passable)
+    @classmethod
+    def passable(cls, roadmap: RoadMap, lane: Lane) -> bool:
+        """A lane to change into, or an oncoming lane to wait for."""
+        return lane.left is not None or reverse_road(roadmap, lane.road) is not None
 
     def layout(self, half: float) -> list[tuple[str, float, float, tuple[float, float, float], float]]:
         raise NotImplementedError
@@ -61,13 +66,17 @@ class _LaneBlocked(Scenario):
         self.block_from = here + self.block[0]
         self.two_way = self.lane.left is None
         self.reverse = reverse_road(self.map, self.lane.road) if self.two_way else None
-        if self.two_way:
+        if self.two_way:  # the scenario's own stream is the only traffic the other way too
             self.world.close_road(self.lane.road)
-        self.spawned = False
+            if self.reverse is not None:
+                self.world.close_road(self.reverse)
+        self.oncoming: list[_Oncoming] | None = None  # the stream, scheduled once the ego is near
 
     def tick(self, view: WorldView, ego_s: float) -> None:
-        if self.reverse and not self.spawned and self.trigger_s - ego_s <= self.p["spawn_distance"]:
-            self.spawned = self._send_oncoming(self.time_to(view, ego_s, self.trigger_s))
+        if self.reverse and self.oncoming is None and self.trigger_s - ego_s <= self.p["spawn_distance"]:
+            self.oncoming = self._schedule_oncoming(view.time, self.time_to(view, ego_s, self.trigger_s))
+        if self.oncoming:
+            self._release_oncoming(view, ego_s)
         if not self.two_way and view.step % round(1.0 / view.dt) == 0:  # once a second
             self._steer_traffic_around()
 
@@ -80,23 +89,50 @@ class _LaneBlocked(Scenario):
             if vid.startswith(BACKGROUND_PREFIX) and self.sim.vehicle.getLanePosition(vid) < self.block_from:
                 self.sim.vehicle.changeLane(vid, left, PASS_S)
 
-    def _send_oncoming(self, ego_arrives: float) -> bool:
-        """A stream timed so its first car passes the site just as the ego gets there: the ego has
-        to wait for the gap behind it (or behind the next). False while the ego is still too far
-        for the first car to start on the road before the site."""
-        lanes = road_lanes(self.map, self.reverse)
-        lane = self.map.lanes[lanes[-1]]  # the reverse road's lane next to the ego's
+    def _schedule_oncoming(self, now: float, ego_arrives: float) -> list[_Oncoming]:
+        """A stream timed so its first car passes the site just as the ego gets there at its speed
+        now: the ego has to wait for the gap behind it (or behind the next). The schedule is fixed
+        here, as CARLA's OppositeActorFlow runs from its source whatever the ego does; where the
+        timing would start the first car before the reverse road, the stream starts at the road's
+        start now (a car that entered later would surprise an ego already committed to its pass)."""
+        lane = self.map.lanes[road_lanes(self.map, self.reverse)[-1]]  # the lane next to the ego's
         at_obstacle = lane_position(self.map, lane.id, self.route.point_at(self.trigger_s))
         ahead = [r for r, turn in next_roads(self.map, self.reverse).items() if turn is Command.STRAIGHT]
         roads = [self.reverse, *ahead[:1]]
         speed = self.p["oncoming_speed"]
+        first = max(ego_arrives - 1.0, 1.0)
+        early = max(first - (at_obstacle - ROAD_START) / speed, 0.0)  # seconds the whole stream moves up
+        stream = []
         for k in range(int(self.p["oncoming"])):
-            seconds = max(ego_arrives - 1.0, 1.0) + k * self.p["headway"] * self.rng.uniform(0.7, 1.3)
+            seconds = first - early + k * self.p["headway"] * self.rng.uniform(0.7, 1.3)
             front = at_obstacle - speed * seconds
-            if front < 1.0:
-                return k > 0
-            add_vehicle(self.world, f"{self.prefix}.oncoming{k}", roads, lane.index, front, speed)
-        return True
+            late = max(ROAD_START - front, 0.0) / speed  # enters at the road's start this much later
+            stream.append(
+                _Oncoming(f"{self.prefix}.oncoming{k}", roads, lane.index, max(front, ROAD_START), now + late)
+            )
+        return stream
+
+    def _release_oncoming(self, view: WorldView, ego_s: float) -> None:
+        """Insert the cars that are due, except while the ego is out in their lane passing the site:
+        a car that appeared there would meet it head-on, where a real one would have been in sight
+        before the ego pulled out (CARLA's flow spawns only while its source is free)."""
+        if self.route.project((view.ego.x, view.ego.y), hint=ego_s, window=20.0)[1] > OUT_IN_ONCOMING:
+            return
+        speed = self.p["oncoming_speed"]
+        for car in [c for c in self.oncoming if c.due <= view.time]:
+            add_vehicle(self.world, car.vid, car.roads, car.lane_index, car.front, speed)
+            self.oncoming.remove(car)
+
+
+@dataclass(frozen=True)
+class _Oncoming:
+    """A car of the oncoming stream, waiting to be inserted."""
+
+    vid: str
+    roads: list[str]
+    lane_index: int
+    front: float  # its front bumper along the reverse road's lane at insertion
+    due: float  # simulation time it is due
 
 
 class ParkedObstacle(_LaneBlocked):
@@ -176,3 +212,33 @@ class VehicleOpensDoor(_LaneBlocked):
         return StaticObstacle(
             f"{self.prefix}.door", "door", float(centre[0]), float(centre[1]), door_yaw, length, 0.1, 1.2
         )
+
+
+class _TwoWays:
+    """Leaderboard 2.0's TwoWays variant of a lane-blocking type: only on a road with one lane each
+    way, so passing means entering the oncoming lane against the oncoming stream (its wrong-direction
+    test is off while it runs: datagen.rules)."""
+
+    @classmethod
+    def passable(cls, roadmap: RoadMap, lane: Lane) -> bool:
+        return lane.left is None and reverse_road(roadmap, lane.road) is not None
+
+
+class ParkedObstacleTwoWays(_TwoWays, ParkedObstacle):
+    name = "ParkedObstacleTwoWays"
+    summary = "a car parked in the ego's lane on a two-way road: pass it through the oncoming lane"
+
+
+class AccidentTwoWays(_TwoWays, Accident):
+    name = "AccidentTwoWays"
+    summary = "an accident blocks the ego's lane on a two-way road: pass through a gap in oncoming traffic"
+
+
+class ConstructionObstacleTwoWays(_TwoWays, ConstructionObstacle):
+    name = "ConstructionObstacleTwoWays"
+    summary = "a construction site closes the ego's lane on a two-way road: pass it against oncoming traffic"
+
+
+class VehicleOpensDoorTwoWays(_TwoWays, VehicleOpensDoor):
+    name = "VehicleOpensDoorTwoWays"
+    summary = "a parked car opens its door on a two-way road: go around it into the oncoming lane"
