@@ -51,6 +51,7 @@ class Episode:
             source=source or route_file.id,
         )
         self.scenarios: list[Scenario] = []
+        self.perturbing: list[Scenario] = []  # the scenarios that act on the ego's own controls
         self.ego_s = 0.0
         self.lateral = 0.0
 
@@ -65,6 +66,7 @@ class Episode:
             for spec in rf.scenarios
             if rf.highway is None  # highway-env's scenario is the environment itself
         ]
+        self.perturbing = [sc for sc in self.scenarios if type(sc).perturb is not Scenario.perturb]
         start = EgoStart(route=rf.roads, lane=rf.start_lane, s=rf.start_s, speed=rf.start_speed)
         view = self.world.reset(seed=rf.seed, traffic=rf.traffic, ego=start, prepare=self._setup_scenarios)
         self.ego_s, self.lateral = 0.0, 0.0
@@ -75,6 +77,8 @@ class Episode:
             scenario.setup()
 
     def step(self, control: Control) -> WorldView:
+        for scenario in self.perturbing:
+            control = scenario.perturb(control, self.ego_s)
         view = self.world.step(control)
         self.ego_s, self.lateral = self.route.project((view.ego.x, view.ego.y), hint=self.ego_s)
         for scenario in self.scenarios:

@@ -64,6 +64,10 @@ def test_catalogue_has_the_sixteen_types():
         "AccidentTwoWays",
         "ConstructionObstacleTwoWays",
         "VehicleOpensDoorTwoWays",
+        "ParkingCutIn",
+        "StaticCutIn",
+        "ParkingCrossingPedestrian",
+        "ControlLoss",
     }
     assert lanes <= set(SCENARIOS) - set(CORE_SCENARIOS)
     assert all(cls.summary and cls.worlds for cls in SCENARIOS.values())

@@ -1,7 +1,10 @@
-"""The Leaderboard 2.0 types about lanes: obstacles passed through the oncoming lane (the TwoWays
-variants), in real SUMO. Per type: its actors do their part (the ego a blind route follower), the
-expert drives it cleanly, the naive baseline (the car ahead only) does not; and the expert's
-two-way passes lose nothing to outside-route-lanes on a route where they used to."""
+"""The Leaderboard 2.0 types about lanes, in real SUMO: obstacles passed through the oncoming lane
+(the TwoWays variants), cars pulling out of a parking spot or a stopped queue (ParkingCutIn,
+StaticCutIn), a walker from in front of a parked car (ParkingCrossingPedestrian), and the ego's own
+controls perturbed (ControlLoss). Per type: its actors do their part, the expert drives it cleanly,
+and an agent ignoring the hazard fails it (the naive baseline, which sees the car ahead only; where
+that is enough, a blind route follower, or one that holds the wheel). And the expert's two-way passes
+lose nothing to outside-route-lanes on a route where they used to."""
 
 from __future__ import annotations
 
@@ -12,9 +15,11 @@ from datagen.drive import drive_route
 from datagen.episode import Episode
 from datagen.routes.generate import route_seed, single_route
 from datagen.scenarios import SCENARIOS
+from datagen.worlds.events import EventKind
 from expert.agents import ExpertAgent, naive_agent
 from expert.controllers import RouteFollower
 from expert.roadgraph import reverse_road
+from expert.world import Control
 
 pytestmark = pytest.mark.e2e  # every test here drives SUMO
 
@@ -24,6 +29,7 @@ TWO_WAYS = (
     "ConstructionObstacleTwoWays",
     "VehicleOpensDoorTwoWays",
 )
+PARKED = ("ParkingCutIn", "StaticCutIn", "ParkingCrossingPedestrian")
 EXCUSED = ("min_speed_infraction",)
 
 
@@ -31,7 +37,7 @@ EXCUSED = ("min_speed_infraction",)
 def routes(tmp_path_factory):
     cache = tmp_path_factory.mktemp("lanes-maps")
     made = {}
-    for name in TWO_WAYS:
+    for name in (*TWO_WAYS, *PARKED, "ControlLoss"):
         rid = f"{name}-train-0000"
         made[name] = single_route(SCENARIOS[name], rid, route_seed("train", 0, rid), "train", cache)
     # An eval route of a fresh seed where the expert's two-way pass used to end head-on with the
@@ -111,24 +117,130 @@ def test_no_oncoming_car_enters_while_the_ego_is_out_passing(routes):
     assert pulled_out and seen  # it was out, and the stream still came once it was back
 
 
-@pytest.mark.parametrize("name", TWO_WAYS)
-def test_expert_passes_through_the_oncoming_lane_and_the_naive_baseline_does_not(routes, name):
-    cache, made = routes
+def expert_drive(cache, route_file):
+    """The expert's score on a route, and its plan (what the labels record) and |lateral offset|
+    from the route at every tick."""
     agent = ExpertAgent()
-    plans = []
-    score = drive_route(made[name], agent, cache, observer=lambda tick: plans.append(agent.plan))
+    plans, laterals = [], []
+
+    def observe(tick):
+        plans.append(agent.plan)
+        laterals.append(abs(tick.episode.lateral))
+
+    score = drive_route(route_file, agent, cache, observer=observe)
     assert score.status == "Completed"
     assert all(i.type in EXCUSED for i in score.infractions), score.infractions
-    # The hazard reaches the labels: the obstacle leads while it waits, then the swerved path.
-    assert any(p.leading.type == "obstacle" and p.hazards.obstacle for p in plans)
-    assert any(p.changed_route for p in plans)
-    naive = drive_route(made[name], naive_agent(), cache)
+    return plans, laterals
+
+
+def naive_fails(cache, route_file):
+    naive = drive_route(route_file, naive_agent(), cache)
     assert any(i.type.startswith("collisions") for i in naive.infractions)
     assert naive.driving_score_b2d <= 60.0
 
 
-def test_expert_two_way_pass_stays_in_the_scenario_window(routes):
+@pytest.mark.parametrize("name", TWO_WAYS)
+def test_expert_passes_through_the_oncoming_lane_and_the_naive_baseline_does_not(routes, name):
     cache, made = routes
-    score = drive_route(made["Accident"], ExpertAgent(), cache)
-    assert score.status == "Completed"
-    assert all(i.type in EXCUSED for i in score.infractions), score.infractions
+    plans, _ = expert_drive(cache, made[name])
+    # The hazard reaches the labels: the obstacle leads while it waits, then the swerved path.
+    assert any(p.leading.type == "obstacle" and p.hazards.obstacle for p in plans)
+    assert any(p.changed_route for p in plans)
+    naive_fails(cache, made[name])
+
+
+@pytest.mark.parametrize("name", ["ParkingCutIn", "StaticCutIn"])
+def test_standing_car_pulls_out_just_ahead_and_a_blind_ego_hits_it(routes, name):
+    cache, made = routes
+    ep = Episode(made[name], cache)
+    trigger = made[name].scenarios[0].trigger_s
+    lane = ep.map.lanes[ep.route.lane_at(trigger)]
+    cutter = f"scn.{name}.{int(trigger)}.cutter"
+    laterals = []
+    for view in follow(ep, lambda s: 8.0, seconds=30.0):
+        if view.time < 0.1:  # standing beside the lane, out of it
+            cars = [o for o in view.obstacles if o.id.startswith("scn.")]
+            sides = [ep.route.project((o.x, o.y), hint=trigger, window=60.0)[1] for o in cars]
+            assert cars and all(d < -(lane.width / 2 + 0.9) for d in sides)
+        if cutter in view.vehicles.ids:
+            xy = view.vehicles.xy[view.vehicles.index(cutter)]
+            s, lateral = ep.route.project(xy, hint=trigger, window=60.0)
+            assert s > ep.ego_s  # it pulls out ahead of the ego...
+            laterals.append(lateral)
+        if any(e.kind is EventKind.COLLISION_VEHICLE and e.other == cutter for e in ep.world.events):
+            break
+    assert (
+        laterals and laterals[0] < -(lane.width / 2) and abs(laterals[-1]) < lane.width / 2
+    )  # ...into its lane
+    assert any(e.other == cutter for e in ep.world.events)  # in time to meet the blind ego
+
+
+@pytest.mark.parametrize("name", ["ParkingCutIn", "StaticCutIn"])
+def test_expert_brakes_for_the_car_pulling_out(routes, name):
+    cache, made = routes
+    plans, _ = expert_drive(cache, made[name])
+    cutter = f"scn.{name}.{int(made[name].scenarios[0].trigger_s)}.cutter"
+    led = [p for p in plans if p.leading.id == cutter]
+    assert led and any(p.target_speed < 0.7 * p.speed_limit for p in led)  # it slowed down for it
+
+
+def test_walker_steps_out_from_in_front_of_the_parked_car(routes):
+    cache, made = routes
+    name = "ParkingCrossingPedestrian"
+    ep = Episode(made[name], cache)
+    trigger = made[name].scenarios[0].trigger_s
+    half = ep.map.lanes[ep.route.lane_at(trigger)].width / 2
+    for view in follow(ep, lambda s: 8.0, seconds=30.0):
+        if view.time < 0.1:
+            (car,) = [o for o in view.obstacles if o.id.startswith("scn.")]
+            s, lateral = ep.route.project((car.x, car.y), hint=trigger, window=40.0)
+            assert lateral + car.width / 2 < -half  # parked clear of the lane
+            gap = made[name].scenarios[0].params["car_gap"]
+            assert trigger - (s + car.length / 2) == pytest.approx(
+                gap, abs=0.2
+            )  # the walker just past its front
+        if any(e.kind is EventKind.COLLISION_WALKER for e in ep.world.events):
+            return
+    pytest.fail("the walker never met the blind ego")
+
+
+def test_expert_yields_to_the_walker_from_the_parked_car_and_the_naive_baseline_does_not(routes):
+    cache, made = routes
+    plans, _ = expert_drive(cache, made["ParkingCrossingPedestrian"])
+    assert any(p.leading.type == "walker" and p.hazards.walker for p in plans)
+    naive_fails(cache, made["ParkingCrossingPedestrian"])
+
+
+class HoldsTheWheel:
+    """Follows the route until the ControlLoss trigger, then holds the wheel straight: it ignores
+    what the bad road does to its heading (the stretch past the trigger is straight)."""
+
+    def reset(self, episode) -> None:
+        self.episode, self.follower = episode, RouteFollower()
+        self.trigger = episode.file.scenarios[0].trigger_s
+
+    def act(self, view) -> Control:
+        ep = self.episode
+        i = ep.route.index_at(ep.ego_s)
+        control = self.follower.control(view.ego, ep.route.points[i : i + 80], 8.0)
+        return control if ep.ego_s < self.trigger else Control(0.0, control.throttle, control.brake)
+
+
+def test_control_loss_throws_the_ego_off_its_lane_unless_it_steers_back(routes):
+    cache, made = routes
+    rf = made["ControlLoss"]
+    spots = [rf.scenarios[0].trigger_s + rf.scenarios[0].params[k] for k in ("first", "second", "third")]
+    laterals = []
+
+    def observe(tick):
+        laterals.append((tick.episode.ego_s, abs(tick.episode.lateral)))
+
+    score = drive_route(rf, HoldsTheWheel(), cache, observer=observe)
+    before = max(d for s, d in laterals if s < spots[0] - 2.5)
+    assert before < 0.2  # held straight, it kept its lane until the first spot...
+    assert any(
+        i.type in ("outside_route_lanes", "collisions_layout") for i in score.infractions
+    )  # ...not after
+    plans, expert_laterals = expert_drive(cache, rf)
+    assert not any(p.changed_route for p in plans)  # nothing to go around: the expert steers back
+    assert max(expert_laterals) < 0.75

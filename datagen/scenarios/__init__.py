@@ -2,6 +2,7 @@
 counterparts, each placing its actors relative to a trigger point on the route."""
 
 from datagen.scenarios.base import Scenario, ScenarioSpec
+from datagen.scenarios.ego import ControlLoss
 from datagen.scenarios.junctions import (
     NonSignalizedJunction,
     OppositeVehicleTakingPriority,
@@ -19,6 +20,7 @@ from datagen.scenarios.obstacles import (
     VehicleOpensDoor,
     VehicleOpensDoorTwoWays,
 )
+from datagen.scenarios.parked import ParkingCrossingPedestrian, ParkingCutIn, StaticCutIn
 from datagen.scenarios.vehicles import (
     HardBrake,
     HighwayCutIn,
@@ -51,6 +53,10 @@ SCENARIOS: dict[str, type[Scenario]] = {
         AccidentTwoWays,
         ConstructionObstacleTwoWays,
         VehicleOpensDoorTwoWays,
+        ParkingCutIn,
+        StaticCutIn,
+        ParkingCrossingPedestrian,
+        ControlLoss,
     )
 }
 

@@ -16,6 +16,7 @@ import numpy as np
 from datagen.worlds.sumo import HIDDEN_PREFIX, MATCH_RADIUS
 from datagen.worlds.sumo_frames import front_from_centre, sumo_angle
 from datagen.worlds.traffic import define_vtype
+from expert.roadgraph import lane_position
 
 if TYPE_CHECKING:
     from datagen.worlds.sumo import SumoWorld
@@ -111,6 +112,15 @@ def block_lane(world: SumoWorld, lane_id: str, s0: float, s1: float, name: str) 
     sim.vehicle.setSpeed(vid, 0.0)  # stays where it is inserted for the whole route
 
 
+def pose_along(path: np.ndarray, cum: np.ndarray, s: float) -> tuple[float, float, float]:
+    """World (x, y, yaw) `s` metres along a polyline whose cumulative arc lengths are `cum`."""
+    x = float(np.interp(s, cum, path[:, 0]))
+    y = float(np.interp(s, cum, path[:, 1]))
+    k = min(int(np.searchsorted(cum, s, side="right")) - 1, len(path) - 2)
+    d = path[k + 1] - path[k]
+    return x, y, float(np.arctan2(d[1], d[0]))
+
+
 class ScriptedWalker:
     """A SUMO person moved along a fixed path at a fixed speed once started.
 
@@ -147,14 +157,64 @@ class ScriptedWalker:
         self._place()
 
     def _place(self) -> None:
-        s = self.walked
-        x = float(np.interp(s, self.cum, self.path[:, 0]))
-        y = float(np.interp(s, self.cum, self.path[:, 1]))
-        k = min(int(np.searchsorted(self.cum, s, side="right")) - 1, len(self.path) - 2)
-        d = self.path[k + 1] - self.path[k]
-        yaw = float(np.arctan2(d[1], d[0]))
+        x, y, yaw = pose_along(self.path, self.cum, self.walked)
         length = self.world.sim.person.getLength(self.pid)
         fx, fy = front_from_centre(x, y, yaw, length)
         self.world.sim.person.moveToXY(
             self.pid, "", fx, fy, sumo_angle(yaw), keepRoute=2, matchThreshold=MATCH_RADIUS
+        )
+
+
+class ScriptedVehicle:
+    """A SUMO vehicle moved along a fixed path from standing (moveToXY each tick), speeding up at
+    `accel` to `speed`, then handed to SUMO's own driving on its route at the path's end.
+
+    SUMO's lane changes are a jump between lane centres (no sublane model here); a car pulling out
+    of a parking spot or a queue into the ego's lane must sweep across it as a real one does.
+    The path's end must lie on the centre of a lane of `roads[0]`.
+    """
+
+    def __init__(
+        self,
+        world: SumoWorld,
+        vid: str,
+        roads: list[str],
+        lane_index: int,
+        path: np.ndarray,
+        speed: float,
+        accel: float,
+    ) -> None:
+        self.world, self.vid = world, vid
+        self.path = np.asarray(path, dtype=float)
+        self.speed, self.accel = speed, accel
+        seg = np.hypot(*np.diff(self.path, axis=0).T)
+        self.cum = np.concatenate([[0.0], np.cumsum(seg)])
+        self.driven = 0.0
+        self.v = 0.0
+        lane = f"{roads[0]}_{lane_index}"
+        end = float(world.sim.lane.getLength(lane)) - 0.1
+        front = min(end, lane_position(world.map, lane, self.path[0]) + SCENARIO_TYPES["scn_car"][1] / 2)
+        add_vehicle(world, vid, roads, lane_index, front, 0.0)
+        world.sim.vehicle.setMaxSpeed(vid, speed)
+        self._place()
+
+    @property
+    def released(self) -> bool:
+        return self.driven >= self.cum[-1]
+
+    def step(self, dt: float) -> None:
+        if self.released:
+            return
+        self.v = min(self.speed, self.v + self.accel * dt)
+        self.driven = min(self.cum[-1], self.driven + self.v * dt)
+        self._place()
+        if self.released:  # SUMO drives it from here on, from the speed it has
+            self.world.sim.vehicle.setPreviousSpeed(self.vid, self.v)
+            self.world.sim.vehicle.setSpeed(self.vid, -1)
+
+    def _place(self) -> None:
+        x, y, yaw = pose_along(self.path, self.cum, self.driven)
+        fx, fy = front_from_centre(x, y, yaw, self.world.sim.vehicle.getLength(self.vid))
+        self.world.sim.vehicle.moveToXY(
+            self.vid, "", -1, fx, fy, sumo_angle(yaw), keepRoute=2, matchThreshold=MATCH_RADIUS
         )

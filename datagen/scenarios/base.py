@@ -20,7 +20,7 @@ from datagen.scenarios.actors import IGNORE_RULES, add_vehicle
 from datagen.validate import is_integer
 from expert.roadgraph import approaches, connections, next_roads
 from expert.route import Command, JunctionPassage, Route
-from expert.world import RoadMap, WorldView
+from expert.world import Control, RoadMap, WorldView
 
 if TYPE_CHECKING:
     from datagen.worlds.sumo import SumoWorld
@@ -100,6 +100,11 @@ class Scenario:
 
     def tick(self, view: WorldView, ego_s: float) -> None:
         """Drive this scenario's actors; `ego_s` is the ego's progress along the route."""
+
+    def perturb(self, control: Control, ego_s: float) -> Control:
+        """The control that reaches the ego's wheels from the one its agent chose (ControlLoss);
+        the episode calls it only on types that override it."""
+        return control
 
     # Helpers the types share -------------------------------------------------------------------
 

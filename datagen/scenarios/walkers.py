@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 
 from datagen.scenarios.actors import ScriptedWalker
@@ -60,6 +62,7 @@ class DynamicObjectCrossing(Scenario):
     name = "DynamicObjectCrossing"
     summary = "a walker steps out into the ego's lane from behind a car parked at the kerb"
     defaults = {"speed": 1.9, "margin": 0.8, "car_gap": 1.5}
+    car_lateral: ClassVar[float] = 0.6  # metres the parked car's centre stands outside the lane edge
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
@@ -76,7 +79,7 @@ class DynamicObjectCrossing(Scenario):
         half = lane.width / 2
         point, forward, left = _route_frame(self.route, s)
         car_length = 4.6
-        car_centre = point - forward * (self.p["car_gap"] + car_length / 2) - left * (half + 0.6)
+        car_centre = point - forward * (self.p["car_gap"] + car_length / 2) - left * (half + self.car_lateral)
         yaw = float(np.arctan2(forward[1], forward[0]))
         self.world.add_obstacle(
             StaticObstacle(f"{self.prefix}.car", "parked_car", *car_centre, yaw, car_length, 1.9, 1.5)
