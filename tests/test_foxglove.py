@@ -254,10 +254,10 @@ def _route(route_id: str, split: str, scenario: str) -> RouteFile:
                      scenarios=(ScenarioSpec(scenario, 0.0, {}),))  # fmt: skip
 
 
-def test_a_route_starts_on_the_day_of_its_number_at_the_half_hour_of_its_type_and_split():
+def test_a_route_starts_on_the_day_of_its_number_at_the_quarter_hour_of_its_type_and_split():
     start = route_start_ns(_route("HardBrake-train-0003", "train", "HardBrake"))
     utc = timezone.utc
-    assert datetime.fromtimestamp(start / 1e9, utc) == datetime(2025, 1, 4, 12, 0, tzinfo=utc)
+    assert datetime.fromtimestamp(start / 1e9, utc) == datetime(2025, 1, 4, 6, 0, tzinfo=utc)
     eval_start = route_start_ns(_route("HardBrake-eval-0003", "eval", "HardBrake"))
     assert eval_start - start == SLOT_S * 10**9
     slots = {

@@ -5,9 +5,9 @@ clock, the same for the same route file); its messages are logged at `start + ti
 stable, readable instant derived from the route file alone, so a route collected twice (or driven by
 the expert and by a model, `eval --record`) lines up on Foxglove's timeline, and two routes never
 share one: route number k (the digits that end its id, 0 where there are none) starts on day k after
-EPOCH, at the half hour of the day its scenario type and split own:
+EPOCH, at the quarter hour of the day its scenario type and split own (96 slots: 48 types):
 
-    HardBrake-train-0003: 4 January 2025, 12:00 UTC (day 3; HardBrake is ROUTE_TYPES[12], slot 2 * 12 + 0)
+    HardBrake-train-0003: 4 January 2025, 06:00 UTC (day 3; HardBrake is ROUTE_TYPES[12], slot 2 * 12 + 0)
 
 A route longer than SLOT_S (none is close: Leaderboard 2.0's timeout ends a 200 m route within
 about 9 minutes) would run into the next slot on the timeline, nothing worse. Shards of schema 2
@@ -20,7 +20,7 @@ import re
 from typing import TYPE_CHECKING
 
 from datagen.routes.file import SPLITS
-from datagen.scenarios import SCENARIOS
+from datagen.scenarios import CORE_SCENARIOS, SCENARIOS
 from datagen.worlds.highway_scenes import TYPES as HIGHWAY_TYPES
 
 if TYPE_CHECKING:
@@ -28,10 +28,15 @@ if TYPE_CHECKING:
 
 EPOCH_NS = 1_735_689_600 * 10**9  # 2025-01-01T00:00:00Z
 DAY_S = 86_400
-SLOT_S = 1_800  # one half hour of a day per (scenario type, split)
+SLOT_S = 900  # one quarter hour of a day per (scenario type, split)
 # Every type a route can have, in a fixed order: each new type goes at the end, so the slots of
-# the ones before it stay where they are.
-ROUTE_TYPES = ("multi", *SCENARIOS, *HIGHWAY_TYPES)
+# the ones before it stay where they are (the catalogue past the core types after highway-env's).
+ROUTE_TYPES = (
+    "multi",
+    *CORE_SCENARIOS,
+    *HIGHWAY_TYPES,
+    *(name for name in SCENARIOS if name not in CORE_SCENARIOS),
+)
 START_KEY = "start_time_ns"  # the `dataset` metadata record's key for a shard's start
 _NUMBER = re.compile(r"(\d+)$")
 
