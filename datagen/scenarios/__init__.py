@@ -2,6 +2,7 @@
 counterparts, each placing its actors relative to a trigger point on the route."""
 
 from datagen.scenarios.base import Scenario, ScenarioSpec
+from datagen.scenarios.ego import ControlLoss
 from datagen.scenarios.flows import (
     EnterActorFlow,
     InterurbanActorFlow,
@@ -19,7 +20,17 @@ from datagen.scenarios.junctions import (
     SignalizedJunctionStraight,
     StopSign,
 )
-from datagen.scenarios.obstacles import Accident, ConstructionObstacle, ParkedObstacle, VehicleOpensDoor
+from datagen.scenarios.obstacles import (
+    Accident,
+    AccidentTwoWays,
+    ConstructionObstacle,
+    ConstructionObstacleTwoWays,
+    ParkedObstacle,
+    ParkedObstacleTwoWays,
+    VehicleOpensDoor,
+    VehicleOpensDoorTwoWays,
+)
+from datagen.scenarios.parked import ParkingCrossingPedestrian, ParkingCutIn, StaticCutIn
 from datagen.scenarios.turns import BlockedIntersection, VehicleTurningRoute, VehicleTurningRoutePedestrian
 from datagen.scenarios.vehicles import (
     HardBrake,
@@ -52,16 +63,6 @@ SCENARIOS: dict[str, type[Scenario]] = {
         EnterActorFlow,
         MergerIntoSlowTraffic,
         InterurbanActorFlow,
-    )
-}
-
-# The 16 types the demo and the driving benches (bench/driving.py) train and evaluate on: their
-# figures stay comparable across commits as the catalogue grows (`--scenarios core`).
-CORE_SCENARIOS: tuple[str, ...] = tuple(SCENARIOS)[:16]
-
-SCENARIOS |= {
-    cls.name: cls
-    for cls in (
         SignalizedJunctionRightTurn,
         NonSignalizedJunctionLeftTurn,
         NonSignalizedJunctionRightTurn,
@@ -70,7 +71,19 @@ SCENARIOS |= {
         VehicleTurningRoute,
         VehicleTurningRoutePedestrian,
         CrossingBicycleFlow,
+        ParkedObstacleTwoWays,
+        AccidentTwoWays,
+        ConstructionObstacleTwoWays,
+        VehicleOpensDoorTwoWays,
+        ParkingCutIn,
+        StaticCutIn,
+        ParkingCrossingPedestrian,
+        ControlLoss,
     )
 }
+
+# The 16 types the demo and the driving benches (bench/driving.py) train and evaluate on: their
+# figures stay comparable across commits as the catalogue grows (`--scenarios core`).
+CORE_SCENARIOS: tuple[str, ...] = tuple(SCENARIOS)[:16]
 
 __all__ = ["CORE_SCENARIOS", "SCENARIOS", "Scenario", "ScenarioSpec"]
