@@ -158,7 +158,7 @@ def onramp_merges(route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
 
 class HighwayMerge(Scenario):
     name = "HighwayMerge"
-    summary = "the ego enters a highway from the on-ramp into flowing traffic (LB2's EnterActorFlow)"
+    summary = "the ego enters a highway from the on-ramp into background traffic (LB2's flow: EnterActorFlow)"
     worlds = ("highway",)
     pre_distance = (120.0, 220.0)
     defaults = {"count": 4, "speed": 22.0, "headway": 2.0, "lead_time": 1.0, "spawn_time": 9.0}
