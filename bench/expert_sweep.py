@@ -2,10 +2,10 @@
 routes it was never tuned on (issue 21), per scenario type.
 
 A new seed each run (printed; --seed repeats one): N eval routes per type through `drivebuckets
-datagen routes`, each agent through `drivebuckets eval`, as a user would run them. Prints a table
-per type (routes, DS, DS(B2D), RC, collision-free %, the infractions that cost DS(B2D) points) and
-the totals, lists every expert route below DS(B2D) 100 (each is a lead to chase), and writes
-OUT/sweep.json and OUT/sweep.md.
+datagen routes` (SUMO's catalogue, or highway-env's scenes with --world highway), each agent through
+`drivebuckets eval`, as a user would run them. Prints a table per type (routes, DS, DS(B2D), RC,
+collision-free %, the infractions that cost DS(B2D) points) and the totals, lists every expert route
+below DS(B2D) 100 (each is a lead to chase), and writes OUT/sweep.json and OUT/sweep.md.
 """
 
 from __future__ import annotations
@@ -112,6 +112,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, help="route seed (default: drawn fresh, printed)")
     parser.add_argument("--per-scenario", type=int, default=5)
     parser.add_argument("--scenarios", default="all", help="all, core or a comma-separated list")
+    parser.add_argument("--world", choices=("sumo", "highway"), default="sumo")
     parser.add_argument("--workers", type=int, default=1)
     args = parser.parse_args()
     seed = random.SystemRandom().randrange(1, 2**31 - 1) if args.seed is None else args.seed
@@ -120,7 +121,8 @@ def main() -> None:
     routes = out / "routes"
     if not routes.exists():
         flags = ["--split", "eval", "--seed", str(seed), "--per-scenario", str(args.per_scenario)]
-        run(["datagen", "routes", "--out", str(routes), "--scenarios", args.scenarios, *flags])
+        flags += ["--world", args.world, "--scenarios", args.scenarios]
+        run(["datagen", "routes", "--out", str(routes), *flags])
     results, rows = {}, {}
     for agent in AGENTS:
         folder = out / f"eval-{agent}"

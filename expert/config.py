@@ -79,6 +79,7 @@ class HazardConfig:
     change_lateral: float = 1.5
     merge_lane_width: float = 3.5
     merge_accel: float = 2.0
+    merge_ahead: float = 30.0  # a car this far past the change's end in that lane caps the ego's speed
     merge_gap: float = 4.0
     merge_closing_time: float = 1.5
     reach_margin: float = 1.0  # the walkers' cheap pre-test keeps this margin
@@ -208,7 +209,7 @@ class ExpertConfig:
     standing_speed: float = 0.1  # below this the ego stands (waiting, stuck)
     stuck_ticks: int = 170  # standing this long for a forecast conflict: push on...
     push_on: float = 2.0  # ...ignoring forecast conflicts and right of way for this many seconds
-    stuck_on_speed: float = 1.0  # a conflict counts towards stuck_ticks while its car is slower than this
+    stuck_on_speed: float = 1.0  # a forecast conflict counts towards stuck_ticks while its car is slower
     reason_margin: float = 0.5  # the commentary gives the limit's reason within this of the desired speed
     waiting_speed: float = 1.0  # below this, held behind an obstacle, the commentary says it waits
     changed_route: float = 0.1  # a committed swerve shifting the path more than this: changed_route

@@ -125,15 +125,16 @@ class Expert:
         return out if wait is None else [*out, wait]
 
     def _unblock(self, view: WorldView, decision: Decision) -> None:
-        """Push on after standing too long for a forecast conflict that never clears (a car waiting
-        for us: it stands too). Never against a car coming head-on while out in the oncoming lane,
-        nor into one that is moving (a stream of traffic with priority): pushing on there is the
-        collision the wait avoids."""
+        """Push on after standing too long for a conflict that never clears: a car with right of way
+        that keeps coming (traffic that yields to no one locks the junction for good), or a forecast
+        conflict whose car stands (waiting for us). Never into a moving car without right of way
+        (bicycles through their red: they are not waiting for us), nor against a car coming head-on
+        while out in the oncoming lane: pushing on there is the collision the wait avoids."""
         cfg, c = self.cfg, decision.chosen
         sw = self.swerves.obstacle
         passing = sw is not None and sw.committed and self.ego_s > sw.a0
         conflict = c is not None and c.type is LeadingType.VEHICLE and c.source is not Source.AHEAD
-        if conflict and c.id in view.vehicles.ids:
+        if conflict and c.source is Source.FORECAST and c.id in view.vehicles.ids:
             conflict = view.vehicles.speed[view.vehicles.index(c.id)] < cfg.stuck_on_speed
         head_on = passing and conflict and cfg.relation.oncoming(abs(c.relative_yaw))
         standing = view.ego.speed < cfg.standing_speed and decision.target < cfg.standing_speed

@@ -78,8 +78,9 @@ class HazardForecaster:
     def merge_hazards(self, view: WorldView, s: float, tracks: Tracks) -> list[Candidate]:
         """Before a route lane change (from an acceleration lane, towards an exit): vehicles behind
         or beside the ego in the lane it moves into that would be closer than a safe gap behind it
-        when the change is done (the ego accelerating at `merge_accel` meanwhile) hold it before
-        the change; the car that comes up from behind then passes, and the ego merges behind it.
+        when the change is done (the ego accelerating at `merge_accel` meanwhile, but no faster
+        than a car ahead in that lane, which it will follow) hold it before the change; the car that
+        comes up from behind then passes, and the ego merges behind it.
         Looked at from `merge_lookahead` seconds before the change until a share `change_begun` of
         it is done (the ego not yet over the lane line), while it can still wait; the box forecast
         sees only what is ahead."""
@@ -95,15 +96,19 @@ class HazardForecaster:
         rel = tracks.xy[idx] - (ego.x, ego.y)
         along, lateral = rel @ heading, side * (rel @ np.array([-heading[1], heading[0]]))
         rel_yaw = wrap_angle(tracks.yaw[idx] - ego.yaw)
-        there = (lateral > cfg.change_lateral) & (lateral < cfg.change_lateral + cfg.merge_lane_width)
-        there &= (along < ego.length) & (np.abs(rel_yaw) < ALONG_YAW)
+        in_lane = (lateral > cfg.change_lateral) & (lateral < cfg.change_lateral + cfg.merge_lane_width)
+        in_lane &= np.abs(rel_yaw) < ALONG_YAW
+        there = in_lane & (along < ego.length)
         if not there.any():
             return []
-        d = max(end - s, 0.0)  # the ego's travel to the end of the change...
-        v0, a = ego.speed, cfg.merge_accel
-        v_end = math.sqrt(v0 * v0 + 2.0 * a * d)
-        t_end = (v_end - v0) / a  # ...and the time it takes, accelerating
         speed = tracks.speed[idx] * np.cos(rel_yaw)
+        d = max(end - s, 0.0)  # the ego's travel to the end of the change...
+        v0 = ego.speed
+        v_end = math.sqrt(v0 * v0 + 2.0 * cfg.merge_accel * d)
+        ahead = in_lane & (along >= ego.length) & (along < d + cfg.merge_ahead)
+        if ahead.any():  # ...no faster than the car it will follow there...
+            v_end = min(v_end, float(speed[ahead].min()))
+        t_end = 2.0 * d / max(v0 + v_end, 0.1)  # ...and the time it takes
         lengths = (ego.length + view.vehicles.length[idx]) / 2
         gap_then = d - along - speed * t_end - lengths  # behind the ego's rear when it is in the lane
         need = cfg.merge_gap + cfg.merge_closing_time * np.maximum(speed - v_end, 0.0)

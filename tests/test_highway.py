@@ -4,6 +4,7 @@ the conventions hold, and the expert drives highway-env's merge and intersection
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -22,6 +23,7 @@ from datagen.drive import drive_route
 from datagen.routes.file import RouteFile
 from datagen.routes.generate import route_seed
 from datagen.routes.highway import highway_route
+from datagen.rules import RULES
 from datagen.scoring import COLLISIONS
 from datagen.worlds.highway_frames import mirror_xy, mirror_yaw
 from datagen.worlds.highway_scenes import KINDS
@@ -126,14 +128,19 @@ def test_sumo_only_use_does_not_import_highway_env():
 @pytest.mark.slow
 def test_the_expert_drives_merge_and_intersection_without_collision_on_most_seeds(tmp_path):
     """Six eval seeds each of highway-env's merge and intersection, driven by the expert: at least 5 of
-    6 collision-free each. Measured over more seeds: merge 10 of 10, intersection 11 of 16 (69 %)."""
+    6 collision-free each. highway-env's own cars can lock the junction (each yielding to another for
+    good); standing 30 s, not the leaderboard's 180, ends such a route here: what is tested is that the
+    expert does not collide, and the 150 s more of a locked junction cost minutes of wall time.
+    Measured over 16 seeds (`python bench/expert_sweep.py --world highway --seed 0 --per-scenario 16
+    --scenarios merge,intersection`, the leaderboard's rules): see docs/results.md."""
+    rules = dataclasses.replace(RULES["lb2"], blocked_s=30.0)
     for name in ("merge", "intersection"):
         kind = KINDS[name]
         free = 0
         for k in range(6):
             rid = f"{kind.type}-eval-{k:04d}"
             route = highway_route(kind, rid, route_seed("eval", 0, rid), "eval")
-            score = drive_route(route, ExpertAgent(), tmp_path)
+            score = drive_route(route, ExpertAgent(), tmp_path, rules=rules)
             free += not any(i.type in COLLISIONS for i in score.infractions)
         assert free >= 5, f"{name}: {free} of 6 collision-free"
 
