@@ -31,10 +31,11 @@ test-fast: $(VENV)/.installed-dev
 
 # Run by hand: collect_paired.py compares against another checkout (--peer DIR); learning_curve.py
 # and recipe.py train and drive for an hour and more; driving.py is their shared module; scale.py
-# writes 8 GB and runs ~15 minutes; gpu.py needs a CUDA GPU.
+# writes 8 GB and runs ~15 minutes; gpu.py needs a CUDA GPU; expert_sweep.py writes its routes and
+# drives under --out (a folder you choose), 4 minutes for the whole catalogue.
 bench: $(VENV)/.installed
 	@for f in bench/*.py; do \
-	  case $$f in bench/collect_paired.py|bench/learning_curve.py|bench/recipe.py|bench/driving.py|bench/scale.py|bench/gpu.py) \
+	  case $$f in bench/collect_paired.py|bench/learning_curve.py|bench/recipe.py|bench/driving.py|bench/scale.py|bench/gpu.py|bench/expert_sweep.py) \
 	    echo "== $$f: run by hand, skipped"; continue;; esac; \
 	  echo "== $$f"; $(PY) $$f || exit 1; \
 	done

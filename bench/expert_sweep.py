@@ -71,10 +71,10 @@ def leads(results: list[dict]) -> list[dict]:
     ]
 
 
-def markdown(seed: int, per_type: int, rows: dict[str, dict[str, dict]]) -> str:
+def markdown(seed: int, per_type: int, command: str, rows: dict[str, dict[str, dict]]) -> str:
     """One table: a line per type, expert and naive side by side."""
     lines = [
-        f"Eval routes of seed {seed}, {per_type} per type (`python bench/expert_sweep.py --seed {seed}`).",
+        f"Eval routes of seed {seed}, {per_type} per type (`{command}`).",
         "",
         "| type | routes | expert DS | expert DS(B2D) | expert RC | expert collision-free % "
         "| expert lost DS(B2D) to | naive DS | naive DS(B2D) | naive collision-free % |",
@@ -137,7 +137,9 @@ def main() -> None:
         print(f"  {lead['route']}: {lead['ds_b2d']} {lead['status']}; {'; '.join(lead['infractions'])}")
     sweep = {"seed": seed, "per_scenario": args.per_scenario, "rows": rows, "expert_leads": below}
     (out / "sweep.json").write_text(json.dumps(sweep, indent=1) + "\n")
-    (out / "sweep.md").write_text(markdown(seed, args.per_scenario, rows))
+    command = f"python bench/expert_sweep.py --seed {seed} --per-scenario {args.per_scenario}"
+    command += f" --world {args.world} --scenarios {args.scenarios}"
+    (out / "sweep.md").write_text(markdown(seed, args.per_scenario, command, rows))
     print(f"\nWrote {out / 'sweep.json'} and {out / 'sweep.md'}")
 
 

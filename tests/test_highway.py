@@ -131,8 +131,8 @@ def test_the_expert_drives_merge_and_intersection_without_collision_on_most_seed
     6 collision-free each. highway-env's own cars can lock the junction (each yielding to another for
     good); standing 30 s, not the leaderboard's 180, ends such a route here: what is tested is that the
     expert does not collide, and the 150 s more of a locked junction cost minutes of wall time.
-    Measured over 16 seeds (`python bench/expert_sweep.py --world highway --seed 0 --per-scenario 16
-    --scenarios merge,intersection`, the leaderboard's rules): see docs/results.md."""
+    Over 16 seeds (`python bench/highway_expert.py`, at 5ca5d70): merge 16 of 16, intersection 12 of
+    16 (75 %)."""
     rules = dataclasses.replace(RULES["lb2"], blocked_s=30.0)
     for name in ("merge", "intersection"):
         kind = KINDS[name]
