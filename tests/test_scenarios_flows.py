@@ -105,3 +105,12 @@ def test_expert_lets_a_main_road_car_closing_from_behind_pass_before_merging(cac
     rf = eval_route(cache, "HighwayMerge", 36770, 1)
     score = drive_route(rf, ExpertAgent(), cache)
     assert score.status == "Completed" and collisions(score) == []
+
+
+def test_expert_merging_behind_a_slow_car_lets_the_bus_closing_from_behind_pass(cache):
+    # The demo's HighwayMerge eval route: a car ahead in the lane merged into holds the ego to its
+    # speed through the change, while a bus closes from behind. The merge rule took the ego to
+    # accelerate through the change, cleared the gap to the bus, and the bus ran into the ego.
+    rf = eval_route(cache, "HighwayMerge", 0, 0)
+    score = drive_route(rf, ExpertAgent(), cache)
+    assert score.status == "Completed" and collisions(score) == []

@@ -245,3 +245,14 @@ def test_the_naive_agent_fails_the_junction_type(made, cache, name):
     those a blind ego's collision is tested above."""
     score = drive_route(made[name], naive_agent(), cache)
     assert any(i.type.startswith("collisions") for i in score.infractions)
+
+
+def test_the_expert_waiting_for_the_bicycles_never_pushes_on_into_one_that_rides(cache):
+    # An eval route of a seed the expert was not tuned on: it stands at the crossing while the
+    # bicycles ride through their red, long enough to push on (as it does against a car waiting
+    # for it); pushing on into a bicycle that is riding was the collision.
+    rid = "CrossingBicycleFlow-eval-0000"
+    rf = single_route(SCENARIOS["CrossingBicycleFlow"], rid, route_seed("eval", 777, rid), "eval", cache)
+    score = drive_route(rf, ExpertAgent(), cache)
+    assert score.status == "Completed"
+    assert not [i for i in score.infractions if i.type.startswith("collisions")]
