@@ -15,7 +15,7 @@ import numpy as np
 
 from datagen.worlds.sumo import HIDDEN_PREFIX, MATCH_RADIUS
 from datagen.worlds.sumo_frames import front_from_centre, sumo_angle
-from datagen.worlds.traffic import define_vtype
+from datagen.worlds.traffic import BACKGROUND_PREFIX, define_vtype
 from expert.roadgraph import lane_position
 
 if TYPE_CHECKING:
@@ -29,6 +29,7 @@ SCENARIO_TYPES = {
     "scn_hidden": ("passenger", 1.0, 1.9, 1.0, 1.0),
     "scn_bicycle": ("bicycle", 1.8, 0.65, 1.7, 10.0),
 }
+PASS_S = 8.0  # seconds a background car sent around a blocked lane keeps to the next lane
 # SUMO speed-mode bits: safe speed, max accel, max decel; neither right of way nor red lights.
 IGNORE_RULES = 0b00111
 
@@ -112,6 +113,18 @@ def block_lane(world: SumoWorld, lane_id: str, s0: float, s1: float, name: str) 
         departSpeed="0",
     )
     sim.vehicle.setSpeed(vid, 0.0)  # stays where it is inserted for the whole route
+
+
+def send_around(world: SumoWorld, lane: Lane, before: float) -> None:
+    """Send background cars in `lane` behind `before` (metres along it) into the lane to its left,
+    to pass what blocks it there. SUMO's own lane changing keeps a car whose route turns from this
+    lane queued behind the block for good (and the ego behind it): CARLA's background activity
+    clears such jams too."""
+    left = world.map.lanes[lane.left].index
+    v = world.sim.vehicle
+    for vid in world.sim.lane.getLastStepVehicleIDs(lane.id):
+        if vid.startswith(BACKGROUND_PREFIX) and v.getLanePosition(vid) < before:
+            v.changeLane(vid, left, PASS_S)
 
 
 def pose_along(path: np.ndarray, cum: np.ndarray, s: float) -> tuple[float, float, float]:

@@ -13,15 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from datagen.scenarios.actors import add_vehicle, block_lane
+from datagen.scenarios.actors import add_vehicle, block_lane, send_around
 from datagen.scenarios.base import Scenario, stretch_intervals
-from datagen.worlds.traffic import BACKGROUND_PREFIX
 from expert.roadgraph import lane_position, next_roads, reverse_road, road_lanes
 from expert.route import Command, Route
 from expert.world import Lane, RoadMap, StaticObstacle, WorldView
 
 CAR = (4.6, 1.9, 1.5)
-PASS_S = 8.0  # seconds a background car sent around an obstacle keeps to the next lane
 CONE = (0.4, 0.4, 0.7)
 SIGN = (0.3, 0.9, 1.2)
 ROAD_START = 1.0  # metres into its lane where an oncoming car can enter at the earliest
@@ -78,16 +76,7 @@ class _LaneBlocked(Scenario):
         if self.oncoming:
             self._release_oncoming(view, ego_s)
         if not self.two_way and view.step % round(1.0 / view.dt) == 0:  # once a second
-            self._steer_traffic_around()
-
-    def _steer_traffic_around(self) -> None:
-        """Send background cars in the blocked lane into the next lane to pass the obstacle. SUMO's
-        own lane changing keeps a car whose route turns from this lane queued behind the block for
-        good (and the ego behind it): CARLA's background activity clears such jams too."""
-        left = self.map.lanes[self.lane.left].index
-        for vid in self.sim.lane.getLastStepVehicleIDs(self.lane.id):
-            if vid.startswith(BACKGROUND_PREFIX) and self.sim.vehicle.getLanePosition(vid) < self.block_from:
-                self.sim.vehicle.changeLane(vid, left, PASS_S)
+            send_around(self.world, self.lane, self.block_from)
 
     def _schedule_oncoming(self, now: float, ego_arrives: float) -> list[_Oncoming]:
         """A stream timed so its first car passes the site just as the ego gets there at its speed
