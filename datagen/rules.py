@@ -89,6 +89,8 @@ TIMEOUT_TYPES = frozenset(
         "AccidentTwoWays",
         "ConstructionObstacleTwoWays",
         "VehicleOpensDoorTwoWays",
+        "HazardAtSideLane",
+        "HazardAtSideLaneTwoWays",
     }
 )
 # Types that have a TwoWays variant (the ego passes an obstacle through the oncoming lane): while it
@@ -104,6 +106,7 @@ TWO_WAYS_TYPES = frozenset(
         "AccidentTwoWays",
         "ConstructionObstacleTwoWays",
         "VehicleOpensDoorTwoWays",
+        "HazardAtSideLaneTwoWays",
     }
 )
 

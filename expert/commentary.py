@@ -23,6 +23,7 @@ _OBSTACLE_NAMES = {
     "sign": "construction site",
     "door": "open car door",
     "accident": "accident",
+    "bicycle": "slow cyclists",
 }
 
 

@@ -179,7 +179,8 @@ class Expert:
         return max(desired, 0.0), reason
 
     def _leading_vehicle(self, view: WorldView, tracks: Tracks) -> Candidate | None:
-        """The nearest vehicle on the path ahead, heading along it: the one to follow."""
+        """The nearest vehicle on the path ahead, heading along it: the one to follow (not a rider
+        being passed, whose centre can stay within `lateral` of a pass that shifts within the lane)."""
         cfg, ego, s = self.cfg.leading, view.ego, self.ego_s
         idx = tracks.near(ego.x, ego.y, cfg.range + cfg.search_margin)
         if len(idx) == 0:
@@ -194,6 +195,8 @@ class Expert:
         heading = self.path.yaw[self.path.index(s + arc[k])]
         rel = wrap_angle(view.vehicles.yaw[idx] - heading)
         ok = close & (np.abs(rel) < cfg.heading) & (arc[k] > cfg.min_arc)
+        if passing := self.swerves.passing:
+            ok &= np.array([view.vehicles.ids[i] not in passing for i in idx], dtype=bool)
         if not ok.any():
             return None
         j = ok.nonzero()[0][np.argmin(arc[k][ok])]

@@ -14,7 +14,7 @@ from expert import commentary
 from expert.arbiter import Candidate
 from expert.config import SwerveConfig
 from expert.forecast import Tracks
-from expert.geometry import wrap_angle
+from expert.geometry import box_corners, wrap_angle
 from expert.path import DensePath
 from expert.plan import LeadingType
 from expert.route import Route
@@ -43,6 +43,7 @@ class Swerve:
     same_direction: bool = False  # into a lane of the same direction (else the oncoming one)
     start: float = 0.0  # route s where the obstacles begin
     kinds: set[str] = field(default_factory=set)
+    riders: set[str] = field(default_factory=set)  # slow bicycles passed as part of the site
 
     @property
     def open_ended(self) -> bool:
@@ -71,6 +72,12 @@ class SwervePlanner:
     def obstacle(self) -> Swerve | None:
         sw = self.current
         return sw if sw is not None and sw.reason is SwerveReason.OBSTACLE else None
+
+    @property
+    def passing(self) -> set[str]:
+        """The riders a committed pass goes around: beside the swerved path, not a car to follow."""
+        sw = self.obstacle
+        return sw.riders if sw is not None and sw.committed else set()
 
     @property
     def emergency(self) -> Swerve | None:
@@ -143,24 +150,29 @@ class SwervePlanner:
         half = ego.width / 2
         lo = s - cfg.behind if from_s is None else from_s
         blocks = []
-        for o in view.obstacles:
-            os_, _ = self.route.project((o.x, o.y), hint=s + cfg.project_ahead, window=cfg.project_window)
+        footprints = [((o.x, o.y), o.corners(), o.kind, "") for o in view.obstacles]
+        for xy, corners, kind, rider in footprints + self._slow_riders(view):
+            os_, _ = self.route.project(xy, hint=s + cfg.project_ahead, window=cfg.project_window)
             if not lo < os_ < s + cfg.lookahead:
                 continue
             i = path.index(os_)
-            rel = o.corners() - path.xy[i]
+            rel = corners - path.xy[i]
             lateral = rel @ path.normal[i]
             along = rel @ np.array([math.cos(path.yaw[i]), math.sin(path.yaw[i])])
+            if rider and abs(lateral.mean()) < cfg.rider_edge:
+                continue  # riding the lane's middle: followed as traffic, not passed
             if lateral.min() < half + cfg.clearance and lateral.max() > -(half + cfg.clearance):
-                blocks.append((os_ + along.min(), os_ + along.max(), lateral.max(), o.kind))
+                blocks.append((os_ + along.min(), os_ + along.max(), lateral.max(), kind, rider))
         if not blocks:
             return None
         blocks.sort()
         start, end, left, kinds = blocks[0][0], blocks[0][1], blocks[0][2], {blocks[0][3]}
+        riders = {blocks[0][4]} - {""}
         for b in blocks[1:]:
             if b[0] - end < cfg.join_gap:
                 end, left = max(end, b[1]), max(left, b[2])
                 kinds.add(b[3])
+                riders |= {b[4]} - {""}
         lane = self.map.lanes[self.route.lane_at(start)]
         needed = left + half + cfg.side_room
         base = cfg.site_ramp if {"cone", "barrier"} & kinds else cfg.ramp
@@ -186,7 +198,20 @@ class SwervePlanner:
             same_direction=same,
             start=start,
             kinds=kinds,
+            riders=riders,
         )
+
+    def _slow_riders(self, view: WorldView) -> list[tuple[np.ndarray, np.ndarray, str, str]]:
+        """Bicycles riding slowly, or stopped: those at the lane's edge are passed like obstacles
+        (HazardAtSideLane): (position, corners, kind, id) of each."""
+        v, cfg = view.vehicles, self.cfg
+        if ActorKind.BICYCLE not in v.kinds:
+            return []
+        return [
+            (v.xy[i], box_corners(*v.xy[i], v.yaw[i], v.length[i], v.width[i]), "bicycle", v.ids[i])
+            for i, kind in enumerate(v.kinds)
+            if kind is ActorKind.BICYCLE and v.speed[i] < cfg.slow_rider
+        ]
 
     def _pass_is_clear(self, view: WorldView, s: float, tracks: Tracks, sw: Swerve) -> bool:
         """Nobody in the lane the pass moves into, for the whole manoeuvre with margin."""
@@ -211,9 +236,14 @@ class SwervePlanner:
         ) + cfg.pass_margin
         speed = tracks.speed
         for i in in_lane.nonzero()[0]:
+            if tracks.ids[i] in sw.riders:
+                continue  # what is being passed
             if oncoming[i]:
-                if along[i] < s - cfg.behind_ego:
-                    continue  # already behind the ego
+                if sw.same_direction or along[i] < s - cfg.behind_ego:
+                    # Already behind the ego; or on another road (no car comes the other way in a
+                    # lane of our direction): beyond the route's end, a projection onto its last
+                    # point puts cars of any road beside it.
+                    continue
                 t_vehicle = (along[i] - sw.b1) / max(speed[i], 0.1)  # until it enters the stretch we use
                 if t_vehicle < t_pass + cfg.oncoming_margin:
                     return False

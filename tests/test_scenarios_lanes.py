@@ -1,5 +1,6 @@
 """The Leaderboard 2.0 types about lanes, in real SUMO: obstacles passed through the oncoming lane
-(the TwoWays variants), cars pulling out of a parking spot or a stopped queue (ParkingCutIn,
+(the TwoWays variants), slow bicycles at the lane's edge (HazardAtSideLane, and its TwoWays), cars
+pulling out of a parking spot or a stopped queue (ParkingCutIn,
 StaticCutIn), a walker from in front of a parked car (ParkingCrossingPedestrian), and the ego's own
 controls perturbed (ControlLoss). Per type: its actors do their part, the expert drives it cleanly,
 and an agent ignoring the hazard fails it (the naive baseline, which sees the car ahead only; where
@@ -30,6 +31,7 @@ TWO_WAYS = (
     "VehicleOpensDoorTwoWays",
 )
 PARKED = ("ParkingCutIn", "StaticCutIn", "ParkingCrossingPedestrian")
+SIDE = ("HazardAtSideLane", "HazardAtSideLaneTwoWays")
 EXCUSED = ("min_speed_infraction",)
 
 
@@ -37,7 +39,7 @@ EXCUSED = ("min_speed_infraction",)
 def routes(tmp_path_factory):
     cache = tmp_path_factory.mktemp("lanes-maps")
     made = {}
-    for name in (*TWO_WAYS, *PARKED, "ControlLoss"):
+    for name in (*TWO_WAYS, *PARKED, *SIDE, "ControlLoss"):
         rid = f"{name}-train-0000"
         made[name] = single_route(SCENARIOS[name], rid, route_seed("train", 0, rid), "train", cache)
     # An eval route of a fresh seed where the expert's two-way pass used to end head-on with the
@@ -244,3 +246,44 @@ def test_control_loss_throws_the_ego_off_its_lane_unless_it_steers_back(routes):
     plans, expert_laterals = expert_drive(cache, rf)
     assert not any(p.changed_route for p in plans)  # nothing to go around: the expert steers back
     assert max(expert_laterals) < 0.75
+
+
+@pytest.mark.parametrize("name", SIDE)
+def test_bicycles_ride_at_the_lane_edge_then_stop_and_a_blind_ego_hits_one(routes, name):
+    cache, made = routes
+    ep = Episode(made[name], cache)
+    spec = made[name].scenarios[0]
+    half = ep.map.lanes[ep.route.lane_at(spec.trigger_s)].width / 2
+    track: dict[str, list[tuple[float, float]]] = {}
+    for view in follow(ep, lambda s: 8.0, seconds=40.0):
+        for i, vid in enumerate(view.vehicles.ids):
+            if ".bicycle" in vid:
+                s, lateral = ep.route.project(view.vehicles.xy[i], hint=spec.trigger_s + 20.0, window=120.0)
+                track.setdefault(vid, []).append((s, float(view.vehicles.speed[i]), lateral))
+    assert len(track) == 2
+    # SUMO inserts a rider on the lane's centre and it is placed on its path from the next tick (a
+    # jump SUMO reads as speed for that tick): from the tick after that, it does its part.
+    track = {vid: points[2:] for vid, points in track.items()}
+    for points in track.values():
+        laterals = np.array(points)[:, 2]
+        assert laterals == pytest.approx(-0.55 * half, abs=0.15 * half)  # at the right edge
+    starts = sorted(points[0][0] for points in track.values())
+    assert starts[1] - starts[0] == pytest.approx(spec.params["gap"], abs=0.5)
+    for points in track.values():
+        s, speed, _ = np.array(points).T
+        assert speed.max() < 3.2  # 10 km/h...
+        assert s[-1] - s[0] == pytest.approx(spec.params["ride"], rel=0.1)  # ...for the ride...
+        assert speed[-1] == 0.0  # ...then standing
+    assert any(
+        e.kind is EventKind.COLLISION_VEHICLE and ".bicycle" in e.other for e in ep.world.events
+    )  # in the blind ego's way
+
+
+@pytest.mark.parametrize("name", SIDE)
+def test_expert_passes_the_bicycles_and_the_naive_baseline_stays_behind_them(routes, name):
+    cache, made = routes
+    plans, laterals = expert_drive(cache, made[name])
+    assert any(p.changed_route for p in plans)  # around them, not behind them for good
+    assert any("cyclists" in p.commentary for p in plans)
+    naive = drive_route(made[name], naive_agent(), cache)
+    assert naive.status != "Completed" and naive.driving_score_b2d <= 70.0  # blocked behind them

@@ -31,6 +31,7 @@ from datagen.scenarios.obstacles import (
     VehicleOpensDoorTwoWays,
 )
 from datagen.scenarios.parked import ParkingCrossingPedestrian, ParkingCutIn, StaticCutIn
+from datagen.scenarios.sidelane import HazardAtSideLane, HazardAtSideLaneTwoWays
 from datagen.scenarios.turns import BlockedIntersection, VehicleTurningRoute, VehicleTurningRoutePedestrian
 from datagen.scenarios.vehicles import (
     HardBrake,
@@ -79,6 +80,8 @@ SCENARIOS: dict[str, type[Scenario]] = {
         StaticCutIn,
         ParkingCrossingPedestrian,
         ControlLoss,
+        HazardAtSideLane,
+        HazardAtSideLaneTwoWays,
     )
 }
 
