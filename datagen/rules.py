@@ -72,7 +72,8 @@ SCENARIO_FROM_M = 60.0
 SCENARIO_TO_M = 30.0
 # Types whose official counterpart adds a ScenarioTimeout (route_obstacles: Accident, ParkedObstacle
 # and their TwoWays; ConstructionObstacle(TwoWays); SignalizedJunctionLeftTurn and
-# NonSignalizedJunctionLeftTurn; ParkingExit; EnterActorFlow / MergerIntoSlowTraffic for the merge).
+# NonSignalizedJunctionLeftTurn; ParkingExit; EnterActorFlow / MergerIntoSlowTraffic for the merge;
+# HazardAtSideLane(TwoWays); InvadingTurn).
 TIMEOUT_TYPES = frozenset(
     {
         "Accident",
@@ -91,6 +92,7 @@ TIMEOUT_TYPES = frozenset(
         "VehicleOpensDoorTwoWays",
         "HazardAtSideLane",
         "HazardAtSideLaneTwoWays",
+        "InvadingTurn",
     }
 )
 # Types that have a TwoWays variant (the ego passes an obstacle through the oncoming lane): while it

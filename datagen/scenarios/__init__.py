@@ -8,6 +8,7 @@ from datagen.scenarios.flows import (
     InterurbanActorFlow,
     MergerIntoSlowTraffic,
 )
+from datagen.scenarios.invading import InvadingTurn
 from datagen.scenarios.junctions import (
     CrossingBicycleFlow,
     NonSignalizedJunction,
@@ -82,6 +83,7 @@ SCENARIOS: dict[str, type[Scenario]] = {
         ControlLoss,
         HazardAtSideLane,
         HazardAtSideLaneTwoWays,
+        InvadingTurn,
     )
 }
 

@@ -203,20 +203,28 @@ class ScriptedWalker(_ScriptedMover):
 
 
 class ScriptedRider(_ScriptedMover):
-    """A SUMO bicycle moved along a scripted path (across a road, off its lanes' directions).
+    """A SUMO bicycle (or a vehicle of another `type_id`) moved along a scripted path: across a
+    road, off its lanes' directions, or off its lane's centre line (SUMO has no sublanes here).
     It is added standing on a lane (`front_s` metres along it) at its first step, not at reset
     (a bicycle added while the world resets crashed libsumo in the reset's first step), and
     placed on the path from the step after, once SUMO has inserted it."""
 
     def __init__(
-        self, world: SumoWorld, vid: str, lane: Lane, front_s: float, path: np.ndarray, speed: float
+        self,
+        world: SumoWorld,
+        vid: str,
+        lane: Lane,
+        front_s: float,
+        path: np.ndarray,
+        speed: float,
+        type_id: str = "scn_bicycle",
     ) -> None:
         super().__init__(world, vid, path, speed)
-        self.vid, self.lane, self.front_s = vid, lane, front_s
+        self.vid, self.lane, self.front_s, self.type_id = vid, lane, front_s, type_id
         self.added = False
 
     def _length(self) -> float:
-        return SCENARIO_TYPES["scn_bicycle"][1]
+        return SCENARIO_TYPES[self.type_id][1]
 
     def remove(self) -> None:
         self.world.sim.vehicle.remove(self.vid)
@@ -224,7 +232,7 @@ class ScriptedRider(_ScriptedMover):
     def _place(self) -> None:
         if not self.added:
             add_vehicle(
-                self.world, self.vid, [self.lane.road], self.lane.index, self.front_s, 0.0, "scn_bicycle"
+                self.world, self.vid, [self.lane.road], self.lane.index, self.front_s, 0.0, self.type_id
             )
             self.added = True
             return
