@@ -38,10 +38,17 @@ def obstacle_name(kinds: set[str]) -> str:
 
 
 def route_action(
-    command: Command, upcoming: Command | None, swerve: str | None, waiting: bool, aside: bool
+    command: Command,
+    upcoming: Command | None,
+    swerve: str | None,
+    waiting: bool,
+    aside: bool,
+    keep_right: bool = False,
 ) -> str:
     if aside:
         return "Move aside for the emergency vehicle."
+    if keep_right:
+        return "Keep to the right of the lane for the oncoming cars."
     if swerve and waiting:
         return f"Wait for a gap in the oncoming traffic before going around the {swerve}."
     if swerve:

@@ -196,6 +196,20 @@ class SwerveConfig:
     passed_ahead: float = 12.0
     return_start: float = 5.0
     return_end: float = 17.0
+    # Oncoming cars over the centre line (InvadingTurn): one heading within `invading_heading` of
+    # straight at the ego, up to `invading_range` ahead, its side between `invading_min` and
+    # `invading_depth` inside the ego's lane: keep right (over the aside ramp) to leave
+    # `invading_room` beside it, at most to `kerb_room` inside the lane's right edge, at
+    # `invading_factor` of the desired speed; back over the return ramp once none has been ahead
+    # for `invading_hold` seconds.
+    invading_range: float = 60.0
+    invading_heading: float = 2.6  # radians off the ego's heading (150 degrees)
+    invading_min: float = 0.05
+    invading_depth: float = 1.2
+    invading_room: float = 0.8
+    kerb_room: float = 0.2
+    invading_factor: float = 0.7
+    invading_hold: float = 3.0
 
 
 @dataclass(frozen=True)

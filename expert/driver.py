@@ -232,6 +232,7 @@ class Expert:
         upcoming = self._upcoming_command(s)
         swerve_name = obstacle.name if obstacle is not None else None
         waiting = obstacle is not None and not obstacle.committed and ego.speed < cfg.waiting_speed
+        keeping_right = (kr := self.swerves.keeping_right) is not None and kr.open_ended
         kind = "" if decision.chosen is None else decision.chosen.detail
         if leading.type is LeadingType.OBSTACLE:
             kind = swerve_name or "obstacle"
@@ -239,7 +240,9 @@ class Expert:
             view.time - self.junctions.cleared_stop_at < cfg.junctions.cleared_for and target > ego.speed
         )
         sentence = commentary.sentence(
-            commentary.route_action(command, upcoming, swerve_name, waiting, emergency is not None),
+            commentary.route_action(
+                command, upcoming, swerve_name, waiting, emergency is not None, keep_right=keeping_right
+            ),
             commentary.speed_action(ego.speed, target),
             commentary.reason(
                 leading, kind, limit_reason if target >= desired - cfg.reason_margin else "", cleared

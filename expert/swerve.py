@@ -1,6 +1,8 @@
 """The swerve planner: a lateral shift of the path around an obstacle blocking the ego's lane, or
 aside for an emergency vehicle closing in from behind, committed to once the lane it moves into is
-clear for the whole manoeuvre (PDM-Lite's obstacle scenarios and YieldToEmergencyVehicle)."""
+clear for the whole manoeuvre (PDM-Lite's obstacle scenarios and YieldToEmergencyVehicle); or to
+the right within the ego's own lane while oncoming cars come partly over the centre line
+(InvadingTurn), which needs no gap since the ego never leaves its lane."""
 
 from __future__ import annotations
 
@@ -24,12 +26,14 @@ from expert.world import ActorKind, RoadMap, WorldView
 class SwerveReason(Enum):
     OBSTACLE = "obstacle"
     EMERGENCY = "emergency"
+    INVADING = "invading"
 
 
 @dataclass
 class Swerve:
     """A lateral shift of the path: ramps up over [a0, a1], holds, ramps down over [b0, b1] (route s).
-    Aside for an emergency vehicle, b0 and b1 are infinite until it has passed (`open_ended`)."""
+    Aside for an emergency vehicle, or for cars invading the lane, b0 and b1 are infinite until
+    they have passed (`open_ended`)."""
 
     shift: float  # metres to the left (negative: right)
     a0: float
@@ -44,10 +48,12 @@ class Swerve:
     start: float = 0.0  # route s where the obstacles begin
     kinds: set[str] = field(default_factory=set)
     riders: set[str] = field(default_factory=set)  # slow bicycles passed as part of the site
+    seen: float = 0.0  # simulation time a car invading the lane was last in range
 
     @property
     def open_ended(self) -> bool:
-        """Aside until the emergency vehicle has passed: the way back is not planned yet."""
+        """Aside until the emergency vehicle (or the invading cars) has passed: the way back is not
+        planned yet."""
         return self.b0 == math.inf
 
     def offset(self, s: np.ndarray) -> np.ndarray:
@@ -84,6 +90,12 @@ class SwervePlanner:
         sw = self.current
         return sw if sw is not None and sw.reason is SwerveReason.EMERGENCY else None
 
+    @property
+    def keeping_right(self) -> Swerve | None:
+        """The shift within the lane for oncoming cars over the centre line, if on."""
+        sw = self.current
+        return sw if sw is not None and sw.reason is SwerveReason.INVADING else None
+
     def update(self, view: WorldView, s: float, tracks: Tracks) -> None:
         cfg = self.cfg
         if self.current is not None:
@@ -96,9 +108,16 @@ class SwervePlanner:
                     sw.a0, sw.a1 = s + cfg.aside_start, s + cfg.aside_end
                 self._update_emergency(view, s, tracks)
                 return
+            elif self.current.reason is SwerveReason.INVADING:
+                self._update_invading(view, s, tracks)
+                return
         if self.current is None or not self.current.committed:
             # Re-planned every tick until the pass begins: more of a long site comes into view.
-            self.current = self._plan_obstacle(view, s) or self._plan_emergency(view, s, tracks)
+            self.current = (
+                self._plan_obstacle(view, s)
+                or self._plan_emergency(view, s, tracks)
+                or self._plan_invading(view, s, tracks)
+            )
         else:
             more = self._plan_obstacle(view, s, from_s=self.current.start)
             if more is not None and more.start <= self.current.b0 + cfg.site_continues:
@@ -124,6 +143,8 @@ class SwervePlanner:
         cfg = self.cfg
         if (em := self.emergency) is not None and em.open_ended:
             desired, reason = cfg.emergency_factor * desired, "to let the emergency vehicle pass"
+        if (kr := self.keeping_right) is not None and kr.open_ended:
+            desired, reason = cfg.invading_factor * desired, "for the oncoming cars over the centre line"
         if (sw := self.obstacle) is not None:
             cap = (
                 cfg.door_pass_speed
@@ -146,7 +167,7 @@ class SwervePlanner:
     def _plan_obstacle(self, view: WorldView, s: float, from_s: float | None = None) -> Swerve | None:
         """A pass around the obstacles blocking the lane ahead (those beyond `from_s`, where given),
         nearby ones joined into one site."""
-        cfg, ego, path = self.cfg, view.ego, self.path
+        cfg, ego = self.cfg, view.ego
         half = ego.width / 2
         lo = s - cfg.behind if from_s is None else from_s
         blocks = []
@@ -155,10 +176,7 @@ class SwervePlanner:
             os_, _ = self.route.project(xy, hint=s + cfg.project_ahead, window=cfg.project_window)
             if not lo < os_ < s + cfg.lookahead:
                 continue
-            i = path.index(os_)
-            rel = corners - path.xy[i]
-            lateral = rel @ path.normal[i]
-            along = rel @ np.array([math.cos(path.yaw[i]), math.sin(path.yaw[i])])
+            along, lateral = self._route_frame(corners, os_)
             if rider and abs(lateral.mean()) < cfg.rider_edge:
                 continue  # riding the lane's middle: followed as traffic, not passed
             if lateral.min() < half + cfg.clearance and lateral.max() > -(half + cfg.clearance):
@@ -212,6 +230,63 @@ class SwervePlanner:
             for i, kind in enumerate(v.kinds)
             if kind is ActorKind.BICYCLE and v.speed[i] < cfg.slow_rider
         ]
+
+    def _route_frame(self, corners: np.ndarray, at: float) -> tuple[np.ndarray, np.ndarray]:
+        """Corners' offsets along and left of the unswerved path, from its point at route s `at`."""
+        i = self.path.index(at)
+        rel = corners - self.path.xy[i]
+        return rel @ np.array(
+            [math.cos(self.path.yaw[i]), math.sin(self.path.yaw[i])]
+        ), rel @ self.path.normal[i]
+
+    def _invading_shift(self, view: WorldView, s: float, tracks: Tracks) -> float | None:
+        """How far right (negative) to keep within the lane for oncoming cars ahead coming partly
+        over the centre line (None: none is), leaving `invading_room` beside the nearest one's
+        side but never more than `kerb_room` short of the lane's right edge."""
+        cfg, ego = self.cfg, view.ego
+        lane = self.map.lanes[self.route.lane_at(s)]
+        v = view.vehicles
+        edge = math.inf
+        for i in tracks.near(ego.x, ego.y, cfg.invading_range):
+            at, _ = self.route.project(
+                tracks.xy[i], hint=s + cfg.invading_range / 2, window=cfg.invading_range
+            )
+            facing = abs(wrap_angle(v.yaw[i] - self.path.yaw[self.path.index(at)]))
+            if not (s - ego.length < at < s + cfg.invading_range and facing > cfg.invading_heading):
+                continue
+            if self.map.lanes[self.route.lane_at(at)].junction is not None:
+                continue  # turning across the junction, not coming down the road
+            _, lateral = self._route_frame(box_corners(*tracks.xy[i], v.yaw[i], v.length[i], v.width[i]), at)
+            if lane.width / 2 - cfg.invading_depth < lateral.min() < lane.width / 2 - cfg.invading_min:
+                edge = min(edge, float(lateral.min()))
+        if edge == math.inf:
+            return None
+        half = ego.width / 2
+        return max(min(edge - cfg.invading_room - half, 0.0), -(lane.width / 2 - half - cfg.kerb_room))
+
+    def _plan_invading(self, view: WorldView, s: float, tracks: Tracks) -> Swerve | None:
+        """To the right within the lane, open-ended, for oncoming cars over the centre line."""
+        shift = self._invading_shift(view, s, tracks)
+        if not shift:
+            return None
+        cfg = self.cfg
+        return Swerve(
+            shift, s + cfg.aside_start, s + cfg.aside_end, math.inf, math.inf, SwerveReason.INVADING,
+            "oncoming cars", committed=True, seen=view.time,
+        )  # fmt: skip
+
+    def _update_invading(self, view: WorldView, s: float, tracks: Tracks) -> None:
+        """Keep right (more, if a car comes farther over) until none has been ahead for
+        `invading_hold` seconds (the next of a flow may be close behind the last), then plan the way
+        back; one coming into range on the way back keeps it right after all."""
+        cfg, sw = self.cfg, self.current
+        shift = self._invading_shift(view, s, tracks)
+        if shift is None:
+            if sw.open_ended and view.time - sw.seen > cfg.invading_hold:
+                sw.b0, sw.b1 = s + cfg.return_start, s + cfg.return_end
+            return
+        sw.shift, sw.seen = min(sw.shift, shift), view.time
+        sw.b0 = sw.b1 = math.inf
 
     def _pass_is_clear(self, view: WorldView, s: float, tracks: Tracks, sw: Swerve) -> bool:
         """Nobody in the lane the pass moves into, for the whole manoeuvre with margin."""

@@ -1,11 +1,12 @@
 """The Leaderboard 2.0 types about lanes, in real SUMO: obstacles passed through the oncoming lane
-(the TwoWays variants), slow bicycles at the lane's edge (HazardAtSideLane, and its TwoWays), cars
-pulling out of a parking spot or a stopped queue (ParkingCutIn,
-StaticCutIn), a walker from in front of a parked car (ParkingCrossingPedestrian), and the ego's own
-controls perturbed (ControlLoss). Per type: its actors do their part, the expert drives it cleanly,
-and an agent ignoring the hazard fails it (the naive baseline, which sees the car ahead only; where
-that is enough, a blind route follower, or one that holds the wheel). And the expert's two-way passes
-lose nothing to outside-route-lanes on a route where they used to."""
+(the TwoWays variants), slow bicycles at the lane's edge (HazardAtSideLane, and its TwoWays),
+oncoming cars over the centre line (InvadingTurn), cars pulling out of a parking spot or a stopped
+queue (ParkingCutIn, StaticCutIn), a walker from in front of a parked car
+(ParkingCrossingPedestrian), and the ego's own controls perturbed (ControlLoss). Per type: its
+actors do their part, the expert drives it cleanly, and an agent ignoring the hazard fails it (the
+naive baseline, which sees the car ahead only; where that is enough, a blind route follower, or one
+that holds the wheel; InvadingTurn's cars leave a blind ego no collision, only a near miss). And the
+expert's two-way passes lose nothing to outside-route-lanes on a route where they used to."""
 
 from __future__ import annotations
 
@@ -39,7 +40,7 @@ EXCUSED = ("min_speed_infraction",)
 def routes(tmp_path_factory):
     cache = tmp_path_factory.mktemp("lanes-maps")
     made = {}
-    for name in (*TWO_WAYS, *PARKED, *SIDE, "ControlLoss"):
+    for name in (*TWO_WAYS, *PARKED, *SIDE, "InvadingTurn", "ControlLoss"):
         rid = f"{name}-train-0000"
         made[name] = single_route(SCENARIOS[name], rid, route_seed("train", 0, rid), "train", cache)
     # An eval route of a fresh seed where the expert's two-way pass used to end head-on with the
@@ -287,3 +288,74 @@ def test_expert_passes_the_bicycles_and_the_naive_baseline_stays_behind_them(rou
     assert any("cyclists" in p.commentary for p in plans)
     naive = drive_route(made[name], naive_agent(), cache)
     assert naive.status != "Completed" and naive.driving_score_b2d <= 70.0  # blocked behind them
+
+
+def beside(ep: Episode, view) -> list[tuple[float, float]]:
+    """(lateral offset from the route, body-to-body gap to the ego) of InvadingTurn's cars beside it."""
+    out = []
+    for i, vid in enumerate(view.vehicles.ids):
+        if ".car" in vid:
+            s, lateral = ep.route.project(view.vehicles.xy[i], hint=ep.ego_s, window=30.0)
+            if abs(s - ep.ego_s) < 4.0:
+                gap = lateral - view.vehicles.width[i] / 2 - (ep.lateral + view.ego.width / 2)
+                out.append((lateral, float(gap)))
+    return out
+
+
+def test_invading_cars_come_past_the_cones_over_the_centre_line_and_brush_a_blind_ego(routes):
+    cache, made = routes
+    spec = made["InvadingTurn"].scenarios[0]
+    ep = Episode(made["InvadingTurn"], cache)
+    lane = ep.map.lanes[ep.route.lane_at(spec.trigger_s)]
+    width, limit = lane.width, lane.speed_limit
+    source = spec.trigger_s + spec.params["distance"] + 30.0
+    first_seen: dict[str, float] = {}
+    gaps = []
+    for view in follow(ep, lambda s: 8.0, seconds=60.0):
+        if view.time < 0.1:
+            cones = [ep.route.project((o.x, o.y), hint=source - 40.0, window=80.0) for o in view.obstacles]
+            assert len(cones) == 10  # at the oncoming lane's kerb side, 5 m apart from 15 m past the source
+            assert sorted(source - s for s, _ in cones) == pytest.approx(np.arange(15.0, 65.0, 5.0), abs=0.3)
+            assert all(d == pytest.approx(width + 0.4 * width, abs=0.1) for _, d in cones)
+        for i, vid in enumerate(view.vehicles.ids):
+            if ".car" not in vid:
+                continue
+            first_seen.setdefault(vid, ep.ego_s)
+            s, lateral = ep.route.project(view.vehicles.xy[i], hint=ep.ego_s + 60.0, window=200.0)
+            if s < source - 5.0:  # on its way (SUMO inserts it on the lane's centre at the source)
+                # Its centre offset + half the lane - 0.7 m left of the oncoming lane's: its side over
+                # the centre line, inside the ego's lane.
+                assert lateral == pytest.approx(width / 2 + 0.7 - spec.params["offset"], abs=0.05)
+                assert lateral - view.vehicles.width[i] / 2 < width / 2 - 0.3
+                assert view.vehicles.speed[i] == pytest.approx(limit, abs=0.2)
+        gaps += [gap for _, gap in beside(ep, view)]
+    assert len(first_seen) >= 3 and min(first_seen.values()) >= spec.trigger_s - 1.0  # from the trigger on
+    assert max(first_seen.values()) < source  # and no more once the ego is at the source
+    # LB2's offset leaves a blind ego in the middle of its lane no collision (these cars are 0.5 m
+    # over the centre line; 1.9 m wide, the ego's side is 0.8 m inside it): it brushes past each.
+    assert gaps and max(gaps) < 0.4
+    assert not any(e.kind is EventKind.COLLISION_VEHICLE for e in ep.world.events)
+
+
+def test_expert_keeps_right_within_its_lane_and_slows_for_the_invading_cars(routes):
+    cache, made = routes
+    route_file = made["InvadingTurn"]
+    agent = ExpertAgent()
+    rows = []
+
+    def observe(tick):
+        ep, view = tick.episode, tick.view
+        half = ep.map.lanes[ep.route.lane_at(ep.ego_s)].width / 2
+        rows.append((ep.lateral, half - view.ego.width / 2, beside(ep, view), agent.plan))
+
+    score = drive_route(route_file, agent, cache, observer=observe)
+    assert score.status == "Completed"
+    assert all(i.type in EXCUSED for i in score.infractions), score.infractions
+    passing = [(lateral, room, cars, plan) for lateral, room, cars, plan in rows if cars]
+    assert passing
+    assert min(gap for *_, cars, _ in passing for _, gap in cars) >= 0.7  # room beside each car...
+    assert all(-room < lateral < 0.0 for lateral, room, *_ in passing)  # ...to the right, in its lane
+    assert max(abs(lateral) for lateral, *_ in rows) < max(room for _, room, *_ in rows)
+    kept = [plan for *_, plan in passing]
+    assert all("Keep to the right" in p.commentary and p.changed_route for p in kept)
+    assert all(p.target_speed <= 0.75 * p.speed_limit for p in kept)  # and slower
