@@ -235,9 +235,8 @@ class SwervePlanner:
         """Corners' offsets along and left of the unswerved path, from its point at route s `at`."""
         i = self.path.index(at)
         rel = corners - self.path.xy[i]
-        return rel @ np.array(
-            [math.cos(self.path.yaw[i]), math.sin(self.path.yaw[i])]
-        ), rel @ self.path.normal[i]
+        forward = np.array([math.cos(self.path.yaw[i]), math.sin(self.path.yaw[i])])
+        return rel @ forward, rel @ self.path.normal[i]
 
     def _invading_shift(self, view: WorldView, s: float, tracks: Tracks) -> float | None:
         """How far right (negative) to keep within the lane for oncoming cars ahead coming partly
