@@ -179,7 +179,8 @@ class Expert:
         return max(desired, 0.0), reason
 
     def _leading_vehicle(self, view: WorldView, tracks: Tracks) -> Candidate | None:
-        """The nearest vehicle on the path ahead, heading along it: the one to follow."""
+        """The nearest vehicle on the path ahead, heading along it: the one to follow (not a rider
+        being passed, whose centre can stay within `lateral` of a pass that shifts within the lane)."""
         cfg, ego, s = self.cfg.leading, view.ego, self.ego_s
         idx = tracks.near(ego.x, ego.y, cfg.range + cfg.search_margin)
         if len(idx) == 0:
@@ -194,6 +195,8 @@ class Expert:
         heading = self.path.yaw[self.path.index(s + arc[k])]
         rel = wrap_angle(view.vehicles.yaw[idx] - heading)
         ok = close & (np.abs(rel) < cfg.heading) & (arc[k] > cfg.min_arc)
+        if passing := self.swerves.passing:
+            ok &= np.array([view.vehicles.ids[i] not in passing for i in idx], dtype=bool)
         if not ok.any():
             return None
         j = ok.nonzero()[0][np.argmin(arc[k][ok])]
@@ -229,6 +232,7 @@ class Expert:
         upcoming = self._upcoming_command(s)
         swerve_name = obstacle.name if obstacle is not None else None
         waiting = obstacle is not None and not obstacle.committed and ego.speed < cfg.waiting_speed
+        keeping_right = (kr := self.swerves.keeping_right) is not None and kr.open_ended
         kind = "" if decision.chosen is None else decision.chosen.detail
         if leading.type is LeadingType.OBSTACLE:
             kind = swerve_name or "obstacle"
@@ -236,7 +240,9 @@ class Expert:
             view.time - self.junctions.cleared_stop_at < cfg.junctions.cleared_for and target > ego.speed
         )
         sentence = commentary.sentence(
-            commentary.route_action(command, upcoming, swerve_name, waiting, emergency is not None),
+            commentary.route_action(
+                command, upcoming, swerve_name, waiting, emergency is not None, keep_right=keeping_right
+            ),
             commentary.speed_action(ego.speed, target),
             commentary.reason(
                 leading, kind, limit_reason if target >= desired - cfg.reason_margin else "", cleared

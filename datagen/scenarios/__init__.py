@@ -8,6 +8,7 @@ from datagen.scenarios.flows import (
     InterurbanActorFlow,
     MergerIntoSlowTraffic,
 )
+from datagen.scenarios.invading import InvadingTurn
 from datagen.scenarios.junctions import (
     CrossingBicycleFlow,
     NonSignalizedJunction,
@@ -31,6 +32,7 @@ from datagen.scenarios.obstacles import (
     VehicleOpensDoorTwoWays,
 )
 from datagen.scenarios.parked import ParkingCrossingPedestrian, ParkingCutIn, StaticCutIn
+from datagen.scenarios.sidelane import HazardAtSideLane, HazardAtSideLaneTwoWays
 from datagen.scenarios.turns import BlockedIntersection, VehicleTurningRoute, VehicleTurningRoutePedestrian
 from datagen.scenarios.vehicles import (
     HardBrake,
@@ -79,6 +81,9 @@ SCENARIOS: dict[str, type[Scenario]] = {
         StaticCutIn,
         ParkingCrossingPedestrian,
         ControlLoss,
+        HazardAtSideLane,
+        HazardAtSideLaneTwoWays,
+        InvadingTurn,
     )
 }
 

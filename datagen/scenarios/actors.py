@@ -15,7 +15,7 @@ import numpy as np
 
 from datagen.worlds.sumo import HIDDEN_PREFIX, MATCH_RADIUS
 from datagen.worlds.sumo_frames import front_from_centre, sumo_angle
-from datagen.worlds.traffic import define_vtype
+from datagen.worlds.traffic import BACKGROUND_PREFIX, define_vtype
 from expert.roadgraph import lane_position
 
 if TYPE_CHECKING:
@@ -29,6 +29,7 @@ SCENARIO_TYPES = {
     "scn_hidden": ("passenger", 1.0, 1.9, 1.0, 1.0),
     "scn_bicycle": ("bicycle", 1.8, 0.65, 1.7, 10.0),
 }
+PASS_S = 8.0  # seconds a background car sent around a blocked lane keeps to the next lane
 # SUMO speed-mode bits: safe speed, max accel, max decel; neither right of way nor red lights.
 IGNORE_RULES = 0b00111
 
@@ -114,6 +115,18 @@ def block_lane(world: SumoWorld, lane_id: str, s0: float, s1: float, name: str) 
     sim.vehicle.setSpeed(vid, 0.0)  # stays where it is inserted for the whole route
 
 
+def send_around(world: SumoWorld, lane: Lane, before: float) -> None:
+    """Send background cars in `lane` behind `before` (metres along it) into the lane to its left,
+    to pass what blocks it there. SUMO's own lane changing keeps a car whose route turns from this
+    lane queued behind the block for good (and the ego behind it): CARLA's background activity
+    clears such jams too."""
+    left = world.map.lanes[lane.left].index
+    v = world.sim.vehicle
+    for vid in world.sim.lane.getLastStepVehicleIDs(lane.id):
+        if vid.startswith(BACKGROUND_PREFIX) and v.getLanePosition(vid) < before:
+            v.changeLane(vid, left, PASS_S)
+
+
 def pose_along(path: np.ndarray, cum: np.ndarray, s: float) -> tuple[float, float, float]:
     """World (x, y, yaw) `s` metres along a polyline whose cumulative arc lengths are `cum`."""
     x = float(np.interp(s, cum, path[:, 0]))
@@ -190,20 +203,28 @@ class ScriptedWalker(_ScriptedMover):
 
 
 class ScriptedRider(_ScriptedMover):
-    """A SUMO bicycle moved along a scripted path (across a road, off its lanes' directions).
+    """A SUMO bicycle (or a vehicle of another `type_id`) moved along a scripted path: across a
+    road, off its lanes' directions, or off its lane's centre line (SUMO has no sublanes here).
     It is added standing on a lane (`front_s` metres along it) at its first step, not at reset
     (a bicycle added while the world resets crashed libsumo in the reset's first step), and
     placed on the path from the step after, once SUMO has inserted it."""
 
     def __init__(
-        self, world: SumoWorld, vid: str, lane: Lane, front_s: float, path: np.ndarray, speed: float
+        self,
+        world: SumoWorld,
+        vid: str,
+        lane: Lane,
+        front_s: float,
+        path: np.ndarray,
+        speed: float,
+        type_id: str = "scn_bicycle",
     ) -> None:
         super().__init__(world, vid, path, speed)
-        self.vid, self.lane, self.front_s = vid, lane, front_s
+        self.vid, self.lane, self.front_s, self.type_id = vid, lane, front_s, type_id
         self.added = False
 
     def _length(self) -> float:
-        return SCENARIO_TYPES["scn_bicycle"][1]
+        return SCENARIO_TYPES[self.type_id][1]
 
     def remove(self) -> None:
         self.world.sim.vehicle.remove(self.vid)
@@ -211,7 +232,7 @@ class ScriptedRider(_ScriptedMover):
     def _place(self) -> None:
         if not self.added:
             add_vehicle(
-                self.world, self.vid, [self.lane.road], self.lane.index, self.front_s, 0.0, "scn_bicycle"
+                self.world, self.vid, [self.lane.road], self.lane.index, self.front_s, 0.0, self.type_id
             )
             self.added = True
             return
