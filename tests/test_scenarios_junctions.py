@@ -247,6 +247,7 @@ def test_the_naive_agent_fails_the_junction_type(made, cache, name):
     assert any(i.type.startswith("collisions") for i in score.infractions)
 
 
+@pytest.mark.e2e
 def test_the_expert_waiting_for_the_bicycles_never_pushes_on_into_one_that_rides(cache):
     # An eval route of a seed the expert was not tuned on: it stands at the crossing while the
     # bicycles ride through their red, long enough to push on (as it does against a car waiting
