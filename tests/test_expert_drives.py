@@ -7,8 +7,7 @@ import pytest
 
 from datagen.drive import drive_route
 from datagen.episode import Episode
-from datagen.routes.generate import route_seed, single_route
-from datagen.scenarios import SCENARIOS
+from datagen.routes.generate import catalogue_route
 from expert.agents import ExpertAgent, naive_agent, noisy_expert
 from expert.route import junction_passages
 from expert.world import Signal
@@ -22,8 +21,7 @@ def cache(tmp_path_factory):
 
 
 def route(cache, name: str, k: int = 0):
-    rid = f"{name}-train-{k:04d}"
-    return single_route(SCENARIOS[name], rid, route_seed("train", 0, rid), "train", cache)
+    return catalogue_route(name, "train", k, 0, cache)
 
 
 def drive(cache, route_file, agent=None):

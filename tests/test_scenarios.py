@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from datagen.episode import Episode
-from datagen.routes.generate import route_seed, single_route
+from datagen.routes.generate import catalogue_route
 from datagen.scenarios import CORE_SCENARIOS, SCENARIOS
 from datagen.scenarios.actors import add_vehicle
 from datagen.worlds.events import EventKind
@@ -23,11 +23,7 @@ from expert.world import Control, Signal
 @pytest.fixture(scope="module")
 def routes(tmp_path_factory):
     cache = tmp_path_factory.mktemp("scenario-maps")
-    made = {}
-    for name, cls in SCENARIOS.items():
-        rid = f"{name}-train-0000"
-        made[name] = single_route(cls, rid, route_seed("train", 0, rid), "train", cache)
-    return cache, made
+    return cache, {name: catalogue_route(name, "train", 0, 0, cache) for name in SCENARIOS}
 
 
 def drive(episode: Episode, speed: float, seconds: float = 60.0):
@@ -207,8 +203,7 @@ def test_background_car_queued_behind_a_blocked_lane_is_sent_round(tmp_path):
     """A background car whose route turns off from the lane a parked car blocks would stay queued
     behind it for good (SUMO keeps it in its strategic lane), and the ego behind it: the scenario
     sends it into the next lane to pass."""
-    rid = "ParkedObstacle-eval-0001"  # a three-lane road, the right lane blocked
-    rf = single_route(SCENARIOS["ParkedObstacle"], rid, route_seed("eval", 0, rid), "eval", tmp_path)
+    rf = catalogue_route("ParkedObstacle", "eval", 1, 0, tmp_path)  # three lanes, the right one blocked
     ep = Episode(rf, tmp_path)
     ep.reset()
     trigger = rf.scenarios[0].trigger_s

@@ -9,8 +9,7 @@ import pytest
 
 from datagen.drive import drive_route
 from datagen.episode import Episode
-from datagen.routes.generate import route_seed, single_route
-from datagen.scenarios import SCENARIOS
+from datagen.routes.generate import catalogue_route
 from expert.agents import ExpertAgent, naive_agent
 from expert.plan import LeadingType
 from expert.world import Control
@@ -29,14 +28,8 @@ def cache(tmp_path_factory):
 def routes(cache):
     made = {}
     for name in FLOWS:
-        rid = f"{name}-train-0000"
-        made[name] = single_route(SCENARIOS[name], rid, route_seed("train", 0, rid), "train", cache)
+        made[name] = catalogue_route(name, "train", 0, 0, cache)
     return made
-
-
-def eval_route(cache, name: str, seed: int, k: int):
-    rid = f"{name}-eval-{k:04d}"
-    return single_route(SCENARIOS[name], rid, route_seed("eval", seed, rid), "eval", cache)
 
 
 def collisions(score) -> list[str]:
@@ -91,8 +84,7 @@ def test_the_oncoming_flow_reaches_the_labels(cache, routes):
 
 
 def test_naive_agent_turns_into_the_oncoming_flow(cache):
-    rid = "InterurbanActorFlow-train-0003"
-    rf = single_route(SCENARIOS["InterurbanActorFlow"], rid, route_seed("train", 0, rid), "train", cache)
+    rf = catalogue_route("InterurbanActorFlow", "train", 3, 0, cache)
     score = drive_route(rf, naive_agent(), cache)
     assert any(".oncoming." in detail for detail in collisions(score))
     assert collisions(drive_route(rf, ExpertAgent(), cache)) == []
@@ -102,7 +94,7 @@ def test_expert_lets_a_main_road_car_closing_from_behind_pass_before_merging(cac
     # An eval route of a seed the expert was not tuned on (issue 21): on the acceleration lane a
     # main-road car closes from behind at twice the ego's speed just as the route's lane change
     # begins. The expert looked only ahead and changed lanes into its side.
-    rf = eval_route(cache, "HighwayMerge", 36770, 1)
+    rf = catalogue_route("HighwayMerge", "eval", 1, 36770, cache)
     score = drive_route(rf, ExpertAgent(), cache)
     assert score.status == "Completed" and collisions(score) == []
 
@@ -111,6 +103,6 @@ def test_expert_merging_behind_a_slow_car_lets_the_bus_closing_from_behind_pass(
     # The demo's HighwayMerge eval route: a car ahead in the lane merged into holds the ego to its
     # speed through the change, while a bus closes from behind. The merge rule took the ego to
     # accelerate through the change, cleared the gap to the bus, and the bus ran into the ego.
-    rf = eval_route(cache, "HighwayMerge", 0, 0)
+    rf = catalogue_route("HighwayMerge", "eval", 0, 0, cache)
     score = drive_route(rf, ExpertAgent(), cache)
     assert score.status == "Completed" and collisions(score) == []

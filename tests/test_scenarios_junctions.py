@@ -13,7 +13,7 @@ import pytest
 
 from datagen.drive import drive_route
 from datagen.episode import Episode
-from datagen.routes.generate import route_seed, single_route
+from datagen.routes.generate import catalogue_route
 from datagen.scenarios import CORE_SCENARIOS, SCENARIOS
 from datagen.worlds.events import EventKind
 from expert.agents import ExpertAgent, naive_agent
@@ -46,8 +46,7 @@ def cache(tmp_path_factory):
 def made(cache):
     out = {}
     for name in NEW:
-        rid = f"{name}-train-{ROUTE.get(name, 0):04d}"
-        out[name] = single_route(SCENARIOS[name], rid, route_seed("train", 0, rid), "train", cache)
+        out[name] = catalogue_route(name, "train", ROUTE.get(name, 0), 0, cache)
     return out
 
 
@@ -252,8 +251,7 @@ def test_the_expert_waiting_for_the_bicycles_never_pushes_on_into_one_that_rides
     # An eval route of a seed the expert was not tuned on: it stands at the crossing while the
     # bicycles ride through their red, long enough to push on (as it does against a car waiting
     # for it); pushing on into a bicycle that is riding was the collision.
-    rid = "CrossingBicycleFlow-eval-0000"
-    rf = single_route(SCENARIOS["CrossingBicycleFlow"], rid, route_seed("eval", 777, rid), "eval", cache)
+    rf = catalogue_route("CrossingBicycleFlow", "eval", 0, 777, cache)
     score = drive_route(rf, ExpertAgent(), cache)
     assert score.status == "Completed"
     assert not [i for i in score.infractions if i.type.startswith("collisions")]

@@ -15,8 +15,7 @@ import pytest
 
 from datagen.drive import drive_route
 from datagen.episode import Episode
-from datagen.routes.generate import route_seed, single_route
-from datagen.scenarios import SCENARIOS
+from datagen.routes.generate import catalogue_route
 from datagen.worlds.events import EventKind
 from expert.agents import ExpertAgent, naive_agent
 from expert.controllers import RouteFollower
@@ -41,13 +40,11 @@ def routes(tmp_path_factory):
     cache = tmp_path_factory.mktemp("lanes-maps")
     made = {}
     for name in (*TWO_WAYS, *PARKED, *SIDE, "InvadingTurn", "ControlLoss"):
-        rid = f"{name}-train-0000"
-        made[name] = single_route(SCENARIOS[name], rid, route_seed("train", 0, rid), "train", cache)
+        made[name] = catalogue_route(name, "train", 0, 0, cache)
     # An eval route of a fresh seed where the expert's two-way pass used to end head-on with the
     # scenario's oncoming car (inserted ahead of it after it had pulled out): the scenario timed out
     # and the rest of the pass counted as outside route lanes.
-    rid = "Accident-eval-0000"
-    made["Accident"] = single_route(SCENARIOS["Accident"], rid, route_seed("eval", 9137, rid), "eval", cache)
+    made["Accident"] = catalogue_route("Accident", "eval", 0, 9137, cache)
     return cache, made
 
 

@@ -87,11 +87,8 @@ def iter_routes(cfg: GenerateConfig, map_cache: Path, progress=None) -> Iterator
     motorway merge."""
     for name in cfg.scenarios:
         for k in range(cfg.per_scenario):
-            rid = f"{name}-{cfg.split}-{k:04d}"
             try:
-                route = single_route(
-                    SCENARIOS[name], rid, route_seed(cfg.split, cfg.seed, rid), cfg.split, map_cache, cfg.map
-                )
+                route = catalogue_route(name, cfg.split, k, cfg.seed, map_cache, cfg.map)
             except GenerationError:
                 if cfg.map is None:
                     raise
@@ -114,6 +111,15 @@ def iter_routes(cfg: GenerateConfig, map_cache: Path, progress=None) -> Iterator
         yield route
         if progress:
             progress()
+
+
+def catalogue_route(
+    name: str, split: str, k: int, seed: int, map_cache: Path, on: MapSpec | None = None
+) -> RouteFile:
+    """Route `k` of scenario type `name`, as `datagen routes --split SPLIT --seed SEED` makes it (a
+    test or a bench rebuilds one route of a set without the rest)."""
+    rid = f"{name}-{split}-{k:04d}"
+    return single_route(SCENARIOS[name], rid, route_seed(split, seed, rid), split, map_cache, on)
 
 
 def single_route(
