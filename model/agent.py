@@ -2,13 +2,14 @@
 
 Every frame of its training data (5 Hz by default) the agent renders the same synthetic camera the
 collector recorded (and JPEG-encodes it at the same quality, so the model sees the artefacts it was
-trained on), feeds the image, the next two route target points, the speed and the acceleration to
-the model, and keeps the predicted path in world coordinates. Every tick (20 Hz) the expert's
-RouteFollower steers along that path, interpolated to 0.1 m, and drives towards the speed the
-waypoints imply: twice the distance between the first and the third waypoint (0.5 s apart), zero
-under 0.4 m/s (the public CarLLaVA / TransFuser++ rule). Judging a model through the expert's
-controllers means its score measures its plan, not a different controller. A model trained without
-the path loss (the paper's output ablation) steers along its waypoints instead.
+trained on), feeds the image, the next two route target points, the speed and the acceleration
+since its last prediction to the model, and keeps the predicted path in world coordinates. Every
+tick (20 Hz) the expert's RouteFollower steers along that path, interpolated to 0.1 m, and drives
+towards the speed the waypoints imply: twice the distance between the first and the third waypoint
+(0.5 s apart), zero under 0.4 m/s (the public CarLLaVA / TransFuser++ rule). Judging a model
+through the expert's controllers means its score measures its plan, not a different controller. A
+model trained without the path loss (the paper's output ablation) steers along its waypoints
+instead.
 
 `early_stop_m` is the paper's trick for long leaderboard routes (stop for good once that far along
 and driving straight); it is off by default. `creep_after_s` is the public TF++/SimLingo agents'
@@ -99,6 +100,7 @@ class LearnedAgent:
         self.previous: torch.Tensor | None = None
         self.path_world: np.ndarray | None = None
         self.speed = 0.0
+        self.last_speed: float | None = None  # the ego's speed at the previous prediction
         self.driven, self.last_xy, self.stopped = 0.0, None, False
         self.still_s, self.creep_left_s, self.creeps = 0.0, 0.0, 0
 
@@ -146,7 +148,7 @@ class LearnedAgent:
             "image": image[None],
             "target_points": torch.as_tensor(targets, dtype=torch.float32)[None],
             "speed": torch.tensor([ego.speed], dtype=torch.float32),
-            "accel": torch.tensor([ego.accel], dtype=torch.float32),
+            "accel": torch.tensor([self._interval_accel(ego.speed, view.dt)], dtype=torch.float32),
         }
         if cfg.configuration == "C1T2":
             batch["image_prev"] = (self.previous if self.previous is not None else image)[None]
@@ -164,6 +166,12 @@ class LearnedAgent:
         elif self.path_world is None:  # the waypoints of a standing start: head for the target point
             self.path_world = densify(from_ego(np.vstack([[0.0, 0.0], targets[:1]]), ego.x, ego.y, ego.yaw))
         self.plan = self._as_plan(path, waypoints)
+
+    def _interval_accel(self, speed: float, dt: float) -> float:
+        """The acceleration since the previous prediction, as model.samples.interval_accel reads it
+        from the recorded frames (0 at the first)."""
+        last, self.last_speed = self.last_speed, speed
+        return 0.0 if last is None else (speed - last) / (self.every * dt)
 
     def _image(self, bgr: np.ndarray) -> torch.Tensor:
         """A rendered image as the model reads it: through the shard's JPEG, decoded as in training."""

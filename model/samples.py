@@ -37,7 +37,7 @@ from datagen.camera.weather import WEATHERS, Weather
 from datagen.errors import InputError
 from datagen.shards.reader import ShardReader
 
-LAYOUT = 1  # changes whenever SAMPLE does: a table of another layout is rebuilt, never misread
+LAYOUT = 2  # changes whenever SAMPLE does: a table of another layout is rebuilt, never misread
 FRONT, AUGMENTED, REAR = "/camera/front", "/camera/front_aug", "/camera/rear"
 NIGHT = frozenset(w for w in WEATHERS if Weather.preset(w).night)
 # The label points of a frame, stacked so that one to_frames call moves them all.
@@ -54,7 +54,7 @@ SAMPLE = np.dtype(
         ("frame", "<u4"),
         ("points", "<f4", (2, 32, 2)),  # POINTS in the front camera's frame, then the augmented one's
         ("speed", "<f4"),
-        ("accel", "<f4"),  # the ego's longitudinal acceleration (m/s²)
+        ("accel", "<f4"),  # the ego's longitudinal acceleration over the frame's last interval (m/s²)
         ("offset", "<u8", (len(SLOT_TOPICS),)),  # of each slot's JPEG in the shard file
         ("size", "<u4", (len(SLOT_TOPICS),)),  # its length; 0 where the shard lacks the view
         ("night", "?"),  # the route's weather is a night preset
@@ -246,7 +246,9 @@ def shard_samples(path: Path, frames: np.ndarray) -> tuple[np.ndarray, int]:
         points[here] if shift is None else to_frames(points, shift[:, :1], shift[:, 1:])[here]
     )
     out["speed"] = [labels[k]["speed"] for k in here]
-    out["accel"] = [labels[k]["accel"] for k in here]
+    out["accel"] = interval_accel(
+        np.array([lab["speed"] for lab in labels], dtype=float), np.array([lab["time"] for lab in labels])
+    )[here]
     if shift is not None:
         out["shift_changed"] = (shift[before] != shift[here]).any(axis=1)
     for slot, topic in enumerate(SLOT_TOPICS):
@@ -255,6 +257,20 @@ def shard_samples(path: Path, frames: np.ndarray) -> tuple[np.ndarray, int]:
             times = [log_times[k] for k in frames_of_slot]
             out["offset"][:, slot], out["size"][:, slot] = _spans_of(path, topic, spans[topic], times)
     return out, sum(TOPIC_BITS[t] for t in spans)
+
+
+def interval_accel(speeds: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """The ego's acceleration over the interval before each recorded frame, (v_t - v_t-1) / (t - t-1),
+    and 0 at a route's first frame (every route starts at rest): the model's acceleration input, as
+    the learned agent measures it between two predictions. Not the labels' `accel`, the last 50 ms
+    tick's: the controller's pedals pulse tick by tick (2.9 m/s² on a tick of throttle, -0.1 on the
+    next), so one tick's value says little of the second ahead. Driving on at the interval's
+    acceleration misses the expert's position at 1 s by 0.25 m while moving, at the tick's by 0.33 m
+    (the demo's data)."""
+    out = np.zeros(len(speeds))
+    if len(speeds) > 1:
+        out[1:] = np.diff(speeds) / np.maximum(np.diff(times), 1e-6)
+    return out
 
 
 def _spans_of(

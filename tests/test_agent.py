@@ -13,6 +13,7 @@ from datagen.drive import drive_route
 from datagen.routes.file import RouteFile
 from datagen.shards.reader import ShardReader
 from model.agent import AgentConfig, LearnedAgent, densify, desired_speed
+from model.model import CarLLaVA
 from model.train import TrainConfig, train
 
 ENDINGS = {
@@ -71,6 +72,30 @@ def test_early_stop_brakes_for_good_once_far_enough(checkpoint, routes, map_cach
     score = drive_route(route, agent, map_cache, observer=lambda tick: controls.append(tick.control))
     assert agent.stopped and score.driven_m < 1.0
     assert controls and all(c.brake == 1.0 and c.throttle == 0.0 for c in controls)
+
+
+@pytest.mark.e2e
+def test_the_model_reads_the_acceleration_since_its_last_prediction(
+    checkpoint, routes, map_cache, monkeypatch
+):
+    """As the training samples give it (model.samples.interval_accel): the speed's change between
+    two predictions over their interval, 0 at the first, not the last tick's pedal pulse."""
+    monkeypatch.setattr(agent_module, "desired_speed", lambda waypoints: 8.0)  # drive off
+    seen = []
+    forward = CarLLaVA.forward
+
+    def recording(self, batch):
+        seen.append((batch["speed"].item(), batch["accel"].item()))
+        return forward(self, batch)
+
+    monkeypatch.setattr(CarLLaVA, "forward", recording)
+    route = RouteFile.load(routes / "StopSign-train-0000.toml")
+    agent = LearnedAgent(checkpoint)
+    drive_route(route, agent, map_cache)
+    interval = agent.every * agent.episode.world.dt
+    speeds, accels = np.array(seen).T
+    assert accels[0] == 0.0 and speeds.max() > 3.0
+    assert np.allclose(accels[1:], np.diff(speeds) / interval, atol=1e-4)
 
 
 @pytest.mark.e2e

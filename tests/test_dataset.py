@@ -163,8 +163,28 @@ def test_front_sample_is_the_shards_own_frame(index, data):
         for name in ("target_points", "path", "waypoints"):
             assert np.array_equal(sample[name].numpy(), np.array(labels[name], dtype=np.float32))
         assert sample["speed"].item() == pytest.approx(labels["speed"], rel=1e-6)
-        assert sample["accel"].item() == pytest.approx(labels["accel"], rel=1e-6, abs=1e-6)
         assert np.array_equal(sample["image"].numpy(), bgr_to_chw_rgb(jpeg))
+
+
+def test_the_acceleration_input_is_over_the_last_frame_interval_not_the_last_tick(index, data):
+    """What the learned agent can measure between two predictions: (v_t - v_t-1) / dt, 0 at the
+    start. The tick's own acceleration (the labels' `accel`) pulses with the pedals."""
+    hard_brake = rows_of(index, "HardBrake")
+    table = hard_brake.filter(pc.equal(hard_brake.column("shard"), hard_brake.column("shard")[0]))
+    ds = ShardDataset(table, data, DatasetConfig(camera="front"))
+    with ShardReader(data / table.column("shard")[0].as_py()) as reader:
+        labels = {lab["frame"]: lab for lab in reader.labels()}
+    pulsing = 0
+    for i, frame in enumerate(table.column("frame").to_pylist()):
+        now = labels[frame]
+        if frame - 1 in labels:
+            before = labels[frame - 1]
+            expected = (now["speed"] - before["speed"]) / (now["time"] - before["time"])
+        else:
+            expected = 0.0
+        assert ds[i]["accel"].item() == pytest.approx(expected, abs=1e-4)
+        pulsing += abs(now["accel"] - expected) > 0.5
+    assert pulsing > 0  # the two measures differ on this drive: the test tells them apart
 
 
 def test_augmented_sample_has_its_labels_in_the_shifted_cameras_frame(index, data):
