@@ -83,6 +83,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--buckets", type=Path, help="other bucket thresholds and weights (TOML)")
     parser.add_argument("--camera", choices=("front", "augmented", "mixed"), default="mixed")
     parser.add_argument(
+        "--aug-prob",
+        type=finite_float,
+        default=0.5,
+        help="--camera mixed: the share of draws seen through the shifted camera",
+    )
+    parser.add_argument(
         "--path-loss", type=finite_float, default=1.0, help="weight of the path loss (0: waypoints only)"
     )
     parser.add_argument(
@@ -143,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
         sampling=args.sampling,
         buckets=args.buckets,
         camera=args.camera,
+        aug_prob=args.aug_prob,
         path_loss=args.path_loss,
         horizon_weighting=args.horizon_weighting,
         equalize_night=args.equalize_night,

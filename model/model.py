@@ -25,7 +25,17 @@ by 0.77 m on the demo's held-out routes). With it the demo's tiny model's held-o
 from 0.85 m to 0.67 m at 2,500 steps. Adding the acceleration to the prior as well (constant
 acceleration, braking to a standstill) did not lower that error further and drove far worse
 closed-loop (DS(B2D) 20.4 against 47.2 on the demo's 16 eval routes, one run each): a prior that
-extrapolates the controller's own acceleration feeds its jerks back into the plan.
+extrapolates the controller's own acceleration feeds its jerks back into the plan. The acceleration
+is the ego's over the last recorded frame interval (`model.samples.interval_accel`, what the agent
+measures between two predictions), not the last 50 ms tick's, which pulses with the pedals (2.9
+m/s² on a tick of throttle, -0.1 on the next): on the demo's data and 16 eval routes, two training
+seeds, DS(B2D) 31.2 / 46.3 -> 39.7 / 48.7, routes standing at their start 4 / 0 -> 0 / 0, held-out
+error at 1 s 0.60 / 0.56 -> 0.53 / 0.61 m (within the seeds' spread).
+
+Fewer shifted views (`--aug-prob 0.25` against 0.5) lower the held-out error on the same two seeds
+(0.49 / 0.55 m) and drive worse (DS(B2D) 33.3 / 30.2, 4 / 5 routes standing at their start): the
+held-out frames are the front camera's, and the recovery that the shifted views teach is what the
+closed loop needs.
 
 Also tried on the demo's data and dropped (2,500 steps, one run each, the demo's 16 eval routes
 and the learning curve's 32): the measurement token added to every query, a direct path from the

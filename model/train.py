@@ -99,6 +99,7 @@ class TrainConfig:
     accel: str = "token"  # the ego's acceleration: "token" (beside the speed), "none", or "queries" (ACCEL)
     horizon_weighting: bool = True  # each point's squared error weighted by 1/k (model/model.py)
     camera: str = "mixed"  # front | augmented | mixed (see model/dataset.py)
+    aug_prob: float = 0.5  # mixed: the share of draws seen through the shifted camera
     equalize_night: bool = False
     clip_weights: Path | None = None  # pretrained CLIP vision weights (open_clip or Hugging Face file)
     seed: int = 0
@@ -126,6 +127,8 @@ class TrainConfig:
                 raise InputError(f"--{name} must not be negative, got {value}")
         if not 0.0 <= self.val_fraction < 1.0:
             raise InputError(f"--val-fraction must lie in [0, 1), got {self.val_fraction}")
+        if not 0.0 <= self.aug_prob <= 1.0:
+            raise InputError(f"--aug-prob must lie in [0, 1], got {self.aug_prob}")
         if self.lr <= 0:
             raise InputError(f"--lr must be positive, got {self.lr}")
         if self.encoder not in ENCODERS:
@@ -309,6 +312,7 @@ def _configs(cfg: TrainConfig) -> tuple[ModelConfig, DatasetConfig]:
     )
     dcfg = DatasetConfig(
         camera=cfg.camera,
+        aug_prob=cfg.aug_prob,
         previous_frame=mcfg.configuration == "C1T2",
         rear=mcfg.configuration == "C2T1",
         equalize_night=cfg.equalize_night,

@@ -292,11 +292,17 @@ def test_bad_input_exits_2_with_one_line(index, tmp_path, capsys):
     assert "not a Parquet index" in capsys.readouterr().err
     for flags, problem in (
         (["--snapshots", "nan"], "minutes must be positive numbers"),
+        (["--aug-prob", "1.5"], "--aug-prob must lie in [0, 1]"),
         (["--encoder", "cnn", "--clip-weights", str(tmp_path / "w.pt")], "CLIP weights load into the ViT"),
     ):
         assert main(["train", "--index", str(index), "--out", str(tmp_path / "r"), *flags]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and problem in err[0], err
+
+
+def test_aug_prob_is_the_share_of_mixed_draws_through_the_shifted_camera(tmp_path):
+    _, dcfg = trainer._configs(trainer.TrainConfig(index=tmp_path / "i", out=tmp_path / "o", aug_prob=0.25))
+    assert dcfg.camera == "mixed" and dcfg.aug_prob == 0.25
 
 
 def test_accel_picks_how_the_model_reads_the_acceleration(tmp_path):
