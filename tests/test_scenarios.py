@@ -9,11 +9,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from datagen.drive import drive_route
 from datagen.episode import Episode
 from datagen.routes.generate import catalogue_route
 from datagen.scenarios import CORE_SCENARIOS, SCENARIOS
 from datagen.scenarios.actors import add_vehicle
 from datagen.worlds.events import EventKind
+from expert.agents import naive_agent
 from expert.controllers import RouteFollower
 from expert.roadgraph import approaches, connections, lane_position, next_roads
 from expert.route import junction_passages
@@ -117,6 +119,17 @@ def test_priority_traffic_arrives_at_the_unsignalised_junction(routes):
     # The car with right of way is timed to where its path crosses the ego's: an ego that does not
     # yield meets it there.
     assert hit_by_scenario_car(ep)
+
+
+@pytest.mark.e2e
+def test_the_priority_traffic_takes_its_way_from_a_naive_ego_in_the_junction(routes):
+    """Not only from a blind one at constant speed: the naive baseline slows into its turn and is
+    inside the junction when the car with right of way arrives, which SUMO would have brake for
+    it (speed-mode bit 5) and so pass the naive baseline through unharmed."""
+    cache, _ = routes
+    route = catalogue_route("NonSignalizedJunction", "eval", 0, 2121732202, cache)  # docs/results.md's seed
+    score = drive_route(route, naive_agent(), cache)
+    assert any(i.type == "collisions_vehicle" for i in score.infractions), score.infractions
 
 
 @pytest.mark.e2e

@@ -32,6 +32,9 @@ SCENARIO_TYPES = {
 PASS_S = 8.0  # seconds a background car sent around a blocked lane keeps to the next lane
 # SUMO speed-mode bits: safe speed, max accel, max decel; neither right of way nor red lights.
 IGNORE_RULES = 0b00111
+# Bit 5 as well: nor give way to vehicles already inside the junction. A vehicle with right of way
+# that yielded to an ego cutting in would make cutting in safe, and its scenario a test of nothing.
+TAKE_WAY = IGNORE_RULES | 1 << 5
 
 
 def define_types(sim) -> None:

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
-from datagen.scenarios.actors import IGNORE_RULES, add_vehicle
+from datagen.scenarios.actors import add_vehicle
 from datagen.validate import is_integer
 from expert.roadgraph import approaches, connections, next_roads
 from expert.route import Command, JunctionPassage, Route, junction_passages
@@ -117,16 +117,23 @@ class Scenario:
         return (s - ego_s) / max(self.ego_speed(view), floor_speed)
 
     def spawn_towards(
-        self, road: str, seconds: float, speed: float, count: int, headway: float, rules: bool = True
+        self,
+        road: str,
+        seconds: float,
+        speed: float,
+        count: int,
+        headway: float,
+        speed_mode: int | None = None,
     ) -> list[str]:
         """Vehicles that drive through the junction at the end of `road` (straight on where they can),
         the first `seconds` away from its stop line and the others `headway` seconds behind;
-        `rules=False` makes them ignore lights and right of way."""
+        `speed_mode` (SUMO's bits, as actors.IGNORE_RULES: lights and right of way ignored) where
+        not SUMO's default."""
         roads = through(self.map, road)
         if roads is None:
             return []
         lane = self.map.lanes[min(connections(self.map, *roads))]  # a lane that leads where it goes
-        return self._spawn_on(lane, roads, seconds, speed, count, headway, rules)
+        return self._spawn_on(lane, roads, seconds, speed, count, headway, speed_mode)
 
     def spawn_to_meet(
         self,
@@ -137,19 +144,20 @@ class Scenario:
         speed: float,
         count: int,
         headway: float,
-        rules: bool = True,
+        speed_mode: int | None = None,
         type_id: str = "scn_car",
     ) -> list[str]:
-        """Vehicles (of SUMO type `type_id`) along `movement`, timed at the point where it crosses
-        the ego's route: the first is to reach it `lead_time` seconds before the ego at its current
-        speed, the others follow `headway` seconds apart; `sync_arrivals` then keeps the first on
-        time (CARLA's junction scenarios likewise synchronise their adversary's arrival with the ego's)."""
+        """Vehicles (of SUMO type `type_id`, in SUMO speed mode `speed_mode`) along `movement`,
+        timed at the point where it crosses the ego's route: the first is to reach it `lead_time`
+        seconds before the ego at its current speed, the others follow `headway` seconds apart;
+        `sync_arrivals` then keeps the first on time (CARLA's junction scenarios likewise
+        synchronise their adversary's arrival with the ego's)."""
         seconds = (
             self.time_to(view, ego_s, movement.ego_at) - lead_time - movement.theirs_in / max(speed, 0.1)
         )
         lane = self.map.lanes[movement.lane]
         ids = self._spawn_on(
-            lane, list(movement.roads), max(seconds, 0.5), speed, count, headway, rules, type_id
+            lane, list(movement.roads), max(seconds, 0.5), speed, count, headway, speed_mode, type_id
         )
         if ids:
             meet = self.route.point_at(movement.ego_at)
@@ -181,7 +189,7 @@ class Scenario:
         speed: float,
         count: int,
         headway: float,
-        rules: bool,
+        speed_mode: int | None,
         type_id: str = "scn_car",
     ) -> list[str]:
         ids = []
@@ -191,8 +199,8 @@ class Scenario:
                 break
             vid = f"{self.prefix}.{roads[0]}.{k}"
             add_vehicle(self.world, vid, roads, lane.index, front, speed, type_id)
-            if not rules:
-                self.sim.vehicle.setSpeedMode(vid, IGNORE_RULES)
+            if speed_mode is not None:
+                self.sim.vehicle.setSpeedMode(vid, speed_mode)
             ids.append(vid)
         return ids
 

@@ -8,7 +8,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from datagen.scenarios.actors import IGNORE_RULES
+from datagen.scenarios.actors import IGNORE_RULES, TAKE_WAY
 from datagen.scenarios.base import (
     Movement,
     Scenario,
@@ -202,7 +202,7 @@ class OppositeVehicleTakingPriority(_LightScenario):
     def tick(self, view: WorldView, ego_s: float) -> None:
         if self.runner is None and self.passage.s_in - ego_s <= self.p["spawn_distance"]:
             ids = self.spawn_to_meet(
-                view, ego_s, self.movement, self.p["lead_time"], self.p["speed"], 1, 0.0, rules=False
+                view, ego_s, self.movement, self.p["lead_time"], self.p["speed"], 1, 0.0, IGNORE_RULES
             )
             self.runner = ids[0] if ids else ""
         elif self.runner and self.runner in view.vehicles.ids:
@@ -256,7 +256,7 @@ class NonSignalizedJunction(Scenario):
                     self.p["speed"],
                     int(self.p["count"]),
                     self.p["headway"],
-                    rules=False,  # they have right of way and take it: no braking for an ego that cuts in
+                    TAKE_WAY,  # they have right of way and take it: no braking for an ego that cuts in
                 )
             self.spawned = True
         self.sync_arrivals(view, ego_s)
@@ -325,9 +325,6 @@ class PriorityAtJunction(_LightScenario):
         self.release_after_passage(ego_s)
 
 
-# SUMO speed-mode bit 5: do not give way to vehicles already inside the junction either. A stream
-# that yielded to an ego cutting in would make cutting in safe, and the scenario a test of nothing.
-TAKE_WAY = IGNORE_RULES | 1 << 5
 STREAM_LIMIT_SHARE = 0.85  # a stream drives at most this share of its road's limit
 SYNC_ROOM = 1.3  # the timed vehicle may go this much faster than the stream, to be on time
 RELEASE_AFTER = 4.0  # seconds after its timing ends that the timed vehicle drives on its own
@@ -410,7 +407,7 @@ class _Stream(Scenario):
                 self.speed,
                 int(p["count"]),
                 p["headway"],
-                rules=False,
+                IGNORE_RULES,  # TAKE_WAY once inserted (below)
                 type_id=self.vehicle_type,
             )
             self.pending |= set(ids)
