@@ -30,7 +30,9 @@ is the ego's over the last recorded frame interval (`model.samples.interval_acce
 measures between two predictions), not the last 50 ms tick's, which pulses with the pedals (2.9
 m/s² on a tick of throttle, -0.1 on the next): on the demo's data and 16 eval routes, two training
 seeds, DS(B2D) 31.2 / 46.3 -> 39.7 / 48.7, routes standing at their start 4 / 0 -> 0 / 0, held-out
-error at 1 s 0.60 / 0.56 -> 0.53 / 0.61 m (within the seeds' spread).
+error at 1 s 0.60 / 0.56 -> 0.53 / 0.61 m; on the next commit's demo data (only NonSignalizedJunction's
+routes changed, which reshuffles every bucket draw) the same two seeds give 0.75 / 0.68 m, and the
+first drives to DS(B2D) 29.4 with 2 routes standing at their start: inside one run's spread.
 
 Fewer shifted views (`--aug-prob 0.25` against 0.5) lower the held-out error on the same two seeds
 (0.49 / 0.55 m) and drive worse (DS(B2D) 33.3 / 30.2, 4 / 5 routes standing at their start): the
