@@ -407,7 +407,7 @@ class _Stream(Scenario):
                 self.speed,
                 int(p["count"]),
                 p["headway"],
-                IGNORE_RULES,  # TAKE_WAY once inserted (below)
+                TAKE_WAY,
                 type_id=self.vehicle_type,
             )
             self.pending |= set(ids)
