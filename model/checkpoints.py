@@ -162,8 +162,15 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[Ca
     state = read_checkpoint(path, ("model", "model_config"))
     try:
         known = {f.name for f in fields(ModelConfig)}
-        # checkpoints from before the speed prior, the acceleration input and its queries
-        stored = {"speed_prior": False, "accel_input": False, "accel_queries": False, **state["model_config"]}
+        # checkpoints from before the speed prior, the acceleration input and its queries, the image
+        # positions
+        stored = {
+            "speed_prior": False,
+            "accel_input": False,
+            "accel_queries": False,
+            "image_positions": False,
+            **state["model_config"],
+        }
         mcfg = ModelConfig(**{k: v for k, v in stored.items() if k in known})
     except Exception as exc:  # a file that is not one of our checkpoints
         raise InputError(f"{path}: not a drivebuckets checkpoint ({describe_error(exc)})") from None

@@ -18,6 +18,16 @@ otherwise spends its first thousands of steps learning to multiply the speed by 
 misses at 1 s by more than that constant-velocity guess does (1.29 m against 0.78 m on held-out
 routes of the demo's data).
 
+Each image token carries a learned embedding of its row and its column in the merged feature map
+(`image_positions`). The CNN's features say what is there, not where, and the decoder's rotary
+embedding gives a place in the flattened sequence of tokens, not in the image; yet where the lane
+markings sit in the image is what tells how far the car stands off its lane and how it is turned,
+which the shifted camera's labels ask for. On the demo's data (2,500 steps, seeds 0 / 1) the
+held-out error at 1 s fell from 0.75 / 0.68 m to 0.59 / 0.56 m, nearly all of it lateral (the
+model had predicted a lateral offset of 0.28 m at 0.25 s on frames where the expert stayed in its
+lane), and the 16 eval routes drove DS(B2D) 41.9 / 49.2, RC 73.1 / 89.0 (29.4 / 56.5 for seed 0
+without them).
+
 The ego's measured acceleration is a measurement beside the speed (`accel_input`): the speed alone
 says nothing of whether the car is braking for the light or pulling away from it, which is most of
 the error at 1 s (driving on at constant acceleration misses by 0.44 m where constant speed misses
@@ -132,6 +142,8 @@ class ModelConfig:
     accel_queries: bool = False
     waypoint_dt: float = WAYPOINT_DT
     horizon_weighting: bool = True  # point k's squared error weighs 1/k (see the module docstring)
+    # A learned embedding of each image token's row and column (see the docstring)
+    image_positions: bool = True
 
     def __post_init__(self) -> None:
         if self.configuration not in CONFIGURATIONS:
@@ -343,6 +355,10 @@ class CarLLaVA(nn.Module):
         self.vit = VisionTransformer(cfg) if cfg.encoder == "vit" else None
         self.cnn = ConvEncoder(cfg) if cfg.encoder == "cnn" else None
         self.project = nn.Linear(2 * cfg.vit_width, cfg.dim)  # a merged pair of adjacent patch features
+        if cfg.image_positions:  # over the merged feature map: grid rows, up to the widest view's columns
+            columns = cfg.grid * max(cfg.tiles, cfg.rear_tiles) // 2
+            self.row_position = nn.Parameter(torch.zeros(cfg.grid, 1, cfg.dim))
+            self.column_position = nn.Parameter(torch.zeros(1, columns, cfg.dim))
         # which view a token came from: current front, previous front (C1T2) or rear (C2T1)
         self.view_embedding = nn.Embedding(2, cfg.dim) if cfg.configuration != "C1T1" else None
         measured = MEASUREMENTS + int(cfg.accel_input)
@@ -377,7 +393,10 @@ class CarLLaVA(nn.Module):
             wide = feats.view(b, tiles, g, g, w).permute(0, 2, 1, 3, 4).reshape(b, g, tiles * g, w)
         g, w = wide.shape[1], wide.shape[3]
         merged = wide.reshape(b, g, wide.shape[2] // 2, 2 * w)  # horizontally adjacent pairs, concatenated
-        return self.project(merged.flatten(1, 2))
+        tokens = self.project(merged)  # (B, grid, columns, dim)
+        if self.cfg.image_positions:
+            tokens = tokens + self.row_position + self.column_position[:, : tokens.shape[2]]
+        return tokens.flatten(1, 2)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Predicted `path` (B, 20, 2) and `waypoints` (B, 10, 2) in the ego frame; with labels in the

@@ -45,6 +45,21 @@ def test_the_second_view_changes_the_prediction():
     assert not torch.allclose(model(a)["waypoints"], model(b)["waypoints"])
 
 
+def test_image_tokens_carry_their_row_and_column():
+    """A uniform image's tokens differ by where they sit only with `image_positions`: the CNN's
+    features are alike everywhere but at the zero-padded borders, and the decoder's rotary embedding
+    gives a place in the flattened sequence, not a row and a column of the image."""
+    image = torch.full((1, 3, 256, 512), 128, dtype=torch.uint8)
+    for positions in (False, True):
+        model = build_model(model_config("tiny", encoder="cnn", image_positions=positions)).eval()
+        if positions:  # as training leaves them (they start at zero)
+            torch.nn.init.normal_(model.row_position)
+            torch.nn.init.normal_(model.column_position)
+        inner = model.image_tokens(image, model.cfg.tiles).view(8, 8, -1)[3:6, 2:7]  # off the borders
+        assert torch.allclose(inner[0, 0], inner[1, 0], atol=1e-5) != positions  # rows
+        assert torch.allclose(inner[0, 0], inner[0, 1], atol=1e-5) != positions  # columns
+
+
 @pytest.mark.e2e  # trains
 def test_tiny_model_overfits_one_batch():
     torch.manual_seed(0)
