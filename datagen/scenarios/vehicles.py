@@ -205,8 +205,11 @@ class HighwayCutIn(Scenario):
         v = self.sim.vehicle
         if self.car is not None and self.car not in view.vehicles.ids and not self.cut:
             # SUMO found no room where it was asked to insert the car; it would enter later, far
-            # behind the ego. Withdraw it and try again beside the ego's new position.
-            v.remove(self.car)
+            # behind the ego. Withdraw it and try again beside the ego's new position. A car that
+            # is gone already (it left the network, or SUMO removed it after a crash with an agent
+            # that drives into it) is not SUMO's to remove: try again all the same.
+            if self.car in (*v.getIDList(), *self.sim.simulation.getPendingVehicles()):
+                v.remove(self.car)
             self.car = None
         if self.car is None and ego_s >= self.trigger_s - self.p["spawn_before"] and self.attempts < 40:
             lane = self.map.lanes[self.route.lane_at(ego_s)]
