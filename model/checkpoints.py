@@ -162,8 +162,8 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[Ca
     state = read_checkpoint(path, ("model", "model_config"))
     try:
         known = {f.name for f in fields(ModelConfig)}
-        # checkpoints from before the speed prior, the acceleration input and its queries, the image
-        # positions
+        # checkpoints from before these fields existed: the speed prior, the acceleration input and
+        # its queries, the image positions
         stored = {
             "speed_prior": False,
             "accel_input": False,

@@ -328,8 +328,9 @@ def test_cut_in_vehicle_ends_up_close_ahead_in_the_egos_lane(routes):
 
 @pytest.mark.e2e
 def test_a_cut_in_car_gone_before_its_cut_is_replaced_not_a_crash(routes):
-    """A cutter that leaves SUMO before it cuts in (removed after a crash with an agent that drives
-    into it) is not SUMO's to withdraw any more: the route goes on, and a new cutter is spawned."""
+    """A cutter that leaves SUMO before it cuts in (as one does that reaches the end of its roads;
+    it crashed a learned agent's route) is not SUMO's to withdraw any more: the route goes on, and
+    a new cutter is spawned."""
     cache, made = routes
     ep = Episode(made["HighwayCutIn"], cache)
     gone = None
@@ -337,7 +338,7 @@ def test_a_cut_in_car_gone_before_its_cut_is_replaced_not_a_crash(routes):
         cutters = [v for v in view.vehicles.ids if ".cutter" in v]
         if gone is None and cutters:
             gone = cutters[0]
-            ep.world.sim.vehicle.remove(gone)  # as SUMO does with a car in a collision
+            ep.world.sim.vehicle.remove(gone)  # gone from SUMO, as a car that has arrived
         elif gone is not None and any(c != gone for c in cutters):
             return
     pytest.fail("no new cutter after the first one was gone" if gone else "no cutter was spawned")

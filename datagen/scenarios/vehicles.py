@@ -206,8 +206,8 @@ class HighwayCutIn(Scenario):
         if self.car is not None and self.car not in view.vehicles.ids and not self.cut:
             # SUMO found no room where it was asked to insert the car; it would enter later, far
             # behind the ego. Withdraw it and try again beside the ego's new position. A car that
-            # is gone already (it left the network, or SUMO removed it after a crash with an agent
-            # that drives into it) is not SUMO's to remove: try again all the same.
+            # is gone already (driven off the end of its roads past an ego that crawls, or dropped
+            # by SUMO) is not SUMO's to remove any more: try again all the same.
             if self.car in (*v.getIDList(), *self.sim.simulation.getPendingVehicles()):
                 v.remove(self.car)
             self.car = None
