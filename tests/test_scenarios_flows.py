@@ -1,6 +1,6 @@
-"""The traffic-flow scenarios (EnterActorFlow, MergerIntoSlowTraffic, InterurbanActorFlow) and the
-expert's merge onto a highway, in real SUMO: the flows do their part, the expert gets through them
-with no collision, and a driver blind to them does not."""
+"""The traffic-flow scenarios (EnterActorFlow, MergerIntoSlowTraffic, InterurbanActorFlow,
+InterurbanAdvancedActorFlow) and the expert's merge onto a highway, in real SUMO: the flows do their
+part, the expert gets through them with no collision, and a driver blind to them does not."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from expert.world import Control
 
 pytestmark = pytest.mark.e2e  # every test here drives SUMO
 
-FLOWS = ("EnterActorFlow", "MergerIntoSlowTraffic", "InterurbanActorFlow")
+FLOWS = ("EnterActorFlow", "MergerIntoSlowTraffic", "InterurbanActorFlow", "InterurbanAdvancedActorFlow")
 
 
 @pytest.fixture(scope="module")
@@ -88,6 +88,27 @@ def test_naive_agent_turns_into_the_oncoming_flow(cache):
     score = drive_route(rf, naive_agent(), cache)
     assert any(".oncoming." in detail for detail in collisions(score))
     assert collisions(drive_route(rf, ExpertAgent(), cache)) == []
+
+
+def test_both_flows_of_the_advanced_junction_reach_the_labels(cache, routes):
+    # Turning left from the minor road the expert gives way to the near flow (crossing its path)
+    # and to the far one (which it joins): a car of each leads the plan in turn, flagged crossing,
+    # and the commentary says why the ego waits.
+    plans = []
+    agent = ExpertAgent()
+    rf = routes["InterurbanAdvancedActorFlow"]
+    drive_route(rf, agent, cache, observer=lambda tick: plans.append(agent.plan))
+    for flow in ("near", "far"):
+        led = [p for p in plans if p.leading.type is LeadingType.VEHICLE and f".{flow}." in p.leading.id]
+        waiting = [p for p in led if p.hazards.vehicle_crossing and "give way to the car" in p.commentary]
+        assert waiting, flow
+
+
+def test_naive_agent_turns_into_a_flow_at_the_advanced_junction(cache):
+    rf = catalogue_route("InterurbanAdvancedActorFlow", "train", 1, 0, cache)
+    assert any(".near." in detail for detail in collisions(drive_route(rf, naive_agent(), cache)))
+    score = drive_route(rf, ExpertAgent(), cache)
+    assert score.status == "Completed" and collisions(score) == []
 
 
 def test_expert_lets_a_main_road_car_closing_from_behind_pass_before_merging(cache):

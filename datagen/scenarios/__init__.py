@@ -6,6 +6,7 @@ from datagen.scenarios.ego import ControlLoss
 from datagen.scenarios.flows import (
     EnterActorFlow,
     InterurbanActorFlow,
+    InterurbanAdvancedActorFlow,
     MergerIntoSlowTraffic,
 )
 from datagen.scenarios.invading import InvadingTurn
@@ -84,6 +85,7 @@ SCENARIOS: dict[str, type[Scenario]] = {
         HazardAtSideLane,
         HazardAtSideLaneTwoWays,
         InvadingTurn,
+        InterurbanAdvancedActorFlow,
     )
 }
 

@@ -1,5 +1,6 @@
 """Scenarios about streams of traffic (Leaderboard 2.0's actor-flow family): entering a highway into
-a flow, merging into slow traffic, and turning left off an interurban road across an oncoming flow.
+a flow, merging into slow traffic, turning left off an interurban road across an oncoming flow, and
+turning left onto one across the near flow into the far one.
 
 A flow is CARLA's ActorFlow: vehicles inserted into SUMO at the start of a source lane one after
 another, each once the last has moved a drawn 20-50 m (jittered) from the source, driven by SUMO at
@@ -18,7 +19,7 @@ from dataclasses import dataclass, field
 
 from datagen.scenarios.actors import add_vehicle
 from datagen.scenarios.base import Movement, Scenario, crossing_movements, straight_on
-from datagen.scenarios.junctions import _approaches, _passage
+from datagen.scenarios.junctions import _approach_from, _passage, turns_at
 from datagen.scenarios.vehicles import onramp_merges
 from datagen.worlds.traffic import BACKGROUND_PREFIX
 from expert.roadgraph import approaches
@@ -222,25 +223,52 @@ class InterurbanActorFlow(_FlowScenario):
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
-        out = []
-        for p in junction_passages(route, roadmap):
-            if _unsignalised_left(roadmap, p) and _oncoming(roadmap, route, p) is not None:
-                out.append((p.s_in, p.s_in))
-        return out
+        return [
+            (p.s_in, p.s_in)
+            for p in junction_passages(route, roadmap)
+            if _unsignalised_left(roadmap, p) and _through_with_way(roadmap, route, p, "opposite")
+        ]
 
     def flows(self) -> list[ActorFlow]:
         passage = _passage(self.route, self.map, self.trigger_s)
-        return [self.movement_flow("oncoming", _oncoming(self.map, self.route, passage))]
+        return [self.movement_flow("oncoming", _through_with_way(self.map, self.route, passage, "opposite"))]
 
 
-def _oncoming(roadmap: RoadMap, route: Route, p: JunctionPassage) -> Movement | None:
-    """The opposite road's straight-on movement across the ego's left turn, with priority."""
-    opposite, _ = _approaches(roadmap, p)
+class InterurbanAdvancedActorFlow(_FlowScenario):
+    name = "InterurbanAdvancedActorFlow"
+    summary = "the ego turns left from a minor road onto a priority road, across the near flow into the far"
+    # LB2: 10 m/s, 20-50 m apart, per flow. With two flows to clear at once, gaps that short seldom
+    # line up into one long enough to turn through from a standstill; here 60 % of the limit
+    # (7-9 m/s), 70-130 m apart.
+    defaults = {"speed_factor": 0.6, "min_gap": 70.0, "max_gap": 130.0}
+
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        return [
+            (p.s_in, p.s_in)
+            for p in junction_passages(route, roadmap)
+            if _unsignalised_left(roadmap, p)
+            and turns_at(roadmap, p, (Command.LEFT,))
+            and all(_through_with_way(roadmap, route, p, side) for side in ("left", "right"))
+        ]
+
+    def flows(self) -> list[ActorFlow]:
+        passage = _passage(self.route, self.map, self.trigger_s)
+        return [
+            self.movement_flow(name, _through_with_way(self.map, self.route, passage, side))
+            for name, side in (("near", "left"), ("far", "right"))
+        ]
+
+
+def _through_with_way(roadmap: RoadMap, route: Route, p: JunctionPassage, side: str) -> Movement | None:
+    """The straight-on movement from the ego's `side` ("opposite", "left", "right") that has right of
+    way over the ego's movement and crosses or joins its path through the junction."""
+    source = _approach_from(roadmap, p, side)
     return next(
         (
             m
             for m in crossing_movements(roadmap, route, p)
-            if m.roads[0] == opposite and m.turn is Command.STRAIGHT and m.priority
+            if m.roads[0] == source and m.turn is Command.STRAIGHT and m.priority
         ),
         None,
     )

@@ -430,8 +430,8 @@ class _Stream(Scenario):
 
 
 def _approach_from(roadmap: RoadMap, passage: JunctionPassage, side: str) -> str | None:
-    """The approach road facing the ego ("opposite"), or coming from its left ("left": heading
-    across it, towards the ego's right); None for "any"."""
+    """The approach road facing the ego ("opposite"), coming from its left ("left": heading
+    across it, towards the ego's right) or from its right ("right"); None for "any"."""
     opposite, crossing = _approaches(roadmap, passage)
     if side == "any":
         return None
@@ -439,7 +439,8 @@ def _approach_from(roadmap: RoadMap, passage: JunctionPassage, side: str) -> str
         return opposite
     roads = approaches(roadmap, passage.junction)
     heading = roads[roadmap.lanes[passage.entry_lane].road].heading
-    return next((r for r in crossing if cross2(heading, roads[r].heading) < 0), None)
+    sign = -1.0 if side == "left" else 1.0
+    return next((r for r in crossing if sign * cross2(heading, roads[r].heading) > 0), None)
 
 
 class NonSignalizedJunctionLeftTurn(_Stream):
