@@ -68,8 +68,9 @@ class HazardConfig:
     vehicle_growth: float = 0.5  # ...and grows this much per second of horizon
     walker_growth: float = 0.2
     stop_short: float = 1.0  # stop this far short of where the ego's track meets a conflict
-    # Before a lane change on the route (hazards.merge_hazards): vehicles in the lane moved into,
-    # offset `change_lateral` to that plus `merge_lane_width` beside the ego, from `merge_lookahead`
+    # Before a lane change on the route (hazards.merge_hazards): vehicles in the lanes moved into
+    # or across, offset `change_lateral` to the change's shift plus half a `merge_lane_width` (at
+    # least `change_lateral + merge_lane_width`) beside the ego, from `merge_lookahead`
     # seconds before the change until a share `change_begun` of it is done (the ego's side still
     # short of the lane line); the ego is taken to accelerate at `merge_accel` through the change,
     # and must end it `merge_gap` metres ahead of them, plus `merge_closing_time` seconds of

@@ -45,7 +45,7 @@ class Expert:
         self.path = DensePath(route, roadmap, cfg.speed)
         self.junctions = JunctionRules(route, roadmap, cfg.junctions, self.path)
         crossings = [(cs, roadmap.lanes[lane]) for cs, lane in route_crossings(route, roadmap)]
-        self.hazards = HazardForecaster(route, self.path, crossings, cfg.hazards)
+        self.hazards = HazardForecaster(route, roadmap, self.path, crossings, cfg.hazards)
         self.swerves = SwervePlanner(route, roadmap, self.path, cfg.swerve)
         self.follower = RouteFollower(dt)
         seen = cfg.perception

@@ -5,6 +5,7 @@ forecast-based hazard checks). Each becomes a candidate for the arbiter."""
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -15,19 +16,27 @@ from expert.geometry import boxes_corners, pairwise_overlap, wrap_angle
 from expert.path import DensePath
 from expert.plan import LeadingType, Source
 from expert.relation import ALONG_YAW
+from expert.roadgraph import lane_position, pose_on_lane
 from expert.route import Command, Route
 from expert.swerve import Swerve
-from expert.world import EgoState, Lane, WorldView
+from expert.world import EgoState, Lane, RoadMap, WorldView
 
 
 class HazardForecaster:
-    def __init__(self, route: Route, path: DensePath, crossings: list[tuple[float, Lane]], cfg: HazardConfig):
+    def __init__(
+        self,
+        route: Route,
+        roadmap: RoadMap,
+        path: DensePath,
+        crossings: list[tuple[float, Lane]],
+        cfg: HazardConfig,
+    ):
         self.route, self.path, self.cfg = route, path, cfg
         self.crossings = crossings  # (route s, crosswalk lane) of every crosswalk the route crosses
         self.times = np.arange(1, int(round(cfg.horizon / cfg.forecast_step)) + 1) * cfg.forecast_step
         self.waiting_walkers: set[str] = set()  # walkers standing still for us (see walker_hazards)
         self._track_of: tuple = (None, None)  # (view, ego_track of it)
-        self.lane_changes = lane_changes(route)
+        self.lane_changes = lane_changes(route, roadmap)
 
     def ego_track(
         self, view: WorldView, s: float, swerve: Swerve | None
@@ -77,10 +86,10 @@ class HazardForecaster:
 
     def merge_hazards(self, view: WorldView, s: float, tracks: Tracks) -> list[Candidate]:
         """Before a route lane change (from an acceleration lane, towards an exit): vehicles behind
-        or beside the ego in the lane it moves into that would be closer than a safe gap behind it
-        when the change is done (the ego accelerating at `merge_accel` meanwhile, but no faster
-        than a car ahead in that lane, which it will follow) hold it before the change; the car that
-        comes up from behind then passes, and the ego merges behind it.
+        or beside the ego in the lanes it moves into or across that would be closer than a safe gap
+        behind it when the change is done (the ego accelerating at `merge_accel` meanwhile, but no
+        faster than a car ahead in that lane, which it will follow) hold it before the change; the
+        car that comes up from behind then passes, and the ego merges behind it.
         Looked at from `merge_lookahead` seconds before the change until a share `change_begun` of
         it is done (the ego not yet over the lane line), while it can still wait; the box forecast
         sees only what is ahead."""
@@ -88,7 +97,7 @@ class HazardForecaster:
         change = self._change_ahead(s, ego.speed)
         if change is None:
             return []
-        start, end, side = change
+        start, end, side, shift = change
         idx = tracks.near(ego.x, ego.y, cfg.vehicle_radius)
         if len(idx) == 0:
             return []
@@ -96,7 +105,9 @@ class HazardForecaster:
         rel = tracks.xy[idx] - (ego.x, ego.y)
         along, lateral = rel @ heading, side * (rel @ np.array([-heading[1], heading[0]]))
         rel_yaw = wrap_angle(tracks.yaw[idx] - ego.yaw)
-        in_lane = (lateral > cfg.change_lateral) & (lateral < cfg.change_lateral + cfg.merge_lane_width)
+        # Every lane the change crosses: a change across two lanes meets the far lane's cars too.
+        far_side = max(cfg.change_lateral + cfg.merge_lane_width, shift + cfg.merge_lane_width / 2)
+        in_lane = (lateral > cfg.change_lateral) & (lateral < far_side)
         in_lane &= np.abs(rel_yaw) < ALONG_YAW
         there = in_lane & (along < ego.length)
         if not there.any():
@@ -124,13 +135,13 @@ class HazardForecaster:
             for j in (there & (gap_then < need)).nonzero()[0]
         ]
 
-    def _change_ahead(self, s: float, speed: float) -> tuple[float, float, int] | None:
+    def _change_ahead(self, s: float, speed: float) -> LaneChange | None:
         """The route lane change the ego is about to make and can still wait for, if any."""
         cfg = self.cfg
         soon = s + max(speed, cfg.min_track_speed) * cfg.merge_lookahead
-        for start, end, side in self.lane_changes:
-            if start <= soon and s <= start + cfg.change_begun * (end - start):
-                return start, end, side
+        for change in self.lane_changes:
+            if change.start <= soon and s <= change.start + cfg.change_begun * (change.end - change.start):
+                return change
         return None
 
     def walker_hazards(
@@ -291,14 +302,30 @@ class HazardForecaster:
         return lengths, widths, reach
 
 
-def lane_changes(route: Route) -> list[tuple[float, float, int]]:
-    """(arc length where it starts, where it ends, side: +1 left, -1 right) of each lane change the
-    route blends in."""
+class LaneChange(NamedTuple):
+    """A lane change the route blends in: where it starts and ends (route arc length), the side
+    (+1 left, -1 right) and how far across it moves the ego (metres: a lane's width per lane)."""
+
+    start: float
+    end: float
+    side: int
+    shift: float
+
+
+def lane_changes(route: Route, roadmap: RoadMap) -> list[LaneChange]:
+    """Every lane change the route blends in, in route order. The shift is measured from the lane
+    left to the change's end, so it holds on a curve as on a straight."""
     sides = {Command.CHANGE_LANE_LEFT: 1, Command.CHANGE_LANE_RIGHT: -1}
-    out = []
+    spans = []
     for i, command in enumerate(route.commands):
         if command in sides and (i == 0 or route.commands[i - 1] != command):
-            out.append([float(route.s[i]), float(route.s[i]), sides[command]])
+            spans.append([i, i, sides[command]])
         if command in sides:
-            out[-1][1] = float(route.s[i])
-    return [tuple(c) for c in out]
+            spans[-1][1] = i
+    out = []
+    for i0, i1, side in spans:
+        left_lane, end = route.lanes[max(i0 - 1, 0)], route.points[i1]
+        x, y, _ = pose_on_lane(roadmap, left_lane, lane_position(roadmap, left_lane, end))
+        shift = float(np.hypot(end[0] - x, end[1] - y))
+        out.append(LaneChange(float(route.s[i0]), float(route.s[i1]), side, shift))
+    return out

@@ -57,7 +57,7 @@ def lateral_to_route(episode: Episode, xy, hint: float) -> tuple[float, float]:
 
 def test_catalogue_has_the_core_types_and_the_leaderboards():
     """The 16 core types (the demo's and the benches') and the Leaderboard 2.0 types added since,
-    by their leaderboard names: 39 in all."""
+    by their leaderboard names: 40 in all."""
     added = {
         "EnterActorFlow", "MergerIntoSlowTraffic", "InterurbanActorFlow",
         "SignalizedJunctionRightTurn", "NonSignalizedJunctionLeftTurn", "NonSignalizedJunctionRightTurn",
@@ -66,9 +66,10 @@ def test_catalogue_has_the_core_types_and_the_leaderboards():
         "ParkedObstacleTwoWays", "AccidentTwoWays", "ConstructionObstacleTwoWays", "VehicleOpensDoorTwoWays",
         "ParkingCutIn", "StaticCutIn", "ParkingCrossingPedestrian", "ControlLoss",
         "HazardAtSideLane", "HazardAtSideLaneTwoWays", "InvadingTurn", "InterurbanAdvancedActorFlow",
+        "HighwayExit",
     }  # fmt: skip
     assert len(CORE_SCENARIOS) == 16 and set(CORE_SCENARIOS) | added == set(SCENARIOS)
-    assert len(SCENARIOS) == 39 and tuple(SCENARIOS)[:16] == CORE_SCENARIOS
+    assert len(SCENARIOS) == 40 and tuple(SCENARIOS)[:16] == CORE_SCENARIOS
     assert all(cls.summary and cls.worlds for cls in SCENARIOS.values())
 
 

@@ -1,8 +1,11 @@
-"""The traffic-flow scenarios (EnterActorFlow, MergerIntoSlowTraffic, InterurbanActorFlow,
-InterurbanAdvancedActorFlow) and the expert's merge onto a highway, in real SUMO: the flows do their
-part, the expert gets through them with no collision, and a driver blind to them does not."""
+"""The traffic-flow scenarios (EnterActorFlow, MergerIntoSlowTraffic, HighwayExit, InterurbanActorFlow,
+InterurbanAdvancedActorFlow) and the expert's lane changes onto and off a highway, in real SUMO: the
+flows do their part, the expert gets through them with no collision, and a driver blind to them does
+not."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -16,7 +19,10 @@ from expert.world import Control
 
 pytestmark = pytest.mark.e2e  # every test here drives SUMO
 
-FLOWS = ("EnterActorFlow", "MergerIntoSlowTraffic", "InterurbanActorFlow", "InterurbanAdvancedActorFlow")
+FLOWS = (
+    "EnterActorFlow", "MergerIntoSlowTraffic", "HighwayExit",
+    "InterurbanActorFlow", "InterurbanAdvancedActorFlow",
+)  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -125,5 +131,27 @@ def test_expert_merging_behind_a_slow_car_lets_the_bus_closing_from_behind_pass(
     # speed through the change, while a bus closes from behind. The merge rule took the ego to
     # accelerate through the change, cleared the gap to the bus, and the bus ran into the ego.
     rf = catalogue_route("HighwayMerge", "eval", 0, 0, cache)
+    score = drive_route(rf, ExpertAgent(), cache)
+    assert score.status == "Completed" and collisions(score) == []
+
+
+def test_naive_agent_cuts_across_the_flow_to_the_exit(cache):
+    rf = catalogue_route("HighwayExit", "eval", 3, 555, cache)
+    assert any(".flow0." in detail for detail in collisions(drive_route(rf, naive_agent(), cache)))
+    score = drive_route(rf, ExpertAgent(), cache)
+    assert score.status == "Completed" and collisions(score) == []
+
+
+def test_expert_changing_across_two_lanes_waits_for_the_flow_in_the_far_one(cache):
+    # Three lanes and the exit lane: the route's change runs from the left lane across two through
+    # lanes, the flow in the far one. The merge check looked only at the lane next to the ego, so
+    # with the flow spaced closer (25-60 m, LB2's 20-50) a flow car coming up two lanes over ran into
+    # its side. Every lane the change crosses is checked now.
+    rf = catalogue_route("HighwayExit", "train", 3, 0, cache)
+    assert rf.start_lane.endswith("_2")
+    spec = rf.scenarios[0]
+    gaps = {"min_gap": spec.params["min_gap"] * 25 / 30, "max_gap": spec.params["max_gap"] * 60 / 80}
+    dense = {**spec.params, **gaps}
+    rf = dataclasses.replace(rf, scenarios=(dataclasses.replace(spec, params=dense),))
     score = drive_route(rf, ExpertAgent(), cache)
     assert score.status == "Completed" and collisions(score) == []

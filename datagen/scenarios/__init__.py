@@ -5,6 +5,7 @@ from datagen.scenarios.base import Scenario, ScenarioSpec
 from datagen.scenarios.ego import ControlLoss
 from datagen.scenarios.flows import (
     EnterActorFlow,
+    HighwayExit,
     InterurbanActorFlow,
     InterurbanAdvancedActorFlow,
     MergerIntoSlowTraffic,
@@ -86,6 +87,7 @@ SCENARIOS: dict[str, type[Scenario]] = {
         HazardAtSideLaneTwoWays,
         InvadingTurn,
         InterurbanAdvancedActorFlow,
+        HighwayExit,
     )
 }
 

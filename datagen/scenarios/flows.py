@@ -1,6 +1,6 @@
 """Scenarios about streams of traffic (Leaderboard 2.0's actor-flow family): entering a highway into
-a flow, merging into slow traffic, turning left off an interurban road across an oncoming flow, and
-turning left onto one across the near flow into the far one.
+a flow, merging into slow traffic, leaving it across a flow, turning left off an interurban road
+across an oncoming flow, and turning left onto one across the near flow into the far one.
 
 A flow is CARLA's ActorFlow: vehicles inserted into SUMO at the start of a source lane one after
 another, each once the last has moved a drawn 20-50 m (jittered) from the source, driven by SUMO at
@@ -22,7 +22,8 @@ from datagen.scenarios.base import Movement, Scenario, crossing_movements, strai
 from datagen.scenarios.junctions import _approach_from, _passage, turns_at
 from datagen.scenarios.vehicles import onramp_merges
 from datagen.worlds.traffic import BACKGROUND_PREFIX
-from expert.roadgraph import approaches
+from expert.hazards import lane_changes
+from expert.roadgraph import approaches, next_roads
 from expert.route import Command, JunctionPassage, Route, junction_passages
 from expert.world import RoadMap, WorldView
 
@@ -82,11 +83,12 @@ class ActorFlow:
                 sim.setSpeedMode(vid, BLIND)
         if self.ids:
             last = self.ids[-1]
-            if last not in view.vehicles.ids and last in sim.getIDList():
-                return  # SUMO has not found room to insert it yet
-            on_source = last in view.vehicles.ids and sim.getRoadID(last) == self.roads[0]
-            if on_source and sim.getLanePosition(last) - START_M < self.next_gap:
-                return
+            if last in self.scenario.sim.simulation.getPendingVehicles():
+                return  # SUMO has not found room to insert it yet: one waits, not a queue of them
+            inserted = last in view.vehicles.ids or last in sim.getIDList()  # (or gone: arrived)
+            if inserted and sim.getRoadID(last) == self.roads[0]:
+                if sim.getLanePosition(last) - START_M < self.next_gap:
+                    return
         self._insert(START_M)
         self.next_gap = self.rng.uniform(*self.gap)
 
@@ -200,6 +202,47 @@ class MergerIntoSlowTraffic(EnterActorFlow):
     def flows(self) -> list[ActorFlow]:
         _, roads = _ramp_merge(self.route, self.map, self.trigger_s)
         return self.lane_flows(roads, [0])
+
+
+def _exit_changes(route: Route, roadmap: RoadMap) -> list[tuple[float, str]]:
+    """(where it starts, the lane it starts from) of each route lane change onto a lane that leaves
+    for an off-ramp, made from a lane at least two over: the change crosses a through lane."""
+    out = []
+    exits = {p.entry_lane for p in junction_passages(route, roadmap) if p.exit_lane.startswith("offramp")}
+    for change in lane_changes(route, roadmap):
+        i = route.index_at(change.start)
+        lane_from = roadmap.lanes[route.lanes[max(i - 1, 0)]]
+        lane_to = route.lanes[route.index_at(change.end)]
+        if change.side < 0 and lane_to in exits and lane_from.index - roadmap.lanes[lane_to].index >= 2:
+            out.append((change.start, lane_from.id))
+    return out
+
+
+class HighwayExit(_FlowScenario):
+    name = "HighwayExit"
+    summary = "the ego leaves the highway at an off-ramp, crossing a flow in the lane beside the exit lane"
+    worlds = ("highway",)
+    pre_distance = (120.0, 220.0)
+    end_after = 80.0
+    # LB2: 10 m/s, 20-50 m apart; here 50 % of the limit (11-15 m/s), below the expert's cruise,
+    # so it comes up beside the flow and slots into a gap, as the leaderboard's route asks.
+    defaults = {"speed_factor": 0.5, "min_gap": 30.0, "max_gap": 80.0}
+
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        return [(start, start) for start, _ in _exit_changes(route, roadmap)]
+
+    def flows(self) -> list[ActorFlow]:
+        """The flow runs along the through lane next to the exit lane, from the road before the one
+        the change is on, and on along the highway past the off-ramp."""
+        start, lane = min(_exit_changes(self.route, self.map), key=lambda c: abs(c[0] - self.trigger_s))
+        road = self.map.lanes[lane].road
+        upstream = self.map.lanes[self.route.lanes[0]].road
+        for lane_id in self.route.lanes[: self.route.index_at(start)]:
+            if self.map.lanes[lane_id].junction is None and self.map.lanes[lane_id].road != road:
+                upstream = self.map.lanes[lane_id].road
+        onwards = next(r for r in sorted(next_roads(self.map, road)) if not r.startswith("offramp"))
+        return self.lane_flows([upstream, road, *_onwards(self.map, onwards, 2)], [0])
 
 
 # Interurban junctions: turning left off and onto a road with flows -------------------------------
