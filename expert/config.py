@@ -83,6 +83,7 @@ class HazardConfig:
     merge_ahead: float = 30.0  # a car this far past the change's end in that lane caps the ego's speed
     merge_gap: float = 4.0
     merge_closing_time: float = 1.5
+    merge_fall_back: float = 3.0  # a car held for is a leader at the change's start this much slower than it
     reach_margin: float = 1.0  # the walkers' cheap pre-test keeps this margin
     waited_for: float = 4.0  # a walker who stood still this long while we stood waits for us
     standing_walker: float = 0.1  # m/s: a walker slower than this stands...

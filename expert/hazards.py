@@ -128,6 +128,7 @@ class HazardForecaster:
                 LeadingType.VEHICLE,
                 view.vehicles.ids[idx[j]],
                 max(start - s, 0.0),
+                lead_speed=max(float(speed[j]) - cfg.merge_fall_back, 0.0),
                 relative_yaw=float(rel_yaw[j]),
                 source=Source.FORECAST,
                 detail=view.vehicles.kinds[idx[j]].value,
