@@ -88,6 +88,7 @@ class HazardConfig:
     waited_for: float = 4.0  # a walker who stood still this long while we stood waits for us
     standing_walker: float = 0.1  # m/s: a walker slower than this stands...
     walking_walker: float = 0.3  # ...and one faster than this has moved on
+    waiting_walker_pad: float = 0.4  # the ego's box is this much wider against a walker who waits for it
     lane_ahead: float = 30.0  # walkers in the ego's lane this far ahead...
     lane_margin: float = 0.3  # ...within its half width plus this
     crosswalk_stop: float = 1.0  # the front stops this far before a crosswalk's edge

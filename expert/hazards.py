@@ -195,20 +195,31 @@ class HazardForecaster:
         if len(may) == 0:
             return []
         sub = idx[may]
-        floor = floor[may] if isinstance(floor, np.ndarray) else floor
+        floor = floor[may] if isinstance(floor, np.ndarray) else np.full(len(may), floor)
         xy, yaw = forecast_walkers(tracks, sub, self.times, floor)
-        first, travelled = self._conflicts(
-            view, s, swerve, xy, yaw, length[may], width[may], cfg.walker_width_pad, cfg.walker_growth
-        )
-        return [
-            Candidate(
-                LeadingType.WALKER,
-                view.walkers.ids[sub[j]],
-                travelled[first[j]] - cfg.stop_short,
-                source=Source.FORECAST,
-            )  # fmt: skip
-            for j in (first >= 0).nonzero()[0]
-        ]
+        out = []
+        # A walker who waits for us stands where they are: their box is tested as it is, with a
+        # thin pad and no growth, so the ego passes one who waits beside its track (on a turn,
+        # say) rather than both waiting for good; one in its way still holds it.
+        for rows, pad, growth in (
+            (floor > 0, cfg.walker_width_pad, cfg.walker_growth),
+            (floor == 0, cfg.waiting_walker_pad, 0.0),
+        ):
+            if not rows.any():
+                continue
+            first, travelled = self._conflicts(
+                view, s, swerve, xy[rows], yaw[rows], length[may][rows], width[may][rows], pad, growth
+            )
+            out += [
+                Candidate(
+                    LeadingType.WALKER,
+                    view.walkers.ids[sub[rows][j]],
+                    travelled[first[j]] - cfg.stop_short,
+                    source=Source.FORECAST,
+                )  # fmt: skip
+                for j in (first >= 0).nonzero()[0]
+            ]
+        return out
 
     def _crosswalks(
         self, view: WorldView, s: float, tracks: Tracks, idx: np.ndarray, waited: float

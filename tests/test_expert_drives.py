@@ -161,6 +161,17 @@ def test_naive_agent_runs_the_red_light_the_expert_stops_at(cache):
     assert "red_light" in kinds(score)
 
 
+def test_the_expert_turns_past_a_walker_who_waits_beside_its_turn(cache):
+    # An eval route of a seed the expert was not tuned on (issue 21): at a right turn a background
+    # walker stands 1.9 m from the ego's path, waiting for it. Tested with the padded, growing box
+    # of a walker who may step out, they stayed in the way, and both waited until the route failed
+    # ("Agent got blocked"); tested as they stand, they are passed (some 0.3 m clear).
+    rf = catalogue_route("PriorityAtJunction", "eval", 3, 2121732202, cache)
+    score, _ = drive(cache, rf)
+    assert score.status == "Completed" and score.route_completion == 100.0
+    assert "collisions_pedestrian" not in kinds(score)
+
+
 def test_a_walker_who_stands_while_the_expert_waits_is_let_be(cache):
     """A walker standing at the ego's front corner, facing across its lane, may step out at any
     moment, so the expert waits; a walker who stays standing while it waits is waiting for the car
