@@ -40,11 +40,14 @@ class JunctionRules:
         self.map, self.cfg = roadmap, cfg
         self.passages = junction_passages(route, roadmap)
         # The speed the ego can hold through each passage (a tight turn is slower than
-        # crossing_speed): the time it needs to cross is worked out at no more than this.
-        self.turn_speed = {
-            p.s_in: float(path.v_curve[path.index(np.arange(p.s_in, p.s_out + 1e-9, 0.5))].min())
-            for p in self.passages
-        }
+        # crossing_speed): the time it needs to cross is worked out at no more than this. It is the
+        # curve speed of the passage's mean curvature, not the slowest point's: a junction lane's
+        # few shape points put the turn's heading change in kinks, whose local curve speed (under
+        # 3 m/s on a left turn the ego takes at 4-5) made every gap look too short to cross in.
+        self.turn_speed = {}
+        for p in self.passages:
+            v = path.v_curve[path.index(np.arange(p.s_in, p.s_out + 1e-9, 0.5))]
+            self.turn_speed[p.s_in] = float(1.0 / np.sqrt(np.mean(v**-2.0)))
         self._approaches = {p.junction: approaches(roadmap, p.junction) for p in self.passages}
         self.stops: dict[int, StopState] = {}  # passage index -> the ego at its stop sign
         self.stop_queue: dict[str, dict[str, float]] = {}  # junction -> vehicle -> when it stopped at a line

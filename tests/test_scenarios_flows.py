@@ -96,6 +96,16 @@ def test_naive_agent_turns_into_the_oncoming_flow(cache):
     assert collisions(drive_route(rf, ExpertAgent(), cache)) == []
 
 
+def test_expert_turns_through_a_gap_in_the_oncoming_flow_before_it_would_push_on(cache):
+    # A seed drawn fresh (issue 21): the gap acceptance worked out the left turn's crossing time at
+    # the curve speed of the junction lane's sharpest kink (2.9 m/s; the ego turns at 4-5), so no
+    # gap in the flow looked long enough; after 8.5 s standing the expert pushed on into the
+    # junction, stopped in it for a walker at the crossing beyond, and the flow drove into it.
+    rf = catalogue_route("InterurbanActorFlow", "eval", 4, 1327611008, cache)
+    score = drive_route(rf, ExpertAgent(), cache)
+    assert score.status == "Completed" and collisions(score) == []
+
+
 def test_both_flows_of_the_advanced_junction_reach_the_labels(cache, routes):
     # Turning left from the minor road the expert gives way to the near flow (crossing its path)
     # and to the far one (which it joins): a car of each leads the plan in turn, flagged crossing,
