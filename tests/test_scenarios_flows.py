@@ -127,6 +127,18 @@ def test_naive_agent_turns_into_a_flow_at_the_advanced_junction(cache):
     assert score.status == "Completed" and collisions(score) == []
 
 
+def test_expert_falls_back_for_a_flow_car_beside_it_and_merges_behind(cache):
+    # An eval route of a seed the expert was not tuned on (issue 21): on the acceleration lane a
+    # flow car runs beside the ego. The merge rule held the ego for it by braking to a stop at the
+    # start of the route's lane change, and from a standstill no gap in a flow at 12 m/s that
+    # brakes for nobody is long enough: blocked. Held behind a leader at the change's start a
+    # little slower than that car, the moving ego falls back, the car passes, it merges behind.
+    rf = catalogue_route("EnterActorFlow", "eval", 1, 2121732202, cache)
+    score = drive_route(rf, ExpertAgent(), cache)
+    assert score.status == "Completed" and score.route_completion == 100.0
+    assert collisions(score) == []
+
+
 def test_expert_lets_a_main_road_car_closing_from_behind_pass_before_merging(cache):
     # An eval route of a seed the expert was not tuned on (issue 21): on the acceleration lane a
     # main-road car closes from behind at twice the ego's speed just as the route's lane change
