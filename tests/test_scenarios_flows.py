@@ -89,11 +89,19 @@ def test_the_oncoming_flow_reaches_the_labels(cache, routes):
     assert any("give way to the car" in p.commentary for p in led)
 
 
-def test_naive_agent_turns_into_the_oncoming_flow(cache):
-    rf = catalogue_route("InterurbanActorFlow", "train", 3, 0, cache)
-    score = drive_route(rf, naive_agent(), cache)
-    assert any(".oncoming." in detail for detail in collisions(score))
-    assert collisions(drive_route(rf, ExpertAgent(), cache)) == []
+@pytest.mark.parametrize(
+    "name, split, k, seed, flow",
+    [
+        ("InterurbanActorFlow", "train", 3, 0, "oncoming"),  # turns left into the oncoming flow
+        ("InterurbanAdvancedActorFlow", "train", 1, 0, "near"),  # into the near flow
+        ("HighwayExit", "eval", 3, 555, "flow0"),  # cuts across the flow to the exit lane
+    ],
+)
+def test_naive_agent_drives_into_the_flow_the_expert_gives_way_to(cache, name, split, k, seed, flow):
+    rf = catalogue_route(name, split, k, seed, cache)
+    assert any(f".{flow}." in detail for detail in collisions(drive_route(rf, naive_agent(), cache)))
+    score = drive_route(rf, ExpertAgent(), cache)
+    assert score.status == "Completed" and collisions(score) == []
 
 
 def test_expert_turns_through_a_gap_in_the_oncoming_flow_before_it_would_push_on(cache):
@@ -118,13 +126,6 @@ def test_both_flows_of_the_advanced_junction_reach_the_labels(cache, routes):
         led = [p for p in plans if p.leading.type is LeadingType.VEHICLE and f".{flow}." in p.leading.id]
         waiting = [p for p in led if p.hazards.vehicle_crossing and "give way to the car" in p.commentary]
         assert waiting, flow
-
-
-def test_naive_agent_turns_into_a_flow_at_the_advanced_junction(cache):
-    rf = catalogue_route("InterurbanAdvancedActorFlow", "train", 1, 0, cache)
-    assert any(".near." in detail for detail in collisions(drive_route(rf, naive_agent(), cache)))
-    score = drive_route(rf, ExpertAgent(), cache)
-    assert score.status == "Completed" and collisions(score) == []
 
 
 def test_expert_falls_back_for_a_flow_car_beside_it_and_merges_behind(cache):
@@ -153,13 +154,6 @@ def test_expert_merging_behind_a_slow_car_lets_the_bus_closing_from_behind_pass(
     # speed through the change, while a bus closes from behind. The merge rule took the ego to
     # accelerate through the change, cleared the gap to the bus, and the bus ran into the ego.
     rf = catalogue_route("HighwayMerge", "eval", 0, 0, cache)
-    score = drive_route(rf, ExpertAgent(), cache)
-    assert score.status == "Completed" and collisions(score) == []
-
-
-def test_naive_agent_cuts_across_the_flow_to_the_exit(cache):
-    rf = catalogue_route("HighwayExit", "eval", 3, 555, cache)
-    assert any(".flow0." in detail for detail in collisions(drive_route(rf, naive_agent(), cache)))
     score = drive_route(rf, ExpertAgent(), cache)
     assert score.status == "Completed" and collisions(score) == []
 
