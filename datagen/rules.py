@@ -72,8 +72,9 @@ SCENARIO_FROM_M = 60.0
 SCENARIO_TO_M = 30.0
 # Types whose official counterpart adds a ScenarioTimeout (route_obstacles: Accident, ParkedObstacle
 # and their TwoWays; ConstructionObstacle(TwoWays); SignalizedJunctionLeftTurn and
-# NonSignalizedJunctionLeftTurn; ParkingExit; EnterActorFlow / MergerIntoSlowTraffic for the merge;
-# HazardAtSideLane(TwoWays); InvadingTurn).
+# NonSignalizedJunctionLeftTurn; ParkingExit; the actor flows: EnterActorFlow / MergerIntoSlowTraffic
+# for the merge, HighwayExit, InterurbanActorFlow and InterurbanAdvancedActorFlow; HazardAtSideLane
+# (TwoWays); InvadingTurn).
 TIMEOUT_TYPES = frozenset(
     {
         "Accident",
@@ -86,6 +87,8 @@ TIMEOUT_TYPES = frozenset(
         "EnterActorFlow",
         "MergerIntoSlowTraffic",
         "InterurbanActorFlow",
+        "InterurbanAdvancedActorFlow",
+        "HighwayExit",
         "ParkedObstacleTwoWays",
         "AccidentTwoWays",
         "ConstructionObstacleTwoWays",

@@ -88,11 +88,13 @@ class HazardForecaster:
         """Before a route lane change (from an acceleration lane, towards an exit): vehicles behind
         or beside the ego in the lanes it moves into or across that would be closer than a safe gap
         behind it when the change is done (the ego accelerating at `merge_accel` meanwhile, but no
-        faster than a car ahead in that lane, which it will follow) hold it before the change; the
-        car that comes up from behind then passes, and the ego merges behind it.
+        faster than the slowest car ahead in those lanes) hold it before the change: each is a
+        leader at the change's start moving `merge_fall_back` slower than the car (a virtual
+        leader: the label's leading speed is that one), so a moving ego falls back, the car
+        passes, and the ego merges behind it; a standing one stays until a gap is long enough.
         Looked at from `merge_lookahead` seconds before the change until a share `change_begun` of
-        it is done (the ego not yet over the lane line), while it can still wait; the box forecast
-        sees only what is ahead."""
+        it is done (on a one-lane change, the ego not yet over the line), while it can still wait;
+        the box forecast sees only what is ahead."""
         cfg, ego = self.cfg, view.ego
         change = self._change_ahead(s, ego.speed)
         if change is None:
@@ -336,8 +338,10 @@ def lane_changes(route: Route, roadmap: RoadMap) -> list[LaneChange]:
             spans[-1][1] = i
     out = []
     for i0, i1, side in spans:
-        left_lane, end = route.lanes[max(i0 - 1, 0)], route.points[i1]
-        x, y, _ = pose_on_lane(roadmap, left_lane, lane_position(roadmap, left_lane, end))
+        if i0 == 0:  # under way where the route starts: the lane it leaves is not on the route
+            continue
+        from_lane, end = route.lanes[i0 - 1], route.points[i1]
+        x, y, _ = pose_on_lane(roadmap, from_lane, lane_position(roadmap, from_lane, end))
         shift = float(np.hypot(end[0] - x, end[1] - y))
         out.append(LaneChange(float(route.s[i0]), float(route.s[i1]), side, shift))
     return out

@@ -83,10 +83,10 @@ class ActorFlow:
                 sim.setSpeedMode(vid, BLIND)
         if self.ids:
             last = self.ids[-1]
-            if last in self.scenario.sim.simulation.getPendingVehicles():
+            seen = last in view.vehicles.ids
+            if not seen and last in self.scenario.sim.simulation.getPendingVehicles():
                 return  # SUMO has not found room to insert it yet: one waits, not a queue of them
-            inserted = last in view.vehicles.ids or last in sim.getIDList()  # (or gone: arrived)
-            if inserted and sim.getRoadID(last) == self.roads[0]:
+            if (seen or last in sim.getIDList()) and sim.getRoadID(last) == self.roads[0]:  # not arrived
                 if sim.getLanePosition(last) - START_M < self.next_gap:
                     return
         self._insert(START_M)
@@ -204,17 +204,24 @@ class MergerIntoSlowTraffic(EnterActorFlow):
         return self.lane_flows(roads, [0])
 
 
-def _exit_changes(route: Route, roadmap: RoadMap) -> list[tuple[float, str]]:
-    """(where it starts, the lane it starts from) of each route lane change onto a lane that leaves
-    for an off-ramp, made from a lane at least two over: the change crosses a through lane."""
+def _exit_changes(route: Route, roadmap: RoadMap) -> list[tuple[float, list[str]]]:
+    """(where it starts, the flow's roads) of each route lane change onto a lane that leaves for an
+    off-ramp, made from a lane at least two over, so that it crosses the through lane beside the
+    exit lane. The flow runs along that lane from the road before the change's (on the route) and on
+    along the highway past the off-ramp; a change with no such roads is left out."""
     out = []
     exits = {p.entry_lane for p in junction_passages(route, roadmap) if p.exit_lane.startswith("offramp")}
     for change in lane_changes(route, roadmap):
         i = route.index_at(change.start)
-        lane_from = roadmap.lanes[route.lanes[max(i - 1, 0)]]
-        lane_to = route.lanes[route.index_at(change.end)]
-        if change.side < 0 and lane_to in exits and lane_from.index - roadmap.lanes[lane_to].index >= 2:
-            out.append((change.start, lane_from.id))
+        lane_from = roadmap.lanes[route.lanes[i - 1]]
+        lane_to = roadmap.lanes[route.lanes[route.index_at(change.end)]]
+        if change.side > 0 or lane_to.id not in exits or lane_from.index - lane_to.index < 2:
+            continue
+        before = [roadmap.lanes[ln].road for ln in route.lanes[:i] if roadmap.lanes[ln].junction is None]
+        upstream = [r for r in before if r != lane_from.road]
+        onward = sorted(r for r in next_roads(roadmap, lane_from.road) if not r.startswith("offramp"))
+        if upstream and onward:
+            out.append((change.start, [upstream[-1], lane_from.road, *_onwards(roadmap, onward[0], 2)]))
     return out
 
 
@@ -233,16 +240,8 @@ class HighwayExit(_FlowScenario):
         return [(start, start) for start, _ in _exit_changes(route, roadmap)]
 
     def flows(self) -> list[ActorFlow]:
-        """The flow runs along the through lane next to the exit lane, from the road before the one
-        the change is on, and on along the highway past the off-ramp."""
-        start, lane = min(_exit_changes(self.route, self.map), key=lambda c: abs(c[0] - self.trigger_s))
-        road = self.map.lanes[lane].road
-        upstream = self.map.lanes[self.route.lanes[0]].road
-        for lane_id in self.route.lanes[: self.route.index_at(start)]:
-            if self.map.lanes[lane_id].junction is None and self.map.lanes[lane_id].road != road:
-                upstream = self.map.lanes[lane_id].road
-        onwards = next(r for r in sorted(next_roads(self.map, road)) if not r.startswith("offramp"))
-        return self.lane_flows([upstream, road, *_onwards(self.map, onwards, 2)], [0])
+        _, roads = min(_exit_changes(self.route, self.map), key=lambda c: abs(c[0] - self.trigger_s))
+        return self.lane_flows(roads, [0])
 
 
 # Interurban junctions: turning left off and onto a road with flows -------------------------------
