@@ -14,6 +14,7 @@ from datagen.drive import drive_route
 from datagen.episode import Episode
 from datagen.routes.generate import catalogue_route
 from expert.agents import ExpertAgent, naive_agent
+from expert.hazards import lane_changes
 from expert.plan import LeadingType
 from expert.world import Control
 
@@ -156,6 +157,19 @@ def test_expert_merging_behind_a_slow_car_lets_the_bus_closing_from_behind_pass(
     rf = catalogue_route("HighwayMerge", "eval", 0, 0, cache)
     score = drive_route(rf, ExpertAgent(), cache)
     assert score.status == "Completed" and collisions(score) == []
+
+
+@pytest.mark.parametrize(
+    "name, split, k, seed, lanes",
+    [("HighwayExit", "train", 3, 0, 3), ("HighwayExit", "train", 0, 0, 2), ("HighwayMerge", "eval", 0, 0, 1)],
+)
+def test_a_route_lane_change_knows_how_many_lanes_it_crosses(cache, name, split, k, seed, lanes):
+    # What the merge check's band is made of: the change's sideways shift, a lane's width per lane
+    # crossed, measured from the lane left to the change's end.
+    episode = Episode(catalogue_route(name, split, k, seed, cache), cache)
+    (change,) = lane_changes(episode.route, episode.map)
+    width = episode.map.lanes[episode.route.lanes[episode.route.index_at(change.end)]].width
+    assert change.shift == pytest.approx(lanes * width, abs=0.3)
 
 
 def test_expert_changing_across_two_lanes_waits_for_the_flow_in_the_far_one(cache):
