@@ -172,11 +172,12 @@ def test_the_expert_turns_past_a_walker_who_waits_beside_its_turn(cache):
     assert "collisions_pedestrian" not in kinds(score)
 
 
-def test_a_walker_who_stands_while_the_expert_waits_is_let_be(cache):
+@pytest.mark.parametrize("where", ["off the lane", "in the way"])
+def test_a_walker_who_stands_while_the_expert_waits_is_let_be_unless_in_its_way(cache, where):
     """A walker standing at the ego's front corner, facing across its lane, may step out at any
     moment, so the expert waits; a walker who stays standing while it waits is waiting for the car
     (SUMO's walkers do not step in front of one), so after a while it goes. Without that, both
-    wait until the route fails."""
+    wait until the route fails. One standing in its lane ahead holds it however long it waits."""
     from dataclasses import replace
 
     from expert.driver import Expert
@@ -200,8 +201,10 @@ def test_a_walker_who_stands_while_the_expert_waits_is_let_be(cache):
     ego = standing_at(s0)
     x, y, yaw = ego.x, ego.y, ego.yaw
     half = ep.map.lanes[ep.route.lane_at(s0)].width / 2
-    corner = np.array([x, y]) + 2.6 * np.array([np.cos(yaw), np.sin(yaw)])
-    corner += (half + 0.25) * np.array([np.sin(yaw), -np.cos(yaw)])  # just off the lane, on the right
+    ahead = 2.6 if where == "off the lane" else 6.0
+    corner = np.array([x, y]) + ahead * np.array([np.cos(yaw), np.sin(yaw)])
+    if where == "off the lane":
+        corner += (half + 0.25) * np.array([np.sin(yaw), -np.cos(yaw)])  # just off the lane, on the right
     walker = Actors(
         ids=("ped.waiting",), kinds=(ActorKind.WALKER,), xy=corner[None], yaw=np.array([yaw + np.pi / 2]),
         speed=np.zeros(1), accel=np.zeros(1), length=np.full(1, 0.5), width=np.full(1, 0.5),
@@ -215,4 +218,7 @@ def test_a_walker_who_stands_while_the_expert_waits_is_let_be(cache):
         expert.drive(view)
         leading.append(expert.plan().leading.type)
     assert leading[0] == "walker"  # at first it waits for them
-    assert leading[-1] != "walker"  # standing all along: it goes
+    if where == "off the lane":
+        assert leading[-1] != "walker"  # standing all along: it goes
+    else:
+        assert set(leading) == {"walker"}  # never past one standing in its way
