@@ -318,7 +318,9 @@ class HazardForecaster:
 
 class LaneChange(NamedTuple):
     """A lane change the route blends in: where it starts and ends (route arc length), the side
-    (+1 left, -1 right) and how far across it moves the ego (metres: a lane's width per lane)."""
+    (+1 left, -1 right) and how far across it moves the ego (metres: a lane's width per lane; 0
+    where the change is under way at the route's start, which the merge check then takes as one
+    lane)."""
 
     start: float
     end: float
@@ -338,10 +340,10 @@ def lane_changes(route: Route, roadmap: RoadMap) -> list[LaneChange]:
             spans[-1][1] = i
     out = []
     for i0, i1, side in spans:
-        if i0 == 0:  # under way where the route starts: the lane it leaves is not on the route
-            continue
-        from_lane, end = route.lanes[i0 - 1], route.points[i1]
-        x, y, _ = pose_on_lane(roadmap, from_lane, lane_position(roadmap, from_lane, end))
-        shift = float(np.hypot(end[0] - x, end[1] - y))
+        shift = 0.0  # under way where the route starts: the lane it leaves is not on the route
+        if i0 > 0:
+            from_lane, end = route.lanes[i0 - 1], route.points[i1]
+            x, y, _ = pose_on_lane(roadmap, from_lane, lane_position(roadmap, from_lane, end))
+            shift = float(np.hypot(end[0] - x, end[1] - y))
         out.append(LaneChange(float(route.s[i0]), float(route.s[i1]), side, shift))
     return out

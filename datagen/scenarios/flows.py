@@ -213,6 +213,8 @@ def _exit_changes(route: Route, roadmap: RoadMap) -> list[tuple[float, list[str]
     exits = {p.entry_lane for p in junction_passages(route, roadmap) if p.exit_lane.startswith("offramp")}
     for change in lane_changes(route, roadmap):
         i = route.index_at(change.start)
+        if i == 0:  # under way where the route starts: no road before it for the flow
+            continue
         lane_from = roadmap.lanes[route.lanes[i - 1]]
         lane_to = roadmap.lanes[route.lanes[route.index_at(change.end)]]
         if change.side > 0 or lane_to.id not in exits or lane_from.index - lane_to.index < 2:
