@@ -71,10 +71,10 @@ class HazardConfig:
     # Before a lane change on the route (hazards.merge_hazards): vehicles in the lanes moved into
     # or across, offset `change_lateral` to the change's shift plus half a `merge_lane_width` (at
     # least `change_lateral + merge_lane_width`) beside the ego, from `merge_lookahead`
-    # seconds before the change until a share `change_begun` of it is done (the ego's side still
-    # short of the lane line); the ego is taken to accelerate at `merge_accel` through the change,
-    # and must end it `merge_gap` metres ahead of them, plus `merge_closing_time` seconds of
-    # whatever speed they still close in at.
+    # seconds before the change until a share `change_begun` of it is done (on a one-lane change,
+    # the ego's side still short of the lane line); the ego is taken to accelerate at `merge_accel`
+    # through the change, and must end it `merge_gap` metres ahead of them, plus
+    # `merge_closing_time` seconds of whatever speed they still close in at.
     merge_lookahead: float = 3.0
     change_begun: float = 0.3
     change_lateral: float = 1.5

@@ -197,20 +197,23 @@ class HazardForecaster:
         if len(may) == 0:
             return []
         sub = idx[may]
-        floor = floor[may] if isinstance(floor, np.ndarray) else np.full(len(may), floor)
+        floor = floor[may] if isinstance(floor, np.ndarray) else floor
         xy, yaw = forecast_walkers(tracks, sub, self.times, floor)
+        length, width = length[may], width[may]
+        # A walker who waits for us stays where they are (forecast at their own, all but zero
+        # speed): their box is tested with a thin pad and no growth, so the ego passes one who waits
+        # beside its track (on a turn, say) rather than both waiting for good; one in its way still
+        # holds it. The usual tick, nobody waiting, is one test of them all.
+        groups = [(slice(None), cfg.walker_width_pad, cfg.walker_growth)]
+        if isinstance(floor, np.ndarray) and (floor == 0).any():
+            groups = [
+                (floor > 0, cfg.walker_width_pad, cfg.walker_growth),
+                (floor == 0, cfg.waiting_walker_pad, 0.0),
+            ]
         out = []
-        # A walker who waits for us stands where they are: their box is tested as it is, with a
-        # thin pad and no growth, so the ego passes one who waits beside its track (on a turn,
-        # say) rather than both waiting for good; one in its way still holds it.
-        for rows, pad, growth in (
-            (floor > 0, cfg.walker_width_pad, cfg.walker_growth),
-            (floor == 0, cfg.waiting_walker_pad, 0.0),
-        ):
-            if not rows.any():
-                continue
+        for rows, pad, growth in groups:
             first, travelled = self._conflicts(
-                view, s, swerve, xy[rows], yaw[rows], length[may][rows], width[may][rows], pad, growth
+                view, s, swerve, xy[rows], yaw[rows], length[rows], width[rows], pad, growth
             )
             out += [
                 Candidate(

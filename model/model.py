@@ -66,9 +66,9 @@ at 1 s) but the waypoints stayed at the constant-speed guess (0.81 m). With the 
 demo's data of 5102a9b, seeds 0 / 1, held-out error at 1 s 0.59 / 0.56 m, path 0.47 / 0.51, DS(B2D)
 41.9 / 49.2): the Euclidean distance per point as the loss, 0.73 / 0.49 (path 0.30 / 0.35); for the
 path only, 0.56 / 0.50 (path 0.35 / 0.40) but DS(B2D) 28.6 / 37.8 (52.5 / 48.9 with creep, against
-44.7 / 48.8); `--aug-prob 0.3`, 0.57 / 0.53. What is left at 1 s is mostly along the path: on
-moving frames the model misses by 0.36-0.45 m there where driving on at the measured acceleration
-misses by 0.22 m.
+44.7 / 48.8); `--aug-prob 0.3`, 0.57 / 0.53. What is left at 1 s on moving frames is more along the
+path than across it (0.36-0.45 m against 0.29-0.30 m), where driving on at the measured
+acceleration misses by 0.22 m along it.
 
 The ViT mirrors CLIP's vision tower (pre-norm, a class token, learned positions, a pre- and a
 post-LayerNorm), so pretrained CLIP weights load into it (model/clip.py). With `encoder="cnn"` a

@@ -18,7 +18,7 @@ import random
 from dataclasses import dataclass, field
 
 from datagen.scenarios.actors import add_vehicle
-from datagen.scenarios.base import Movement, Scenario, crossing_movements, straight_on
+from datagen.scenarios.base import Movement, Scenario, crossing_movements, junction_triggers, straight_on
 from datagen.scenarios.junctions import _approach_from, _passage, turns_at
 from datagen.scenarios.vehicles import onramp_merges
 from datagen.worlds.traffic import BACKGROUND_PREFIX
@@ -267,11 +267,11 @@ class InterurbanActorFlow(_FlowScenario):
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
-        return [
-            (p.s_in, p.s_in)
-            for p in junction_passages(route, roadmap)
-            if _unsignalised_left(roadmap, p) and _through_with_way(roadmap, route, p, "opposite")
-        ]
+        return junction_triggers(
+            route,
+            roadmap,
+            lambda p: _unsignalised_left(roadmap, p) and _through_with_way(roadmap, route, p, "opposite"),
+        )
 
     def flows(self) -> list[ActorFlow]:
         passage = _passage(self.route, self.map, self.trigger_s)
@@ -288,13 +288,15 @@ class InterurbanAdvancedActorFlow(_FlowScenario):
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
-        return [
-            (p.s_in, p.s_in)
-            for p in junction_passages(route, roadmap)
-            if _unsignalised_left(roadmap, p)
-            and turns_at(roadmap, p, (Command.LEFT,))
-            and all(_through_with_way(roadmap, route, p, side) for side in ("left", "right"))
-        ]
+        return junction_triggers(
+            route,
+            roadmap,
+            lambda p: (
+                _unsignalised_left(roadmap, p)
+                and turns_at(roadmap, p, (Command.LEFT,))
+                and all(_through_with_way(roadmap, route, p, side) for side in ("left", "right"))
+            ),
+        )
 
     def flows(self) -> list[ActorFlow]:
         passage = _passage(self.route, self.map, self.trigger_s)
