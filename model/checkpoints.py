@@ -163,12 +163,14 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[Ca
     try:
         known = {f.name for f in fields(ModelConfig)}
         # checkpoints from before these fields existed: the speed prior, the acceleration input and
-        # its queries, the image positions
+        # its queries, the image positions, the acceleration prior, the fixed measurement scales
         stored = {
             "speed_prior": False,
             "accel_input": False,
             "accel_queries": False,
             "image_positions": False,
+            "accel_prior": False,
+            "fixed_scales": False,
             **state["model_config"],
         }
         mcfg = ModelConfig(**{k: v for k, v in stored.items() if k in known})

@@ -32,17 +32,32 @@ The ego's measured acceleration is a measurement beside the speed (`accel_input`
 says nothing of whether the car is braking for the light or pulling away from it, which is most of
 the error at 1 s (driving on at constant acceleration misses by 0.44 m where constant speed misses
 by 0.77 m on the demo's held-out routes). With it the demo's tiny model's held-out error at 1 s fell
-from 0.85 m to 0.67 m at 2,500 steps. Adding the acceleration to the prior as well (constant
-acceleration, braking to a standstill) did not lower that error further and drove far worse
-closed-loop (DS(B2D) 20.4 against 47.2 on the demo's 16 eval routes, one run each): a prior that
-extrapolates the controller's own acceleration feeds its jerks back into the plan. The acceleration
-is the ego's over the last recorded frame interval (`model.samples.interval_accel`, what the agent
-measures between two predictions), not the last 50 ms tick's, which pulses with the pedals (2.9
-m/s² on a tick of throttle, -0.1 on the next): on the demo's data and 16 eval routes, two training
-seeds, DS(B2D) 31.2 / 46.3 -> 39.7 / 48.7, routes standing at their start 4 / 0 -> 0 / 0, held-out
-error at 1 s 0.60 / 0.56 -> 0.53 / 0.61 m; on the next commit's demo data (only NonSignalizedJunction's
-routes changed, which reshuffles every bucket draw) the same two seeds give 0.75 / 0.68 m, and the
-first drives to DS(B2D) 29.4 with 2 routes standing at their start: inside one run's spread.
+from 0.85 m to 0.67 m at 2,500 steps. The acceleration is the ego's over the last recorded frame
+interval (`model.samples.interval_accel`, what the agent measures between two predictions), not the
+last 50 ms tick's, which pulses with the pedals (2.9 m/s² on a tick of throttle, -0.1 on the next):
+on the demo's data and 16 eval routes, two training seeds, DS(B2D) 31.2 / 46.3 -> 39.7 / 48.7,
+routes standing at their start 4 / 0 -> 0 / 0, held-out error at 1 s 0.60 / 0.56 -> 0.53 / 0.61 m.
+With the tick's acceleration, a prior that drove on at it (`accel_prior`) drove far worse
+closed-loop (DS(B2D) 20.4 against 47.2, one run each): it fed the pedals' jerks back into the plan.
+At the interval's it does not, and the prior now drives on at the measured acceleration, braking
+no further than a standstill (the guess `straight_on` that the held-out errors are read against).
+
+The measurements are divided by fixed scales (`fixed_scales`, MEASUREMENT_SCALES), not
+batch-normalised. In training a batch norm reads each car's speed against the mean and spread of
+its batch, which over 16 frames drawn from the buckets wander by about 1 m/s: a car at 4 m/s meant
+something else in every batch, its prediction hung on the other frames drawn with it, and in eval
+mode (the running statistics) the model drove on 0.30 m short at 1 s on moving held-out frames
+(seed 0). With fixed scales and the acceleration prior (the demo's data of f5bdeb8, its
+TrainConfig, 2,500 steps, seeds 0 / 1), the held-out error at 1 s is 0.52 / 0.64 m against 0.64 /
+0.71 with the prior alone and 0.70 / 0.62 with neither, on the training routes' own frames 0.38 /
+0.42 against 0.47 / 0.48, the error along the path at 1 s 0.22 / 0.38 m against 0.42 / 0.41.
+Read exactly, a standstill says "stay" more surely: on the 16 eval routes the model stands at the
+start of 5 / 2 of them and drives DS(B2D) 32.9 / 40.6 (seed 0: 2 and 50.6 with the prior alone, 0
+and 53.0 with neither), and with the creep rule (model/agent.py) at the start of none, DS(B2D)
+64.3 / 62.9 (seed 0: 58.2 and 53.1; the naive baseline 61.3): the creep arm is where the gain shows.
+Per-sample noise of 1
+m/s on the speed as read (not in the prior) instead of the batch norm's: 0.51 m held out, 2 routes
+standing at their start, DS(B2D) 38.4, 56.6 with creep (seed 0 only; not kept).
 
 Fewer shifted views (`--aug-prob 0.25` against 0.5) lower the held-out error on the same two seeds
 (0.49 / 0.55 m) and drive worse (DS(B2D) 33.3 / 30.2, 4 / 5 routes standing at their start): the
@@ -99,6 +114,9 @@ CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
 CONFIGURATIONS = ("C1T1", "C1T2", "C2T1")  # cameras x time steps: front; front + previous; front + rear
 MEASUREMENTS = 5  # two target points (x, y) and the speed; the acceleration makes 6 (`accel_input`)
+# What each measurement is divided by (`fixed_scales`): target points (m), the speed (m/s), the
+# acceleration (m/s²), so that each is of order one on the data.
+MEASUREMENT_SCALES = (25.0, 25.0, 25.0, 25.0, 10.0, 3.0)
 
 
 ENCODERS = ("vit", "cnn")
@@ -141,6 +159,8 @@ class ModelConfig:
     path_loss: float = 1.0  # weight of the path term; 0 trains on waypoints alone (an ablation)
     # Waypoints as the residual over driving straight on at the current speed (see the docstring)
     speed_prior: bool = True
+    # ...at the measured acceleration (with accel_input), braking no further than a standstill
+    accel_prior: bool = True
     # The ego's measured longitudinal acceleration as a sixth measurement (see the docstring)
     accel_input: bool = True
     # Also the acceleration added to every waypoint query: a direct path from the ego's state to its
@@ -150,6 +170,8 @@ class ModelConfig:
     horizon_weighting: bool = True  # point k's squared error weighs 1/k (see the module docstring)
     # A learned embedding of each image token's row and column (see the docstring)
     image_positions: bool = True
+    # Measurements divided by MEASUREMENT_SCALES, not batch-normalised (see the docstring)
+    fixed_scales: bool = True
 
     def __post_init__(self) -> None:
         if self.configuration not in CONFIGURATIONS:
@@ -368,7 +390,11 @@ class CarLLaVA(nn.Module):
         # which view a token came from: current front, previous front (C1T2) or rear (C2T1)
         self.view_embedding = nn.Embedding(2, cfg.dim) if cfg.configuration != "C1T1" else None
         measured = MEASUREMENTS + int(cfg.accel_input)
-        self.measurement_norm = nn.BatchNorm1d(measured)
+        if cfg.fixed_scales:
+            scales = torch.tensor(MEASUREMENT_SCALES[:measured])
+            self.register_buffer("measurement_scale", 1.0 / scales, persistent=False)
+        else:
+            self.measurement_norm = nn.BatchNorm1d(measured)
         self.measurement = mlp(measured, cfg.dim, cfg.dim)
         self.accel_query = nn.Linear(1, cfg.dim) if cfg.accel_queries else None
         self.queries = nn.Parameter(torch.randn(cfg.path_points + cfg.waypoints, cfg.dim) * 0.02)
@@ -419,7 +445,10 @@ class CarLLaVA(nn.Module):
         if cfg.accel_input:
             measured.append(batch["accel"].view(b, 1))
         measurements = torch.cat(measured, dim=1)
-        normed = self.measurement_norm(measurements.float())
+        if cfg.fixed_scales:
+            normed = measurements.float() * self.measurement_scale
+        else:
+            normed = self.measurement_norm(measurements.float())
         tokens.append(self.measurement(normed).unsqueeze(1))
         queries = self.queries.expand(b, -1, -1)
         if self.accel_query is not None:
@@ -435,7 +464,11 @@ class CarLLaVA(nn.Module):
         waypoints = self.waypoint_head(out[:, cfg.path_points :]).float().cumsum(dim=1)
         if cfg.speed_prior:
             ahead = torch.arange(1, cfg.waypoints + 1, device=waypoints.device) * cfg.waypoint_dt
-            waypoints = waypoints + F.pad((batch["speed"].view(b, 1) * ahead).unsqueeze(-1).float(), (0, 1))
+            speed = batch["speed"].view(b, 1).float()
+            with_accel = cfg.accel_prior and cfg.accel_input
+            accel = batch["accel"].view(b, 1).float() if with_accel else torch.zeros_like(speed)
+            travel = straight_on(speed, accel, ahead)
+            waypoints = waypoints + F.pad(travel.unsqueeze(-1), (0, 1))
         result = {"path": path, "waypoints": waypoints}
         if "path" in batch and "waypoints" in batch:
             result["loss_path"] = self._squared_error(path, batch["path"])
@@ -466,6 +499,14 @@ def _init(module: nn.Module) -> None:
             nn.init.zeros_(module.bias)
     elif isinstance(module, nn.Embedding):
         nn.init.normal_(module.weight, std=0.02)
+
+
+def straight_on(speed: torch.Tensor, accel: torch.Tensor, seconds: torch.Tensor | float) -> torch.Tensor:
+    """Distance driven straight on in `seconds` (broadcast against speed and accel) at the constant
+    acceleration `accel`, braking no further than a standstill: the waypoints' prior, and the
+    guesses the held-out errors are read against."""
+    moving = torch.where(accel < 0, (speed / -accel.clamp(max=-1e-6)).clamp(max=seconds), seconds)
+    return speed * moving + 0.5 * accel * moving * moving
 
 
 def count_parameters(module: nn.Module) -> int:

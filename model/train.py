@@ -45,10 +45,11 @@ from model.model import (
     count_parameters,
     describe,
     model_config,
+    straight_on,
 )
 from model.shard_cache import DEFAULT_CAP
 from model.train_data import TrainData, make_sampler
-from model.validation import held_out_routes, straight_on, validate
+from model.validation import held_out_routes, validate
 
 # Read from here by eval, the agent and the tests: the trainer's public face.
 __all__ = [

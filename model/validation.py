@@ -19,7 +19,7 @@ from torch.utils.data import DataLoader
 
 from datagen.shards.labels import WAYPOINT_DT
 from model.distributed import Ranks, sum_across_ranks
-from model.model import CarLLaVA
+from model.model import CarLLaVA, straight_on
 
 HORIZONS = (1, 2)  # seconds ahead at which the errors are read
 # What validate returns, in the order the ranks add them up.
@@ -86,12 +86,6 @@ def _errors(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor]) -> dic
         error = _point_at(out["path"].float(), distance) - _point_at(batch["path"].float(), distance)
         errors[f"val_path_l2_{seconds}s"] = error.norm(dim=-1).sum()
     return {key: errors[key].double() for key in VAL_KEYS}
-
-
-def straight_on(speed: torch.Tensor, accel: torch.Tensor, seconds: float) -> torch.Tensor:
-    """Distance (B,) driven straight on in `seconds` at constant acceleration, braking to a stop."""
-    moving = torch.where(accel < 0, (speed / -accel.clamp(max=-1e-6)).clamp(max=seconds), seconds)
-    return speed * moving + 0.5 * accel * moving * moving
 
 
 def _arc_length(points: torch.Tensor) -> torch.Tensor:

@@ -99,21 +99,41 @@ def test_cnn_encoder_gives_the_decoder_a_wider_feature_map_and_learns():
         model_config("tiny", encoder="resnet")
 
 
-def test_waypoints_start_from_driving_on_at_the_current_speed():
-    """With the speed prior an untrained model already predicts roughly constant speed straight on
-    (its increments start near zero), so a moving car's waypoints run ahead by speed x time."""
-    torch.manual_seed(0)
-    model = build_model(model_config("tiny")).eval()
+def test_waypoints_start_from_driving_on_at_the_measured_speed_and_acceleration():
+    """With the prior an untrained model already predicts driving straight on at the measured
+    acceleration (its increments start near zero), braking no further than a standstill; without
+    `accel_prior`, at constant speed."""
+    data = batch()
+    data["speed"], data["accel"] = torch.tensor([0.0, 5.0, 10.0, 4.0]), torch.tensor([2.0, 0.0, 1.0, -2.0])
     torch.manual_seed(0)
     plain = build_model(model_config("tiny", speed_prior=False)).eval()
-    data = batch()
-    data["speed"] = torch.tensor([0.0, 5.0, 10.0, 15.0])
-    with torch.no_grad():
-        wp, base = model(data)["waypoints"], plain(data)["waypoints"]
     ahead = torch.arange(1, 11) * 0.25
-    for k, v in enumerate((0.0, 5.0, 10.0, 15.0)):
-        assert torch.allclose(wp[k, :, 0] - base[k, :, 0], v * ahead, atol=1e-4)  # the prior, exactly
-        assert torch.allclose(wp[k, :, 1], base[k, :, 1])
+    drive = {  # the prior's travel along x at 0.25 ... 2.5 s; the last car stands after 2 s at 4 m
+        True: torch.stack([ahead**2, 5 * ahead, 10 * ahead + ahead**2 / 2, 4 * ahead - ahead**2]),
+        False: torch.stack([0 * ahead, 5 * ahead, 10 * ahead, 4 * ahead]),
+    }
+    drive[True][3, 8:] = 4.0
+    for accel_prior, travel in drive.items():
+        torch.manual_seed(0)
+        model = build_model(model_config("tiny", accel_prior=accel_prior)).eval()
+        with torch.no_grad():
+            wp, base = model(data)["waypoints"], plain(data)["waypoints"]
+        assert torch.allclose(wp[..., 0] - base[..., 0], travel, atol=1e-4)  # the prior, exactly
+        assert torch.allclose(wp[..., 1], base[..., 1])
+
+
+def test_a_sample_is_read_alike_whatever_else_is_in_its_batch():
+    """The measurements are divided by fixed scales, not batch-normalised: in training mode a batch
+    norm read one car's speed against its batch's mean and spread, so a speed of 4 m/s meant
+    something else in every batch of 16 (about +-1 m/s of noise on the demo's data)."""
+    model = build_model(model_config("tiny")).train()
+    a, b = batch(n=4, seed=0), batch(n=4, seed=1)
+    b["image"] = a["image"]  # the image encoder's own batch norm then sees the same batch
+    b = {k: torch.cat([a[k][:1], b[k][1:]]) for k in a}
+    with torch.no_grad():
+        assert torch.allclose(model(a)["waypoints"][0], model(b)["waypoints"][0], atol=1e-5)
+        old = build_model(model_config("tiny", fixed_scales=False)).train()
+        assert not torch.allclose(old(a)["waypoints"][0], old(b)["waypoints"][0], atol=1e-5)
 
 
 def test_the_acceleration_is_an_input_when_configured():

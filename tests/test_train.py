@@ -65,21 +65,23 @@ def test_train_writes_a_checkpoint_metrics_and_validation(index, tmp_path):
 
 @pytest.mark.e2e
 def test_a_checkpoint_from_before_the_speed_prior_and_acceleration_input_loads_as_it_was(index, tmp_path):
-    """Checkpoints written before those fields (and the image positions) existed name none of them:
-    they load without them."""
+    """Checkpoints written before those fields (and the image positions, the acceleration prior and
+    the fixed measurement scales) existed name none of them: they load without them, their
+    measurements batch-normalised as then."""
     train(config(index, tmp_path / "run", steps=1))
     path = tmp_path / "run" / "checkpoint.pt"
     state = torch.load(path, weights_only=False)
-    dropped = ("speed_prior", "accel_input", "image_positions")
+    dropped = ("speed_prior", "accel_input", "image_positions", "accel_prior", "fixed_scales")
     state["model_config"] = {k: v for k, v in state["model_config"].items() if k not in dropped}
     del state["model"]["row_position"], state["model"]["column_position"]
-    state["model"]["measurement_norm.running_mean"] = torch.zeros(5)  # 5 measurements, as then
-    for name in ("measurement_norm.weight", "measurement_norm.bias", "measurement_norm.running_var"):
-        state["model"][name] = state["model"][name][:5]
+    norm = {"weight": torch.ones(5), "bias": torch.zeros(5), "running_mean": torch.zeros(5),
+            "running_var": torch.ones(5), "num_batches_tracked": torch.tensor(0)}  # fmt: skip
+    state["model"].update({f"measurement_norm.{k}": v for k, v in norm.items()})  # 5 measurements, as then
     state["model"]["measurement.0.weight"] = state["model"]["measurement.0.weight"][:, :5]
     torch.save(state, tmp_path / "old.pt")
     model, _ = load_model(tmp_path / "old.pt")
     assert not model.cfg.speed_prior and not model.cfg.accel_input and not model.cfg.image_positions
+    assert not model.cfg.fixed_scales and isinstance(model.measurement_norm, torch.nn.BatchNorm1d)
 
 
 @pytest.mark.e2e
