@@ -10,6 +10,15 @@ is learnt from a spread of offsets in every kind of scene. Within a segment the 
 frame and the one before it (C1T2) are seen from the same camera, and the renderer's per-camera
 fog and night images are worked out once per segment, not per frame.
 
+Offset and turn are drawn uniformly. Tried and not kept: triangular draws over the same ranges,
+peaked at zero. On the demo's data (tiny CNN, 2,500 steps, seeds 0 / 1) they lowered the held-out
+error at 1 s from 0.52 / 0.64 m to 0.42 / 0.49 m (the point 1 s ahead put 0.23 m to the side where
+the expert drove straight on, against 0.33 m: a model that must read its heading off the image
+reads it more finely near zero when most views are nearly aligned), and drove far worse on the 16
+eval routes: DS(B2D) 54.3 / 37.3 with the creep rule against 64.3 / 62.9, 11 / 15 collisions against
+9 / 7. The large offsets, which the held-out frames of the front camera never show, are what teach
+the recovery the closed loop needs.
+
 Convention (exact, by construction): the shifted camera is the camera of a virtual ego standing
 at (0, lateral) in the real ego frame, turned by `yaw`, with the same mount. The virtual ego's
 frame is "that camera's ego-like frame": `CameraShift.to_frame` moves ego-frame label points into
