@@ -5,7 +5,6 @@ forecast-based hazard checks). Each becomes a candidate for the arbiter."""
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numpy as np
 
@@ -16,8 +15,8 @@ from expert.geometry import boxes_corners, pairwise_overlap, wrap_angle
 from expert.path import DensePath
 from expert.plan import LeadingType, Source
 from expert.relation import ALONG_YAW
-from expert.roadgraph import lane_position, pose_on_lane
-from expert.route import Command, Route
+from expert.roadgraph import LaneChange, lane_changes
+from expert.route import Route
 from expert.swerve import Swerve
 from expert.world import EgoState, Lane, RoadMap, WorldView
 
@@ -317,36 +316,3 @@ class HazardForecaster:
             lengths, widths
         )
         return lengths, widths, reach
-
-
-class LaneChange(NamedTuple):
-    """A lane change the route blends in: where it starts and ends (route arc length), the side
-    (+1 left, -1 right) and how far across it moves the ego (metres: a lane's width per lane; 0
-    where the change is under way at the route's start, which the merge check then takes as one
-    lane)."""
-
-    start: float
-    end: float
-    side: int
-    shift: float
-
-
-def lane_changes(route: Route, roadmap: RoadMap) -> list[LaneChange]:
-    """Every lane change the route blends in, in route order. The shift is measured from the lane
-    left to the change's end, so it holds on a curve as on a straight."""
-    sides = {Command.CHANGE_LANE_LEFT: 1, Command.CHANGE_LANE_RIGHT: -1}
-    spans = []
-    for i, command in enumerate(route.commands):
-        if command in sides and (i == 0 or route.commands[i - 1] != command):
-            spans.append([i, i, sides[command]])
-        if command in sides:
-            spans[-1][1] = i
-    out = []
-    for i0, i1, side in spans:
-        shift = 0.0  # under way where the route starts: the lane it leaves is not on the route
-        if i0 > 0:
-            from_lane, end = route.lanes[i0 - 1], route.points[i1]
-            x, y, _ = pose_on_lane(roadmap, from_lane, lane_position(roadmap, from_lane, end))
-            shift = float(np.hypot(end[0] - x, end[1] - y))
-        out.append(LaneChange(float(route.s[i0]), float(route.s[i1]), side, shift))
-    return out

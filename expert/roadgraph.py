@@ -1,5 +1,5 @@
 """Queries on the road graph of a `RoadMap`: which roads follow which, through which lanes, with which
-turn, and how each road enters a junction.
+turn, how each road enters a junction, and where a route changes lanes.
 
 The route planner, the scenarios and the expert all ask these questions, so they live here, beside
 the map they read (`expert.world`), and every package above imports them from here.
@@ -8,11 +8,12 @@ the map they read (`expert.world`), and every package above imports them from he
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from expert.geometry import point_along, wrap_angle
-from expert.route import Command
+from expert.route import Command, Route
 from expert.world import LaneKind, RoadMap
 
 TURN_DEG = 30.0  # heading change through a junction beyond which it is a turn
@@ -134,3 +135,36 @@ def pose_on_lane(
     """World (x, y, yaw) at `s` metres along a lane, shifted `lateral` metres to its left."""
     (x, y), yaw = point_along(roadmap.lanes[lane_id].centre, s)
     return float(x - lateral * np.sin(yaw)), float(y + lateral * np.cos(yaw)), yaw
+
+
+class LaneChange(NamedTuple):
+    """A lane change the route blends in: where it starts and ends (route arc length), the side
+    (+1 left, -1 right) and how far across it moves the ego (metres: a lane's width per lane; 0
+    where the change is under way at the route's start, which the merge check then takes as one
+    lane)."""
+
+    start: float
+    end: float
+    side: int
+    shift: float
+
+
+def lane_changes(route: Route, roadmap: RoadMap) -> list[LaneChange]:
+    """Every lane change the route blends in, in route order. The shift is measured from the lane
+    left to the change's end, so it holds on a curve as on a straight."""
+    sides = {Command.CHANGE_LANE_LEFT: 1, Command.CHANGE_LANE_RIGHT: -1}
+    spans = []
+    for i, command in enumerate(route.commands):
+        if command in sides and (i == 0 or route.commands[i - 1] != command):
+            spans.append([i, i, sides[command]])
+        if command in sides:
+            spans[-1][1] = i
+    out = []
+    for i0, i1, side in spans:
+        shift = 0.0  # under way where the route starts: the lane it leaves is not on the route
+        if i0 > 0:
+            from_lane, end = route.lanes[i0 - 1], route.points[i1]
+            x, y, _ = pose_on_lane(roadmap, from_lane, lane_position(roadmap, from_lane, end))
+            shift = float(np.hypot(end[0] - x, end[1] - y))
+        out.append(LaneChange(float(route.s[i0]), float(route.s[i1]), side, shift))
+    return out

@@ -14,8 +14,8 @@ from datagen.drive import drive_route
 from datagen.episode import Episode
 from datagen.routes.generate import catalogue_route
 from expert.agents import ExpertAgent, naive_agent
-from expert.hazards import lane_changes
 from expert.plan import LeadingType
+from expert.roadgraph import lane_changes
 from expert.world import Control
 
 pytestmark = pytest.mark.e2e  # every test here drives SUMO

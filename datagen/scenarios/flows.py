@@ -22,8 +22,7 @@ from datagen.scenarios.base import Movement, Scenario, crossing_movements, junct
 from datagen.scenarios.junctions import _approach_from, _passage, turns_at
 from datagen.scenarios.vehicles import onramp_merges
 from datagen.worlds.traffic import BACKGROUND_PREFIX
-from expert.hazards import lane_changes
-from expert.roadgraph import approaches, next_roads
+from expert.roadgraph import approaches, lane_changes, next_roads
 from expert.route import Command, JunctionPassage, Route, junction_passages
 from expert.world import RoadMap, WorldView
 
