@@ -50,14 +50,13 @@ mode (the running statistics) the model drove on 0.30 m short at 1 s on moving h
 (seed 0). With fixed scales and the acceleration prior (the demo's data of f5bdeb8, its
 TrainConfig, 2,500 steps, seeds 0 / 1), the held-out error at 1 s is 0.52 / 0.64 m against 0.64 /
 0.71 with the prior alone and 0.70 / 0.62 with neither, on the training routes' own frames 0.38 /
-0.42 against 0.47 / 0.48, the error along the path at 1 s 0.22 / 0.38 m against 0.42 / 0.41.
-Read exactly, a standstill says "stay" more surely: on the 16 eval routes the model stands at the
-start of 5 / 2 of them and drives DS(B2D) 32.9 / 40.6 (seed 0: 2 and 50.6 with the prior alone, 0
-and 53.0 with neither), and with the creep rule (model/agent.py) at the start of none, DS(B2D)
-64.3 / 62.9 (seed 0: 58.2 and 53.1; the naive baseline 61.3): the creep arm is where the gain shows.
-Per-sample noise of 1
-m/s on the speed as read (not in the prior) instead of the batch norm's: 0.51 m held out, 2 routes
-standing at their start, DS(B2D) 38.4, 56.6 with creep (seed 0 only; not kept).
+0.42 against 0.47 / 0.48, and along the path at 1 s 0.22 / 0.38 m against 0.42 / 0.41.
+On the 16 eval routes the model drives DS(B2D) 32.9 / 40.6 and stands at the start of 5 / 2 of
+them (with neither change 53.0 / 32.8 and 0 / 5: a standing car predicts that it stays, with or
+without the batch norm's noise); with the creep rule (model/agent.py) it stands at the start of
+none and drives DS(B2D) 64.3 / 62.9 against 53.1 / 51.0 (the naive baseline: 61.3). Per-sample
+noise of 1 m/s on the speed as read (not in the prior) instead of the batch norm's: 0.51 m held
+out, 2 routes standing at their start, DS(B2D) 38.4, 56.6 with creep (seed 0 only; not kept).
 
 Fewer shifted views (`--aug-prob 0.25` against 0.5) lower the held-out error on the same two seeds
 (0.49 / 0.55 m) and drive worse (DS(B2D) 33.3 / 30.2, 4 / 5 routes standing at their start): the
