@@ -40,11 +40,14 @@ from model.train import TrainConfig, train
 
 DEFAULT_MAP = MapSpec(kind="grid", seed=0, size=5, block=150.0, lanes=(1, 2), speeds_kmh=(30.0, 60.0))
 DEFAULT_TRAFFIC = TrafficSpec(vehicles=120, walkers=80)
-# Per scenario type: ~14,600 frames, about 100 s of collection on 2 cores. 8 drove far better in
-# one training run (DS(B2D) 47.2 -> 66.0 on the 16 eval routes, 39.2 -> 58.8 on 32) and no better in
-# the next (38.3 in the demo itself, 804 s in all on a shared machine): one run's closed-loop
-# figures swing by more than that change; bench/recipe.py's seeds are what can tell.
-TRAIN_ROUTES = 4
+# Per scenario type, 96 routes: ~18,900 frames, about 120 s of collection on 2 cores, ~35 s more
+# than 4 per type. The held-out waypoint error at 1 s (2,500 steps, seeds 0 / 1, 10 held-out routes)
+# is 0.46 / 0.48 m against 0.52 / 0.64 m on 4 per type (7 held-out routes), and with the creep rule
+# the model drives DS(B2D) 62.0 / 67.2 on the 16 eval routes against 64.3 / 62.9. Without it the
+# two seeds stand at the start of 12 / 0 routes (5 / 2 on 4 per type): a standing car that predicts
+# it stays is a fixed point one run falls into and the next does not. 8 per type drove far better
+# in one training run and no better in the next, before the fixed measurement scales.
+TRAIN_ROUTES = 6
 CREEP_S = 20.0  # the creep rule's wait: shorter than most red phases would creep into red lights
 
 

@@ -163,7 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("--workers", type=int, default=2, help="parallel worker processes for driving")
     demo.add_argument("--train-steps", type=int, default=2500, help="training steps of the tiny model")
-    demo.add_argument("--train-routes", type=int, help="train routes per scenario type (default 4)")
+    demo.add_argument("--train-routes", type=int, help="train routes per scenario type (default 6)")
     demo.add_argument("--encoder", choices=("vit", "cnn"), default="cnn", help="the tiny model's encoder")
     demo.set_defaults(run=_demo)
     return parser
