@@ -104,6 +104,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_false",
         help="plain MSE over all points (default: point k's error weighted by 1/k)",
     )
+    parser.add_argument(
+        "--waypoint-power",
+        type=finite_float,
+        default=2.0,
+        metavar="P",
+        help="waypoint k's squared error weighs 1/k**P (the path's 1/k; 1 weighs them alike)",
+    )
     parser.add_argument("--equalize-night", action="store_true", help="histogram-equalise night images")
     parser.add_argument("--clip-weights", type=Path, help="pretrained CLIP vision weights (a local file)")
     parser.add_argument("--seed", type=int, default=0)
@@ -152,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
         aug_prob=args.aug_prob,
         path_loss=args.path_loss,
         horizon_weighting=args.horizon_weighting,
+        waypoint_power=args.waypoint_power,
         equalize_night=args.equalize_night,
         clip_weights=args.clip_weights,
         seed=args.seed,

@@ -163,7 +163,8 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[Ca
     try:
         known = {f.name for f in fields(ModelConfig)}
         # checkpoints from before these fields existed: the speed prior, the acceleration input and
-        # its queries, the image positions, the acceleration prior, the fixed measurement scales
+        # its queries, the image positions, the acceleration prior, the fixed measurement scales,
+        # the waypoints' own horizon weighting
         stored = {
             "speed_prior": False,
             "accel_input": False,
@@ -171,6 +172,7 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[Ca
             "image_positions": False,
             "accel_prior": False,
             "fixed_scales": False,
+            "waypoint_power": 1.0,
             **state["model_config"],
         }
         mcfg = ModelConfig(**{k: v for k, v in stored.items() if k in known})

@@ -92,10 +92,22 @@ encoder learns far more per CPU minute (the paper's own ablation: a ViT from scr
 a ResNet-34 2.71). Sizes: `tiny` for CPU tests and the demo, `small`, and `base` (the paper's
 shape: ViT-L/14 on 336 px tiles and a 50M LLaMA).
 
-The loss is the mean squared error of every point weighted by the inverse of its horizon (point k
-of n weighs 1/k, normalised to mean 1; `horizon_weighting=False` for plain MSE): a plain MSE in
+The loss is the mean squared error of every point weighted by the inverse of its horizon (path
+point k weighs 1/k, normalised to mean 1; `horizon_weighting=False` for plain MSE): a plain MSE in
 metres is dominated by the far waypoints (errors of metres at 2.5 s), while the controllers read
-the first waypoints (the speed) and the path within ~10 m.
+the first waypoints (the speed) and the path within ~10 m. A waypoint weighs 1/k**2
+(`waypoint_power`): at 1/k the far waypoints still drowned the near ones, and the model read its
+speed worse than the prior it is added to. On the demo's held-out moving frames where the expert
+drove straight on, its point at 1 s missed by 0.44 m along and across where driving on at the
+measured acceleration misses by 0.15 m (0.33 m of the miss along the lane, the model predicting
+braking that did not come). At 1/k**2 (the demo's data of 10490b1, its TrainConfig, 2,500 steps,
+seeds 0 / 1) the held-out error at 1 s is 0.44 / 0.45 m against 0.52 / 0.51 (along the lane 0.15
+m where it was 0.33 on those frames), at 2 s 1.43 against 1.60 (seed 0), and with the creep rule
+the 16 eval routes drive DS(B2D) 60.9 / 62.1 against 54.5 (seed 0). Without it the model stands at
+the start of 9 / 11 routes against 6 / 1: on held-out standing frames it predicts 0.26 m/s where
+the expert went and 0.12 where it stayed (0.37 and 0.17 at 1/k), further under the 0.4 m/s stop
+rule: the more surely it reads the first waypoints, the more surely a standing car learns the
+standing frames' mean, which is to stay (docs/results.md, "Standing still").
 """
 
 from __future__ import annotations
@@ -167,6 +179,8 @@ class ModelConfig:
     accel_queries: bool = False
     waypoint_dt: float = WAYPOINT_DT
     horizon_weighting: bool = True  # point k's squared error weighs 1/k (see the module docstring)
+    # ...and a waypoint's 1/k**waypoint_power (the path's stays 1/k; see the module docstring)
+    waypoint_power: float = 2.0
     # A learned embedding of each image token's row and column (see the docstring)
     image_positions: bool = True
     # Measurements divided by MEASUREMENT_SCALES, not batch-normalised (see the docstring)
@@ -471,17 +485,18 @@ class CarLLaVA(nn.Module):
         result = {"path": path, "waypoints": waypoints}
         if "path" in batch and "waypoints" in batch:
             result["loss_path"] = self._squared_error(path, batch["path"])
-            result["loss_waypoints"] = self._squared_error(waypoints, batch["waypoints"])
+            result["loss_waypoints"] = self._squared_error(waypoints, batch["waypoints"], cfg.waypoint_power)
             result["loss"] = cfg.path_loss * result["loss_path"] + result["loss_waypoints"]
         return result
 
-    def _squared_error(self, predicted: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
-        """Mean squared error over (B, K, 2) points, point k weighted by 1/k with horizon weighting."""
+    def _squared_error(self, predicted: torch.Tensor, true: torch.Tensor, power: float = 1.0) -> torch.Tensor:
+        """Mean squared error over (B, K, 2) points, point k weighted by 1/k**power with horizon
+        weighting (normalised to mean 1)."""
         error = (predicted - true.float()).pow(2)
         if not self.cfg.horizon_weighting:
             return error.mean()
         k = predicted.shape[1]
-        weight = 1.0 / torch.arange(1, k + 1, device=error.device, dtype=error.dtype)
+        weight = torch.arange(1, k + 1, device=error.device, dtype=error.dtype).pow(-power)
         return (error * (weight * k / weight.sum()).view(1, k, 1)).mean()
 
     def parameter_groups(self, weight_decay: float) -> list[dict]:

@@ -161,6 +161,24 @@ def test_horizon_weighting_weighs_a_near_miss_more_than_a_far_one():
     assert plain._squared_error(near, true) == pytest.approx(1.0 / 20)  # the mean over 10 x 2 numbers
 
 
+def test_the_waypoint_loss_weighs_a_near_miss_by_the_square_of_its_horizon():
+    """Waypoint k's squared error weighs 1/k**2 (the default waypoint_power): a 1 m miss of the first
+    waypoint costs 100x one of the tenth, so the far points do not drown the near ones the speed
+    is read from; the path keeps 1/k. waypoint_power 1 weighs the waypoints as the path."""
+
+    def loss_of_a_miss_at(model, k: int) -> float:
+        b = batch()
+        with torch.no_grad():
+            label = model(b)["waypoints"].clone()
+            label[:, k, 0] += 1.0  # the label 1 m off the prediction at point k, right on elsewhere
+            return model(dict(b, waypoints=label))["loss_waypoints"].item()
+
+    for power, ratio in ((2.0, 100.0), (1.0, 10.0)):
+        model = build_model(model_config("tiny", waypoint_power=power)).eval()
+        assert loss_of_a_miss_at(model, 0) == pytest.approx(ratio * loss_of_a_miss_at(model, 9), rel=1e-4)
+    assert model_config("tiny").waypoint_power == 2.0
+
+
 def test_waypoints_only_ablation_ignores_the_path_loss():
     model = build_model(model_config("tiny", path_loss=0.0)).eval()
     out = model(batch())
