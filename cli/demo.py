@@ -47,8 +47,8 @@ DEFAULT_TRAFFIC = TrafficSpec(vehicles=120, walkers=80)
 # two seeds stand at the start of 12 / 0 routes (5 / 2 on 4 per type): a standing car that predicts
 # it stays is a fixed point one run falls into and the next does not. 8 per type drove far better
 # in one training run and no better in the next, before the fixed measurement scales. (Those
-# figures are of an earlier venv; with constraints.txt's packages the same code gives 0.52 / 0.51 m,
-# 6 / 1 routes standing at their start, DS(B2D) 54.5 with the creep rule for seed 0.)
+# figures are of an earlier venv and of waypoints weighted 1/k; with constraints.txt's packages and
+# 1/k**2, 0.44 / 0.45 m, 9 / 11 routes standing at their start, with creep 60.9 / 62.1.)
 TRAIN_ROUTES = 6
 CREEP_S = 20.0  # the creep rule's wait: shorter than most red phases would creep into red lights
 
