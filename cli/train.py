@@ -102,7 +102,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-horizon-weighting",
         dest="horizon_weighting",
         action="store_false",
-        help="plain MSE over all points (default: point k's error weighted by 1/k)",
+        help="plain MSE over all points (default: path point k's error weighs 1/k, waypoint k's 1/k**P)",
     )
     parser.add_argument(
         "--waypoint-power",
