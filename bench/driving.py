@@ -44,6 +44,12 @@ def train(index: Path, folder: Path, flags: list[str]) -> None:
     run(["train", "--index", str(index), "--out", str(folder), *resume, *flags])
 
 
+def drives(creep: float | None) -> dict[str, tuple[str, ...]]:
+    """The ways to drive a checkpoint, named by their suffix: as it is ("") and, when `creep` is
+    given, with the creep rule after `creep` s stopped (" + creep")."""
+    return {"": ()} | ({" + creep": ("--creep", f"{creep:g}")} if creep is not None else {})
+
+
 def evaluate(routes: Path, agent: str, out: Path, workers: int, flags: tuple[str, ...] = ()) -> dict:
     """The summary of `drivebuckets eval` of `agent` (expert, naive or a checkpoint) on `routes`."""
     run(["eval", str(routes), "--agent", agent, "--out", str(out), "--workers", str(workers), *flags])

@@ -17,7 +17,7 @@ import csv
 import json
 from pathlib import Path
 
-from driving import evaluate, prepare, train  # bench/driving.py, this script's neighbour
+from driving import drives, evaluate, prepare, train  # bench/driving.py, this script's neighbour
 
 from cli.report import COLUMNS, machine
 
@@ -65,9 +65,8 @@ def main() -> None:
         if not checkpoint.exists():  # the run ended before this point (a slower machine than calibrated)
             print(f"  {checkpoint}: not written, the run ended first", flush=True)
             continue
-        creep = {"model+creep": ("--creep", f"{args.creep:g}")} if args.creep is not None else {}
-        drives = {"model": ()} | creep
-        for name, extra in drives.items():
+        for suffix, extra in drives(args.creep).items():
+            name = "model" + suffix.replace(" + ", "+")
             folder = out / "eval" / f"{name}-{m:g}min"
             results[f"{name} {m:g} min"] = evaluate(routes, str(checkpoint), folder, args.workers, extra)
 

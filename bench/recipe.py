@@ -9,7 +9,8 @@ trainings of the same model for the same number of steps and batch size:
   (c) buckets, waypoints only (the path loss switched off; the agent steers along the waypoints)
 and each drives the eval routes. Prints each arm's mean and spread (min-max over seeds) of DS,
 DS(B2D) and RC, the routes blocked at their start and the held-out waypoint error at 1 s, and for
-each ablation whether the difference of the means exceeds the spread or the spread hides it.
+each ablation whether the difference of the means exceeds the spread or the spread hides it;
+with --creep S, once as the model drives and once with the creep rule.
 Writes OUT/<study>.json. Not part of CI: it takes tens of minutes.
 
 `--study ego-state` asks instead whether the open-loop error says how well a model drives: the
@@ -25,7 +26,7 @@ import json
 from pathlib import Path
 
 import numpy as np
-from driving import evaluate, prepare, train  # bench/driving.py, this script's neighbour
+from driving import drives, evaluate, prepare, train  # bench/driving.py, this script's neighbour
 
 from cli.report import machine
 
@@ -76,6 +77,9 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=2, help="training seeds per arm (at least 2)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--study", choices=tuple(STUDIES), default="recipe")
+    parser.add_argument(
+        "--creep", type=float, help="also drive each run with the creep rule after S s stopped"
+    )
     args = parser.parse_args()
     if args.seeds < 2:
         parser.error("--seeds must be at least 2: a spread needs two runs")
@@ -83,7 +87,8 @@ def main() -> None:
     print(f"machine: {machine()}", flush=True)
     index, routes = prepare(out, args.per_scenario, args.eval_per_scenario, args.workers)
     arms, ablations = STUDIES[args.study]
-    results: dict[str, list[dict]] = {name: [] for name in arms}
+    ways = drives(args.creep)
+    results: dict[str, list[dict]] = {name + suffix: [] for suffix in ways for name in arms}
     for seed in range(args.seeds):
         for name, flags in arms.items():
             slug = name.replace(", ", "_").replace(" + ", "+").replace(" ", "_")
@@ -100,9 +105,11 @@ def main() -> None:
                 str(seed),
             ]
             train(index, folder, [*common, "--checkpoint-every", "1000", "--val-every", "1000", *flags])
-            driven = evaluate(routes, str(folder / "checkpoint.pt"), folder / "eval", args.workers)
             trained = json.loads((folder / "train.json").read_text())
-            results[name].append({**driven, "val_waypoint_l2_1s": trained["val_waypoint_l2_1s"]})
+            for suffix, extra in ways.items():
+                eval_dir = folder / ("eval" + suffix.replace(" + ", "+"))
+                driven = evaluate(routes, str(folder / "checkpoint.pt"), eval_dir, args.workers, extra)
+                results[name + suffix].append({**driven, "val_waypoint_l2_1s": trained["val_waypoint_l2_1s"]})
     (out / f"{args.study}.json").write_text(
         json.dumps({"args": {k: str(v) for k, v in vars(args).items()}, "results": results}, indent=1)
     )
@@ -112,8 +119,9 @@ def main() -> None:
         f"{routes_n} eval routes; machine: {machine()}"
     )
     for title, ours, other in ablations:
-        print(table(results, [ours, other], title))
-        print("  " + verdict(results, ours, other))
+        for suffix in ways:
+            print(table(results, [ours + suffix, other + suffix], title + suffix))
+            print("  " + verdict(results, ours + suffix, other + suffix))
         (a, *_), (b, *_) = (spread(results[n], "val_waypoint_l2_1s") for n in (ours, other))
         print(f"  held-out waypoint error at 1 s: {ours} {a:.2f} m, {other} {b:.2f} m")
 
@@ -124,7 +132,7 @@ def spread(runs: list[dict], key: str) -> tuple[float, float, float]:
 
 
 def table(results: dict[str, list[dict]], names: list[str], title: str) -> str:
-    head = f"  {title:<28}" + "".join(f"{label + ' mean [min, max]':>28}" for _, label in SHOWN)
+    head = f"  {title:<36}" + "".join(f"{label + ' mean [min, max]':>28}" for _, label in SHOWN)
     lines = [head]
     for name in names:
         cells = ""
@@ -132,7 +140,7 @@ def table(results: dict[str, list[dict]], names: list[str], title: str) -> str:
             m, lo, hi = spread(results[name], key)
             d = 2 if key.startswith("val_") else 1  # metres to the centimetre, scores to a tenth
             cells += f"{f'{m:.{d}f} [{lo:.{d}f}, {hi:.{d}f}]':>28}"
-        lines.append(f"  {name:<28}{cells}")
+        lines.append(f"  {name:<36}{cells}")
     return "\n".join(lines)
 
 
