@@ -166,16 +166,19 @@ def test_the_waypoint_loss_weighs_a_near_miss_by_the_square_of_its_horizon():
     waypoint costs 100x one of the tenth, so the far points do not drown the near ones the speed
     is read from; the path keeps 1/k. waypoint_power 1 weighs the waypoints as the path."""
 
-    def loss_of_a_miss_at(model, k: int) -> float:
+    def loss_of_a_miss_at(model, k: int, output: str = "waypoints") -> float:
         b = batch()
         with torch.no_grad():
-            label = model(b)["waypoints"].clone()
+            label = model(b)[output].clone()
             label[:, k, 0] += 1.0  # the label 1 m off the prediction at point k, right on elsewhere
-            return model(dict(b, waypoints=label))["loss_waypoints"].item()
+            return model(dict(b, **{output: label}))[f"loss_{output}"].item()
 
     for power, ratio in ((2.0, 100.0), (1.0, 10.0)):
         model = build_model(model_config("tiny", waypoint_power=power)).eval()
         assert loss_of_a_miss_at(model, 0) == pytest.approx(ratio * loss_of_a_miss_at(model, 9), rel=1e-4)
+        last = model.cfg.path_points - 1  # the path: 1/k whatever the waypoints' power
+        path_ratio = (last + 1) * loss_of_a_miss_at(model, last, "path") / loss_of_a_miss_at(model, 0, "path")
+        assert path_ratio == pytest.approx(1.0, rel=1e-4)
     assert model_config("tiny").waypoint_power == 2.0
 
 
