@@ -7,7 +7,9 @@ again, so a route it starts on standing can end at RC 0. This reads the model on
 usable frame (under 0.5 m/s) of the held-out routes (and a sample of the training routes), through
 the front camera as the agent sees it, and prints how often the expert's labels say "go now" (their
 own desired speed at or over STOP_BELOW), how often the model's do, and the mean desired speed of
-each, overall, at the routes' first frames and by the labels' leading type. A model that cannot
+each, overall, at the routes' first frames and by the labels' leading type, and the travel to the
+last waypoint, where a start shows first (a waypoint weighting that makes the far points cheap
+hides it there too). A model that cannot
 tell a start from a wait predicts about the same speed on both, and whether that clears the stop
 rule decides whether it drives off anywhere. Needs a run of `drivebuckets train` and its index;
 minutes on 2 cores. Not part of `make bench`.
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,38 +39,55 @@ from model.validation import held_out_routes
 STANDING = Thresholds().start_speed  # m/s: standing, as the start bucket reads it
 
 
+@dataclass(frozen=True)
+class Readings:
+    """Per standing frame, the model's and the labels' desired speed (m/s) and travel to the last
+    waypoint (m): a start from rest shows in the far waypoints (metres at 2.5 s) long before the
+    near ones the speed is read from (centimetres at 0.25 s)."""
+
+    model_speed: np.ndarray
+    label_speed: np.ndarray
+    model_travel: np.ndarray
+    label_travel: np.ndarray
+
+
 @torch.no_grad()
-def read(model, dataset: ShardDataset, rows: np.ndarray, batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
-    """(the model's, the labels') desired speeds on `rows`."""
+def read(model, dataset: ShardDataset, rows: np.ndarray, batch: int = 64) -> Readings:
+    """The model's and the labels' readings on `rows`."""
     predicted, labelled = [], []
     for start in range(0, len(rows), batch):
         samples = collate([dataset[int(r)] for r in rows[start : start + batch]])
         samples.pop("row")
         predicted.append(model(samples)["waypoints"].numpy())
         labelled.append(samples["waypoints"].numpy())
-    model_speed, label_speed = (
-        np.array([desired_speed(w) for w in np.concatenate(batches)]) for batches in (predicted, labelled)
+    ours, theirs = np.concatenate(predicted), np.concatenate(labelled)
+    return Readings(
+        *(np.array([desired_speed(w) for w in waypoints]) for waypoints in (ours, theirs)),
+        *(np.hypot(*waypoints[:, -1].T) for waypoints in (ours, theirs)),
     )
-    return model_speed, label_speed
 
 
-def report(
-    title: str, model_speed: np.ndarray, label_speed: np.ndarray, groups: dict[str, np.ndarray]
-) -> None:
-    go, goes = label_speed >= STOP_BELOW, model_speed >= STOP_BELOW
+def report(title: str, r: Readings, horizon: float, groups: dict[str, np.ndarray]) -> None:
+    go, goes = r.label_speed >= STOP_BELOW, r.model_speed >= STOP_BELOW
     print(
         f"{title}: {len(go)} standing frames, the expert goes now on {go.mean():.1%}, "
         f"the model on {goes.mean():.1%}"
     )
     print(
-        f"  the model's desired speed where the expert goes {model_speed[go].mean():.2f} m/s, "
-        f"where it stays {model_speed[~go].mean():.2f} m/s (stop rule: under {STOP_BELOW} m/s)"
+        f"  the model's desired speed where the expert goes {r.model_speed[go].mean():.2f} m/s, "
+        f"where it stays {r.model_speed[~go].mean():.2f} m/s (stop rule: under {STOP_BELOW} m/s)"
+    )
+    print(
+        f"  its travel at {horizon:g} s where the expert goes {r.model_travel[go].mean():.2f} m "
+        f"(the expert's {r.label_travel[go].mean():.2f} m), "
+        f"where it stays {r.model_travel[~go].mean():.2f} m (the expert's {r.label_travel[~go].mean():.2f} m)"
     )
     for name, member in groups.items():
         if member.any():
             print(
                 f"  {name:<22} {int(member.sum()):>5} frames: expert goes {go[member].mean():6.1%}, "
-                f"model {goes[member].mean():6.1%} (its speed {model_speed[member].mean():.2f} m/s)"
+                f"model {goes[member].mean():6.1%} (its speed {r.model_speed[member].mean():.2f} m/s, "
+                f"travel at {horizon:g} s {r.model_travel[member].mean():.2f} m)"
             )
 
 
@@ -96,6 +116,7 @@ def main() -> int:
     )
     leading = np.asarray(table.column("leading_type").to_pylist())
     first = table.column("frame").to_numpy() < round(float(state["data"]["fps"]))  # a route's first second
+    horizon = model.cfg.waypoints * model.cfg.waypoint_dt
     rng = np.random.default_rng(0)
     for title, split in (("held-out routes", held_out), ("training routes", ~held_out)):
         rows = np.flatnonzero(standing & split)
@@ -104,10 +125,9 @@ def main() -> int:
         if len(rows) == 0:
             print(f"{title}: no standing frames")
             continue
-        model_speed, label_speed = read(model, dataset, rows)
         groups = {"a route's first second": first[rows]}
         groups |= {f"leading {kind}": leading[rows] == kind for kind in sorted(set(leading[rows]))}
-        report(title, model_speed, label_speed, groups)
+        report(title, read(model, dataset, rows), horizon, groups)
     return 0
 
 
