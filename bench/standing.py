@@ -9,10 +9,9 @@ the front camera as the agent sees it, and prints how often the expert's labels 
 own desired speed at or over STOP_BELOW), how often the model's do, and the mean desired speed of
 each, overall, at the routes' first frames and by the labels' leading type, and the travel to the
 last waypoint, where a start shows first (a waypoint weighting that makes the far points cheap
-hides it there too). A model that cannot
-tell a start from a wait predicts about the same speed on both, and whether that clears the stop
-rule decides whether it drives off anywhere. Needs a run of `drivebuckets train` and its index;
-minutes on 2 cores. Not part of `make bench`.
+hides it there too). A model that cannot tell a start from a wait predicts about the same speed on
+both, and whether that clears the stop rule decides whether it drives off anywhere. Needs a run of
+`drivebuckets train` and its index; minutes on 2 cores. Not part of `make bench`.
 
     python bench/standing.py demo_out/run/checkpoint.pt demo_out/data/index.parquet
 """
