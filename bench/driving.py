@@ -6,11 +6,13 @@ so an interrupted bench rerun with the same --out finishes the rest.
 
 from __future__ import annotations
 
+import argparse
 import json
 import time
 from pathlib import Path
 
 from cli.main import main as drivebuckets
+from datagen.validate import finite_float
 
 
 def run(command: list[str]) -> None:
@@ -42,6 +44,15 @@ def train(index: Path, folder: Path, flags: list[str]) -> None:
         return
     resume = ["--resume"] if (folder / "checkpoint.pt").exists() else []
     run(["train", "--index", str(index), "--out", str(folder), *resume, *flags])
+
+
+def creep_seconds(text: str) -> float:
+    """argparse's type for a bench's --creep: refused as it is parsed (exit 2), not by the first
+    `drivebuckets eval`, after the collection and the trainings."""
+    value = finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative number of seconds, got {text!r}")
+    return value
 
 
 def drives(creep: float | None) -> dict[str, tuple[str, ...]]:

@@ -17,7 +17,8 @@ import csv
 import json
 from pathlib import Path
 
-from driving import drives, evaluate, prepare, train  # bench/driving.py, this script's neighbour
+# bench/driving.py, this script's neighbour
+from driving import creep_seconds, drives, evaluate, prepare, train
 
 from cli.report import COLUMNS, machine
 
@@ -33,7 +34,7 @@ def main() -> None:
     parser.add_argument("--model", default="tiny")
     parser.add_argument("--encoder", default="cnn")
     parser.add_argument(
-        "--creep", type=float, help="also drive each checkpoint with the creep rule after S s"
+        "--creep", type=creep_seconds, help="also drive each checkpoint with the creep rule after S s"
     )
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()

@@ -26,7 +26,9 @@ import json
 from pathlib import Path
 
 import numpy as np
-from driving import drives, evaluate, prepare, train  # bench/driving.py, this script's neighbour
+
+# bench/driving.py, this script's neighbour
+from driving import creep_seconds, drives, evaluate, prepare, train
 
 from cli.report import machine
 
@@ -78,7 +80,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--study", choices=tuple(STUDIES), default="recipe")
     parser.add_argument(
-        "--creep", type=float, help="also drive each run with the creep rule after S s stopped"
+        "--creep", type=creep_seconds, help="also drive each run with the creep rule after S s stopped"
     )
     args = parser.parse_args()
     if args.seeds < 2:

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import hashlib
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -272,3 +274,24 @@ def test_a_shard_cut_short_after_indexing_is_found_before_training(train_index, 
         capsys, ["train", "--index", data / "index.parquet", "--out", run, *TINY_RUN], str(shard), "bytes"
     )
     assert not run.exists()
+
+
+@pytest.mark.parametrize("bench", ["recipe.py", "learning_curve.py"])
+@pytest.mark.parametrize("creep", ["-1", "nan"])
+def test_a_driving_bench_refuses_a_bad_creep_before_it_collects_anything(tmp_path, bench, creep):
+    """bench/recipe.py and bench/learning_curve.py run for an hour and more: a --creep that
+    `drivebuckets eval` would refuse is refused as it is parsed (exit 2, one error line), not after
+    the collection and the trainings, and no output folder is made."""
+    root = Path(__file__).resolve().parent.parent
+    out = tmp_path / "bench_out"
+    done = subprocess.run(
+        [sys.executable, str(root / "bench" / bench), "--out", str(out), "--creep", creep],
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, PYTHONPATH=str(root)),
+        timeout=60,  # a bench that took the value would start collecting: a failure, not a hang
+    )
+    assert done.returncode == 2, done.stderr
+    errors = [line for line in done.stderr.splitlines() if "error:" in line]
+    assert len(errors) == 1 and "--creep" in errors[0] and "Traceback" not in done.stderr
+    assert not out.exists()
