@@ -10,7 +10,9 @@ own desired speed at or over STOP_BELOW), how often the model's do, and the mean
 each, overall, at the routes' first frames and by the labels' leading type, and the travel to the
 last waypoint, where a start shows first (a waypoint weighting that makes the far points cheap
 hides it there too). A model that cannot tell a start from a wait predicts about the same speed on
-both, and whether that clears the stop rule decides whether it drives off anywhere. Needs a run of
+both, and whether that clears the stop rule decides whether it drives off anywhere. With a stand
+head (model/model.py) it also prints how often the head says go, and how often the agent then
+drives off (the waypoints' speed over the rule, or the head's go). Needs a run of
 `drivebuckets train` and its index; minutes on 2 cores. Not part of `make bench`.
 
     python bench/standing.py demo_out/run/checkpoint.pt demo_out/data/index.parquet
@@ -29,9 +31,9 @@ import torch
 from buckets.definitions import Thresholds
 from buckets.index import data_root
 from datagen.errors import InputError
-from model.agent import STOP_BELOW, desired_speed
 from model.checkpoints import load_model
 from model.dataset import DatasetConfig, ShardDataset, collate
+from model.model import STOP_BELOW, desired_speed
 from model.train_data import read_index
 from model.validation import held_out_routes
 
@@ -48,21 +50,26 @@ class Readings:
     label_speed: np.ndarray
     model_travel: np.ndarray
     label_travel: np.ndarray
+    head_goes: np.ndarray | None  # the stand head says "go" (None: a model without the head)
 
 
 @torch.no_grad()
 def read(model, dataset: ShardDataset, rows: np.ndarray, batch: int = 64) -> Readings:
     """The model's and the labels' readings on `rows`."""
-    predicted, labelled = [], []
+    predicted, labelled, goes = [], [], []
     for start in range(0, len(rows), batch):
         samples = collate([dataset[int(r)] for r in rows[start : start + batch]])
         samples.pop("row")
-        predicted.append(model(samples)["waypoints"].numpy())
+        out = model(samples)
+        predicted.append(out["waypoints"].numpy())
         labelled.append(samples["waypoints"].numpy())
+        if "stand" in out:
+            goes.append(out["stand"].numpy() < 0.0)
     ours, theirs = np.concatenate(predicted), np.concatenate(labelled)
     return Readings(
-        *(np.array([desired_speed(w) for w in waypoints]) for waypoints in (ours, theirs)),
+        *(desired_speed(waypoints) for waypoints in (ours, theirs)),
         *(np.hypot(*waypoints[:, -1].T) for waypoints in (ours, theirs)),
+        np.concatenate(goes) if goes else None,
     )
 
 
@@ -81,12 +88,20 @@ def report(title: str, r: Readings, horizon: float, groups: dict[str, np.ndarray
         f"(the expert's {r.label_travel[go].mean():.2f} m), "
         f"where it stays {r.model_travel[~go].mean():.2f} m (the expert's {r.label_travel[~go].mean():.2f} m)"
     )
+    if r.head_goes is not None:
+        drives = goes | r.head_goes  # what the agent does: the stand head overrules the stop rule
+        print(
+            f"  its stand head says go where the expert goes on {r.head_goes[go].mean():.1%}, where it "
+            f"stays on {r.head_goes[~go].mean():.1%}; the agent drives off on {drives[go].mean():.1%} "
+            f"and {drives[~go].mean():.1%}"
+        )
     for name, member in groups.items():
         if member.any():
             print(
                 f"  {name:<22} {int(member.sum()):>5} frames: expert goes {go[member].mean():6.1%}, "
                 f"model {goes[member].mean():6.1%} (its speed {r.model_speed[member].mean():.2f} m/s, "
                 f"travel at {horizon:g} s {r.model_travel[member].mean():.2f} m)"
+                + ("" if r.head_goes is None else f", head go {r.head_goes[member].mean():6.1%}")
             )
 
 

@@ -7,6 +7,7 @@ import functools
 import json
 import sys
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 from tqdm import tqdm
@@ -72,7 +73,8 @@ def resolve_agent(args: argparse.Namespace) -> tuple[Callable[[], Agent], str]:
         raise InputError("--observation-noise must not be negative")
     if args.observation_noise > 0 and args.agent != "expert":
         raise InputError("--observation-noise applies to the expert only")
-    for flag, value in (("--early-stop", args.early_stop), ("--creep", args.creep)):
+    learned = {"--early-stop": args.early_stop, "--creep": args.creep, "--start-speed": args.start_speed}
+    for flag, value in learned.items():
         if value is not None and value < 0:  # finite: argparse's type saw to that
             raise InputError(f"{flag} must be a non-negative number, got {value}")
         if value is not None and args.agent in AGENTS:
@@ -89,6 +91,8 @@ def resolve_agent(args: argparse.Namespace) -> tuple[Callable[[], Agent], str]:
 
     load_model(path)  # a missing or foreign file is refused here, not in every worker
     config = AgentConfig(early_stop_m=args.early_stop, creep_after_s=args.creep)
+    if args.start_speed is not None:
+        config = replace(config, start_speed=args.start_speed)
     return functools.partial(LearnedAgent, path, config), path.parent.name
 
 

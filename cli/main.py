@@ -140,6 +140,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="learned agent: after S seconds at a standstill, creep forward for a moment (TF++'s rule)",
     )
+    ev.add_argument(
+        "--start-speed",
+        type=finite_float,
+        metavar="V",
+        help="learned agent: the m/s it drives at where its waypoints say stop and its stand head"
+        " says go (default 2; 0: the stop rule alone)",
+    )
     ev.set_defaults(run=_eval)
     view = groups.add_parser("view", help="render a shard to a preview video or contact sheet")
     view.add_argument("shard", type=Path, help="a shard (.mcap) written by datagen collect")

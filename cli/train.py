@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from datagen.validate import finite_float, output_folder
-from model.model import ACCEL, CONFIGURATIONS, ENCODERS, SIZES
+from model.model import ACCEL, CONFIGURATIONS, ENCODERS, SIZES, ModelConfig
 from model.shard_cache import DEFAULT_CAP
 
 
@@ -111,6 +111,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="P",
         help="waypoint k's squared error weighs 1/k**P (the path's 1/k; 1 weighs them alike)",
     )
+    parser.add_argument(
+        "--stand-loss",
+        type=finite_float,
+        default=ModelConfig.stand_loss,
+        metavar="W",
+        help="weight of the stand head (does the expert stand now, from the images alone; the agent"
+        " starts where it says no); 0: no head",
+    )
     parser.add_argument("--equalize-night", action="store_true", help="histogram-equalise night images")
     parser.add_argument("--clip-weights", type=Path, help="pretrained CLIP vision weights (a local file)")
     parser.add_argument("--seed", type=int, default=0)
@@ -160,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
         path_loss=args.path_loss,
         horizon_weighting=args.horizon_weighting,
         waypoint_power=args.waypoint_power,
+        stand_loss=args.stand_loss,
         equalize_night=args.equalize_night,
         clip_weights=args.clip_weights,
         seed=args.seed,

@@ -6,7 +6,8 @@ trained on), feeds the image, the next two route target points, the speed and th
 since its last prediction to the model, and keeps the predicted path in world coordinates. Every
 tick (20 Hz) the expert's RouteFollower steers along that path, interpolated to 0.1 m, and drives
 towards the speed the waypoints imply: twice the distance between the first and the third waypoint
-(0.5 s apart), zero under 0.4 m/s (the public CarLLaVA / TransFuser++ rule). Judging a model
+(0.5 s apart), zero under 0.4 m/s (the public CarLLaVA / TransFuser++ rule), unless the model's
+stand head, which reads the images alone, sees no reason to stand: then `start_speed`. Judging a model
 through the expert's controllers means its score measures its plan, not a different controller. A
 model trained without the path loss (the paper's output ablation) steers along its waypoints
 instead.
@@ -14,7 +15,8 @@ instead.
 `early_stop_m` is the paper's trick for long leaderboard routes (stop for good once that far along
 and driving straight); it is off by default. `creep_after_s` is the public TF++/SimLingo agents'
 creep rule: after that long at a standstill, drive at `creep_speed` for `creep_s` whatever the
-model says, then listen to it again. A camera-only agent has no privileged hazard check to gate it
+model says, then listen to it again: a timer, where the stand head is the model's own decision.
+A camera-only agent has no privileged hazard check to gate it
 (TF++ asks its LiDAR), so the rule can push into whatever keeps the model waiting; off unless
 configured, and measured on its own (the demo drives its model with and without it, and
 bench/learning_curve.py does with --creep).
@@ -33,14 +35,14 @@ from datagen.camera.camera import CameraSpec
 from datagen.camera.render import Renderer
 from datagen.camera.weather import Weather
 from datagen.collect import CollectConfig
-from datagen.shards.labels import WAYPOINT_DT, from_ego, to_ego
+from datagen.shards.labels import from_ego, to_ego
 from expert.controllers import RouteFollower
 from expert.plan import Hazards, LeadingObject, Plan
 from expert.world import Control, WorldView
 from model.dataset import decode_rgb, image_tensor
+from model.model import STOP_BELOW, desired_speed
 from model.train import load_model
 
-STOP_BELOW = 0.4  # m/s: a desired speed under this is a stop
 JPEG_QUALITY = CollectConfig().jpeg_quality  # what the collector writes
 
 
@@ -51,12 +53,10 @@ class AgentConfig:
     creep_after_s: float | None = None  # creep after this long stopped (None: never)
     creep_speed: float = 2.0  # m/s
     creep_s: float = 1.5  # seconds of a creep
+    # m/s where the waypoints' speed is under STOP_BELOW and the stand head says "go" (0: the stop
+    # rule alone, as for a model without the head)
+    start_speed: float = 2.0
     threads: int = 1  # torch threads: eval runs one agent per worker process
-
-
-def desired_speed(waypoints: np.ndarray, dt: float = WAYPOINT_DT) -> float:
-    """The speed the waypoints imply: the distance from the first to the third over their 2 dt."""
-    return float(np.linalg.norm(waypoints[2] - waypoints[0]) / (2 * dt))
 
 
 def densify(points: np.ndarray, spacing: float = 0.1) -> np.ndarray:
@@ -100,6 +100,8 @@ class LearnedAgent:
         self.previous: torch.Tensor | None = None
         self.path_world: np.ndarray | None = None
         self.speed = 0.0
+        self.stands = True  # the stand head's verdict (a model without one: the stop rule decides)
+        self.starts = 0  # predictions where the stand head overruled the stop rule
         self.last_speed: float | None = None  # the ego's speed at the previous prediction
         self.driven, self.last_xy, self.stopped = 0.0, None, False
         self.still_s, self.creep_left_s, self.creeps = 0.0, 0.0, 0
@@ -125,7 +127,8 @@ class LearnedAgent:
         return control
 
     def _target_speed(self, speed: float, dt: float) -> float:
-        """The waypoints' speed (zero under STOP_BELOW), or the creep speed while a creep lasts."""
+        """The waypoints' speed; under STOP_BELOW zero, or the start speed where the stand head sees
+        no reason to stand; the creep speed while a creep lasts."""
         c = self.config
         self.still_s = self.still_s + dt if speed < STOP_BELOW else 0.0
         if self.creep_left_s <= 0.0 and c.creep_after_s is not None and self.still_s >= c.creep_after_s:
@@ -134,7 +137,9 @@ class LearnedAgent:
         if self.creep_left_s > 0.0:
             self.creep_left_s -= dt
             return c.creep_speed
-        return self.speed if self.speed >= STOP_BELOW else 0.0
+        if self.speed >= STOP_BELOW:
+            return self.speed
+        return 0.0 if self.stands else c.start_speed
 
     @torch.no_grad()
     def _predict(self, view: WorldView) -> None:
@@ -158,7 +163,10 @@ class LearnedAgent:
         out = self.model({k: v.to(self.device) for k, v in batch.items()})
         path = out["path"][0].cpu().numpy()
         waypoints = out["waypoints"][0].cpu().numpy()
-        self.speed = desired_speed(waypoints)
+        self.speed = float(desired_speed(waypoints))
+        if "stand" in out:
+            self.stands = bool(out["stand"][0] >= 0.0)  # a probability of at least one half
+            self.starts += int(self.speed < STOP_BELOW and not self.stands and self.config.start_speed > 0)
         # A model trained without the path loss (the output ablation) steers along its waypoints.
         steer_along = path if cfg.path_loss > 0 else waypoints
         if np.hypot(*steer_along[-1]) >= 1.0:

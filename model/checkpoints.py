@@ -164,7 +164,7 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[Ca
         known = {f.name for f in fields(ModelConfig)}
         # checkpoints from before these fields existed: the speed prior, the acceleration input and
         # its queries, the image positions, the acceleration prior, the fixed measurement scales,
-        # the waypoints' own horizon weighting
+        # the waypoints' own horizon weighting, the stand head
         stored = {
             "speed_prior": False,
             "accel_input": False,
@@ -173,6 +173,7 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[Ca
             "accel_prior": False,
             "fixed_scales": False,
             "waypoint_power": 1.0,
+            "stand_loss": 0.0,
             **state["model_config"],
         }
         mcfg = ModelConfig(**{k: v for k, v in stored.items() if k in known})

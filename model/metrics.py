@@ -24,6 +24,7 @@ METRICS = (
     "loss",
     "loss_path",
     "loss_waypoints",
+    "loss_stand",
     "samples_per_s",
     "train_seconds",
     "val_loss",
@@ -32,7 +33,7 @@ METRICS = (
     "val_path_l2_1s",
     "val_path_l2_2s",
 )
-LOSSES = ("loss", "loss_path", "loss_waypoints")
+LOSSES = ("loss", "loss_path", "loss_waypoints", "loss_stand")  # the last 0 without the stand head
 
 
 class LossWindow:
@@ -44,7 +45,8 @@ class LossWindow:
         self.started = time.perf_counter()
 
     def add(self, out: dict[str, torch.Tensor]) -> None:
-        losses = torch.stack([out[name].detach().float() for name in LOSSES])
+        zero = torch.zeros((), device=out["loss"].device)
+        losses = torch.stack([out.get(name, zero).detach().float() for name in LOSSES])
         self.sums = losses if self.sums is None else self.sums.add_(losses)
         self.steps += 1
 

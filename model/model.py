@@ -108,6 +108,22 @@ the start of 9 / 11 routes against 6 / 1: on held-out standing frames it predict
 the expert went and 0.12 where it stayed (0.37 and 0.17 at 1/k), further under the 0.4 m/s stop
 rule: the more surely it reads the first waypoints, the more surely a standing car learns the
 standing frames' mean, which is to stay (docs/results.md, "Standing still").
+
+So whether a standing car goes is asked of a head that cannot see that it stands. The stand query
+sits between the image tokens and the measurement token, and the decoder is causal: it reads the
+images and nothing of the ego's speed, acceleration or target points. Its output is the logit that
+the expert stands now (its waypoints imply a speed under STOP_BELOW), learned by a cross-entropy
+weighted `stand_loss`; where the waypoints say stop and the head sees no reason to, the agent
+starts (model/agent.py). A regression that reads the speed learns that a standing car stays; a
+classifier that does not has to find the reason in the image, the light, the sign, the car or the
+walker, and what it learns from the moving frames (where a clear road means go) carries to a
+standing start. On the demo's data (10490b1's, its TrainConfig, 2,500 steps, seeds 0 / 1) the head
+says go on all 10 held-out route-start frames and on none of the 34 at a stop sign, and also behind
+most vehicles and obstacles the expert waited behind (85-90 %); on the 16 eval routes the model
+stands at the start of 1 / 0 routes (9 / 11 without the head) and drives DS(B2D) 53.2 / 61.3
+(10.1 / 5.5), 53.5 / 59.3 with the creep rule beside (60.9 / 62.1), held-out error at 1 s 0.42 /
+0.49 m (0.44 / 0.45). Weighted 0.5, not 0.1 (seed 0): it says go more often everywhere, 55.5,
+blocked 1.
 """
 
 from __future__ import annotations
@@ -128,6 +144,7 @@ MEASUREMENTS = 5  # two target points (x, y) and the speed; the acceleration mak
 # What each measurement is divided by (`fixed_scales`): target points (m), the speed (m/s), the
 # acceleration (m/s²), so that each is of order one on the data.
 MEASUREMENT_SCALES = (25.0, 25.0, 25.0, 25.0, 10.0, 3.0)
+STOP_BELOW = 0.4  # m/s: waypoints implying a speed under this mean "stand" (the public CarLLaVA / TF++ rule)
 
 
 ENCODERS = ("vit", "cnn")
@@ -185,12 +202,17 @@ class ModelConfig:
     image_positions: bool = True
     # Measurements divided by MEASUREMENT_SCALES, not batch-normalised (see the docstring)
     fixed_scales: bool = True
+    # Weight of the stand head's cross-entropy: from the images alone, does the expert stand now
+    # (its waypoints' speed under STOP_BELOW)? 0: no such head (see the docstring)
+    stand_loss: float = 0.1
 
     def __post_init__(self) -> None:
         if self.configuration not in CONFIGURATIONS:
             raise ValueError(f"configuration must be one of {CONFIGURATIONS}, got {self.configuration!r}")
         if self.encoder not in ENCODERS:
             raise ValueError(f"encoder must be one of {ENCODERS}, got {self.encoder!r}")
+        if not self.stand_loss >= 0:
+            raise ValueError(f"stand_loss must be a non-negative number, got {self.stand_loss}")
         if self.accel_queries and not self.accel_input:
             raise ValueError("accel_queries needs accel_input: it lifts the measured acceleration")
         if self.tile % self.patch or (self.grid * self.tiles) % 2 or (self.grid * self.rear_tiles) % 2:
@@ -411,6 +433,10 @@ class CarLLaVA(nn.Module):
         self.measurement = mlp(measured, cfg.dim, cfg.dim)
         self.accel_query = nn.Linear(1, cfg.dim) if cfg.accel_queries else None
         self.queries = nn.Parameter(torch.randn(cfg.path_points + cfg.waypoints, cfg.dim) * 0.02)
+        # the stand query sits between the image tokens and the measurement token: the decoder is
+        # causal, so it reads the images and nothing of the ego's own speed
+        self.stand_query = nn.Parameter(torch.randn(cfg.dim) * 0.02) if cfg.stand_loss > 0 else None
+        self.stand_head = mlp(cfg.dim, cfg.dim, 1) if cfg.stand_loss > 0 else None
         self.blocks = nn.ModuleList(LlamaBlock(cfg) for _ in range(cfg.layers))
         self.norm = RMSNorm(cfg.dim)
         self.path_head = mlp(cfg.dim, cfg.dim, 2)
@@ -444,8 +470,9 @@ class CarLLaVA(nn.Module):
         return tokens.flatten(1, 2)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Predicted `path` (B, 20, 2) and `waypoints` (B, 10, 2) in the ego frame; with labels in the
-        batch also `loss`, `loss_path` and `loss_waypoints` (mean squared error)."""
+        """Predicted `path` (B, 20, 2) and `waypoints` (B, 10, 2) in the ego frame, and with the stand
+        head the logit `stand` (B,) that the expert stands now; with labels in the batch also `loss`,
+        `loss_path` and `loss_waypoints` (mean squared error) and `loss_stand` (cross-entropy)."""
         cfg = self.cfg
         tokens = [self.image_tokens(batch["image"], cfg.tiles)]
         second = {"C1T2": ("image_prev", cfg.tiles), "C2T1": ("image_rear", cfg.rear_tiles)}
@@ -454,6 +481,8 @@ class CarLLaVA(nn.Module):
             views = self.view_embedding.weight
             tokens = [tokens[0] + views[0], self.image_tokens(batch[key], tiles) + views[1]]
         b = tokens[0].shape[0]
+        if self.stand_query is not None:
+            tokens.append(self.stand_query.expand(b, 1, -1))
         measured = [batch["target_points"].flatten(1), batch["speed"].view(b, 1)]
         if cfg.accel_input:
             measured.append(batch["accel"].view(b, 1))
@@ -483,10 +512,17 @@ class CarLLaVA(nn.Module):
             travel = straight_on(speed, accel, ahead)
             waypoints = waypoints + F.pad(travel.unsqueeze(-1), (0, 1))
         result = {"path": path, "waypoints": waypoints}
+        if self.stand_head is not None:
+            stand_at = -(cfg.path_points + cfg.waypoints) - 2  # before the measurement token
+            result["stand"] = self.stand_head(self.norm(x[:, stand_at])).float().squeeze(-1)
         if "path" in batch and "waypoints" in batch:
             result["loss_path"] = self._squared_error(path, batch["path"])
             result["loss_waypoints"] = self._squared_error(waypoints, batch["waypoints"], cfg.waypoint_power)
             result["loss"] = cfg.path_loss * result["loss_path"] + result["loss_waypoints"]
+            if self.stand_head is not None:
+                stands = (desired_speed(batch["waypoints"].float(), cfg.waypoint_dt) < STOP_BELOW).float()
+                result["loss_stand"] = F.binary_cross_entropy_with_logits(result["stand"], stands)
+                result["loss"] = result["loss"] + cfg.stand_loss * result["loss_stand"]
         return result
 
     def _squared_error(self, predicted: torch.Tensor, true: torch.Tensor, power: float = 1.0) -> torch.Tensor:
@@ -513,6 +549,12 @@ def _init(module: nn.Module) -> None:
             nn.init.zeros_(module.bias)
     elif isinstance(module, nn.Embedding):
         nn.init.normal_(module.weight, std=0.02)
+
+
+def desired_speed(waypoints, dt: float = WAYPOINT_DT):
+    """The speed waypoints (..., K, 2) imply: the distance from the first to the third over their
+    2 dt (what the learned agent drives at). Numpy arrays or tensors."""
+    return ((waypoints[..., 2, :] - waypoints[..., 0, :]) ** 2).sum(-1) ** 0.5 / (2 * dt)
 
 
 def straight_on(speed: torch.Tensor, accel: torch.Tensor, seconds: torch.Tensor | float) -> torch.Tensor:

@@ -100,6 +100,7 @@ class TrainConfig:
     accel: str = "token"  # the ego's acceleration: "token" (beside the speed), "none", or "queries" (ACCEL)
     horizon_weighting: bool = True  # each point's squared error weighted by 1/k (model/model.py)
     waypoint_power: float = 2.0  # ...a waypoint's by 1/k**waypoint_power (the path's stays 1/k)
+    stand_loss: float = ModelConfig.stand_loss  # the stand head's weight (model/model.py); 0: no head
     camera: str = "mixed"  # front | augmented | mixed (see model/dataset.py)
     aug_prob: float = 0.5  # mixed: the share of draws seen through the shifted camera
     equalize_night: bool = False
@@ -131,6 +132,8 @@ class TrainConfig:
             raise InputError(f"--val-fraction must lie in [0, 1), got {self.val_fraction}")
         if not (math.isfinite(self.waypoint_power) and self.waypoint_power >= 0):
             raise InputError(f"--waypoint-power must be a number >= 0, got {self.waypoint_power}")
+        if not (math.isfinite(self.stand_loss) and self.stand_loss >= 0):
+            raise InputError(f"--stand-loss must be a number >= 0, got {self.stand_loss}")
         if not 0.0 <= self.aug_prob <= 1.0:
             raise InputError(f"--aug-prob must lie in [0, 1], got {self.aug_prob}")
         if self.lr <= 0:
@@ -313,6 +316,7 @@ def _configs(cfg: TrainConfig) -> tuple[ModelConfig, DatasetConfig]:
         path_loss=cfg.path_loss,
         horizon_weighting=cfg.horizon_weighting,
         waypoint_power=cfg.waypoint_power,
+        stand_loss=cfg.stand_loss,
         **ACCEL[cfg.accel],
     )
     dcfg = DatasetConfig(

@@ -6,14 +6,15 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 import model.agent as agent_module
 from cli.main import main
 from datagen.drive import drive_route
 from datagen.routes.file import RouteFile
 from datagen.shards.reader import ShardReader
-from model.agent import AgentConfig, LearnedAgent, densify, desired_speed
-from model.model import CarLLaVA
+from model.agent import AgentConfig, LearnedAgent, densify
+from model.model import CarLLaVA, desired_speed
 from model.train import TrainConfig, train
 
 ENDINGS = {
@@ -104,11 +105,13 @@ def test_creep_rule_moves_a_model_that_would_stand_for_good(checkpoint, routes, 
     with it (after 2 s standing) it creeps forward for 1.5 s at a time, and only then."""
     monkeypatch.setattr(agent_module, "desired_speed", lambda waypoints: 0.0)
     route = RouteFile.load(routes / "StopSign-train-0000.toml")
-    standing = LearnedAgent(checkpoint)
+    standing = LearnedAgent(checkpoint, AgentConfig(start_speed=0.0))  # the stand head not asked
     seen = []
     drive_route(route, standing, map_cache, observer=lambda tick: seen.append(tick.view.ego.speed))
     assert max(seen) < 0.1 and standing.creeps == 0
-    agent = LearnedAgent(checkpoint, AgentConfig(creep_after_s=2.0, creep_speed=2.0, creep_s=1.5))
+    agent = LearnedAgent(
+        checkpoint, AgentConfig(creep_after_s=2.0, creep_speed=2.0, creep_s=1.5, start_speed=0.0)
+    )
     ticks = []
     drive_route(
         route, agent, map_cache, observer=lambda tick: ticks.append((tick.view.time, tick.view.ego.speed))
@@ -116,6 +119,37 @@ def test_creep_rule_moves_a_model_that_would_stand_for_good(checkpoint, routes, 
     moving = [t for t, v in ticks if v > 0.1]
     assert agent.creeps >= 2 and moving and moving[0] >= 2.0  # not before 2 s of standing
     assert max(v for _, v in ticks) < 2.5  # a creep, not a drive
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize("stands", [True, False])
+def test_the_stand_head_decides_whether_a_car_the_waypoints_would_hold_drives_off(
+    checkpoint, routes, map_cache, monkeypatch, stands
+):
+    """The waypoints are taken to ask for 0 m/s. Where the stand head says "stand" the car stays put;
+    where it says "go" it drives off at once at the start speed, and keeps to it; without a start
+    speed the stop rule alone holds it."""
+    monkeypatch.setattr(agent_module, "desired_speed", lambda waypoints: 0.0)
+    forward = CarLLaVA.forward
+
+    def head_says(self, batch):
+        out = forward(self, batch)
+        return out | {"stand": torch.full_like(out["stand"], 5.0 if stands else -5.0)}
+
+    monkeypatch.setattr(CarLLaVA, "forward", head_says)
+    route = RouteFile.load(routes / "StopSign-train-0000.toml")
+    for config, moves in ((AgentConfig(start_speed=1.5), not stands), (AgentConfig(start_speed=0.0), False)):
+        agent, ticks = LearnedAgent(checkpoint, config), []
+        drive_route(
+            route,
+            agent,
+            map_cache,
+            observer=lambda tick, seen=ticks: seen.append((tick.view.time, tick.view.ego.speed)),
+        )
+        moving = [t for t, v in ticks if v > 0.1]
+        assert bool(moving) == moves and (agent.starts > 0) == moves
+        if moves:
+            assert moving[0] < 1.0 and 1.2 < max(v for _, v in ticks) < 1.8  # at once, at the start speed
 
 
 @pytest.mark.e2e
@@ -146,6 +180,8 @@ def test_bad_agent_options_are_refused_before_driving(checkpoint, routes, tmp_pa
         (["--agent", str(checkpoint), "--creep", "-1"], "--creep must be a non-negative number"),
         (["--agent", str(checkpoint), "--creep", "nan"], "--creep: must be a finite number"),
         (["--agent", "expert", "--creep", "5"], "--creep applies to a learned agent only"),
+        (["--agent", str(checkpoint), "--start-speed", "-2"], "--start-speed must be a non-negative"),
+        (["--agent", "naive", "--start-speed", "2"], "--start-speed applies to a learned agent only"),
     ):
         assert main(["eval", str(routes), "--out", str(tmp_path / "eval"), *flags]) == 2
         err = capsys.readouterr().err.strip().splitlines()

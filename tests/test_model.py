@@ -67,7 +67,7 @@ def test_tiny_model_overfits_one_batch():
     data = batch(8)
     optimiser = torch.optim.AdamW(model.parameters(), lr=2e-3)
     first = None
-    for _ in range(150):
+    for _ in range(200):
         loss = model(data)["loss"]
         first = first if first is not None else loss.item()
         optimiser.zero_grad()
@@ -185,7 +185,7 @@ def test_the_waypoint_loss_weighs_a_near_miss_by_the_square_of_its_horizon():
 def test_waypoints_only_ablation_ignores_the_path_loss():
     model = build_model(model_config("tiny", path_loss=0.0)).eval()
     out = model(batch())
-    assert torch.allclose(out["loss"], out["loss_waypoints"])
+    assert torch.allclose(out["loss"], out["loss_waypoints"] + model.cfg.stand_loss * out["loss_stand"])
 
 
 def test_same_seed_same_weights():
@@ -331,3 +331,51 @@ def test_accel_queries_hand_the_acceleration_to_the_waypoints_past_the_measureme
         assert torch.allclose(wp[0], wp[1]) != queries
     with pytest.raises(ValueError, match="accel_queries needs accel_input"):
         model_config("tiny", accel_queries=True, accel_input=False)
+
+
+def test_the_stand_head_reads_the_images_alone_and_learns_whether_the_expert_stands():
+    """The stand query sits before the measurement token in a causal decoder: a car's own speed,
+    acceleration and target points cannot reach it (what the agent's start overrules at a standstill
+    has to come from what the camera sees), while the images do. Its label is whether the expert's
+    waypoints imply a speed under STOP_BELOW."""
+    model = build_model(model_config("tiny")).eval()
+    b = batch()
+    other_state = dict(b, speed=b["speed"] + 5.0, accel=-b["accel"], target_points=b["target_points"] + 3.0)
+    other_image = dict(b, image=255 - b["image"])
+    with torch.no_grad():
+        out = model(b)
+        assert torch.equal(out["stand"], model(other_state)["stand"])
+        assert not torch.allclose(out["stand"], model(other_image)["stand"])
+        assert not torch.allclose(out["waypoints"], model(other_state)["waypoints"])
+        standing = dict(b, waypoints=torch.zeros(4, 10, 2))  # the expert stays where it stands
+        going = dict(b, waypoints=torch.linspace(0.1, 1.0, 10).view(1, 10, 1).expand(4, 10, 2))
+        for labels, stands in ((standing, 1.0), (going, 0.0)):  # 0.36 m in 0.5 s is 0.72 m/s: going
+            logit = model(labels)["stand"]
+            expected = torch.nn.functional.binary_cross_entropy_with_logits(logit, torch.full((4,), stands))
+            assert model(labels)["loss_stand"].item() == pytest.approx(expected.item())
+    assert "stand" not in build_model(model_config("tiny", stand_loss=0.0))(b)
+
+
+@pytest.mark.e2e  # trains
+def test_the_stand_head_learns_to_tell_a_standing_scene_from_a_moving_one():
+    """Two scenes the images tell apart, one where the expert stands and one where it goes, and the
+    same speed for both: the stand head learns which is which, as a speed-only rule could not."""
+    torch.manual_seed(0)
+    model = build_model(model_config("tiny", encoder="cnn"))
+    b = batch(n=8)
+    b["speed"] = torch.zeros(8)
+    b["accel"] = torch.zeros(8)
+    b["image"][:4] = 40  # dark scenes: the expert stands
+    b["image"][4:] = 200
+    b["waypoints"] = torch.cat(
+        [torch.zeros(4, 10, 2), torch.linspace(0.2, 2.0, 10).view(1, 10, 1).expand(4, 10, 2)]
+    ).contiguous()
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    for _ in range(60):
+        optimizer.zero_grad()
+        model(b)["loss"].backward()
+        optimizer.step()
+    model.eval()
+    with torch.no_grad():
+        stand = model(b)["stand"]
+    assert (stand[:4] > 0).all() and (stand[4:] < 0).all()
