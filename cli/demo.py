@@ -48,7 +48,8 @@ DEFAULT_TRAFFIC = TrafficSpec(vehicles=120, walkers=80)
 # it stays is a fixed point one run falls into and the next does not. 8 per type drove far better
 # in one training run and no better in the next, before the fixed measurement scales. (Those
 # figures are of an earlier venv and of waypoints weighted 1/k; with constraints.txt's packages and
-# 1/k**2, 0.44 / 0.45 m, 9 / 11 routes standing at their start, with creep 60.9 / 62.1.)
+# 1/k**2, 0.44 / 0.45 m, 9 / 11 routes standing at their start, with creep 60.9 / 62.1; with the
+# stand head since, 0.42 / 0.49 m, 1 / 0 routes standing, DS(B2D) 53.2 / 61.3, with creep 53.5 / 59.3.)
 TRAIN_ROUTES = 6
 CREEP_S = 20.0  # the creep rule's wait: shorter than most red phases would creep into red lights
 
