@@ -1,7 +1,7 @@
 """Does a standing model know when to go? A trained model's desired speed on the standing frames of an
 index, against what the expert did, by what the expert was slowing for.
 
-A learned agent stops where the speed its waypoints imply (model/agent.py's `desired_speed`) is
+A learned agent stops where the speed its waypoints imply (model/model.py's `desired_speed`) is
 under STOP_BELOW; a standing car that predicts it stays sees the same scene and predicts the same
 again, so a route it starts on standing can end at RC 0. This reads the model on every standing
 usable frame (under 0.5 m/s) of the held-out routes (and a sample of the training routes), through

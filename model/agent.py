@@ -127,8 +127,7 @@ class LearnedAgent:
         return control
 
     def _target_speed(self, speed: float, dt: float) -> float:
-        """The waypoints' speed; under STOP_BELOW zero, or the start speed where the stand head sees
-        no reason to stand; the creep speed while a creep lasts."""
+        """The model's speed (`_model_speed`), or the creep speed while a creep lasts."""
         c = self.config
         self.still_s = self.still_s + dt if speed < STOP_BELOW else 0.0
         if self.creep_left_s <= 0.0 and c.creep_after_s is not None and self.still_s >= c.creep_after_s:
@@ -137,9 +136,14 @@ class LearnedAgent:
         if self.creep_left_s > 0.0:
             self.creep_left_s -= dt
             return c.creep_speed
+        return self._model_speed()
+
+    def _model_speed(self) -> float:
+        """What the model asks for: the waypoints' speed; under STOP_BELOW zero, or the start speed
+        where the stand head sees no reason to stand."""
         if self.speed >= STOP_BELOW:
             return self.speed
-        return 0.0 if self.stands else c.start_speed
+        return 0.0 if self.stands else self.config.start_speed
 
     @torch.no_grad()
     def _predict(self, view: WorldView) -> None:
@@ -193,12 +197,12 @@ class LearnedAgent:
             path=path,
             path_original=path,
             changed_route=False,
-            target_speed=self.speed,
+            target_speed=self._model_speed(),
             speed_limit=0.0,
             leading=LeadingObject(),
             hazards=Hazards(),
             command=route.command_at(s),
             next_command=route.command_at(s + 20.0),
-            commentary=f"Drive at {self.speed * 3.6:.0f} km/h along the predicted path.",
+            commentary=f"Drive at {self._model_speed() * 3.6:.0f} km/h along the predicted path.",
             route_s=s,
         )

@@ -111,7 +111,8 @@ standing frames' mean, which is to stay (docs/results.md, "Standing still").
 
 So whether a standing car goes is asked of a head that cannot see that it stands. The stand query
 sits between the image tokens and the measurement token, and the decoder is causal: it reads the
-images and nothing of the ego's speed, acceleration or target points. Its output is the logit that
+images and nothing of the ego's speed, acceleration or target points (with C1T2 the previous frame
+is among the images, and motion can be read from the pair). Its output is the logit that
 the expert stands now (its waypoints imply a speed under STOP_BELOW), learned by a cross-entropy
 weighted `stand_loss`; where the waypoints say stop and the head sees no reason to, the agent
 starts (model/agent.py). A regression that reads the speed learns that a standing car stays; a
@@ -128,6 +129,7 @@ blocked 1.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, replace
 
 import torch
@@ -211,8 +213,8 @@ class ModelConfig:
             raise ValueError(f"configuration must be one of {CONFIGURATIONS}, got {self.configuration!r}")
         if self.encoder not in ENCODERS:
             raise ValueError(f"encoder must be one of {ENCODERS}, got {self.encoder!r}")
-        if not self.stand_loss >= 0:
-            raise ValueError(f"stand_loss must be a non-negative number, got {self.stand_loss}")
+        if not (math.isfinite(self.stand_loss) and self.stand_loss >= 0):
+            raise ValueError(f"stand_loss must be a finite number >= 0, got {self.stand_loss}")
         if self.accel_queries and not self.accel_input:
             raise ValueError("accel_queries needs accel_input: it lifts the measured acceleration")
         if self.tile % self.patch or (self.grid * self.tiles) % 2 or (self.grid * self.rear_tiles) % 2:
@@ -435,8 +437,10 @@ class CarLLaVA(nn.Module):
         self.queries = nn.Parameter(torch.randn(cfg.path_points + cfg.waypoints, cfg.dim) * 0.02)
         # the stand query sits between the image tokens and the measurement token: the decoder is
         # causal, so it reads the images and nothing of the ego's own speed
-        self.stand_query = nn.Parameter(torch.randn(cfg.dim) * 0.02) if cfg.stand_loss > 0 else None
-        self.stand_head = mlp(cfg.dim, cfg.dim, 1) if cfg.stand_loss > 0 else None
+        self.stand_query, self.stand_head = None, None
+        if cfg.stand_loss > 0:
+            self.stand_query = nn.Parameter(torch.randn(cfg.dim) * 0.02)
+            self.stand_head = mlp(cfg.dim, cfg.dim, 1)
         self.blocks = nn.ModuleList(LlamaBlock(cfg) for _ in range(cfg.layers))
         self.norm = RMSNorm(cfg.dim)
         self.path_head = mlp(cfg.dim, cfg.dim, 2)

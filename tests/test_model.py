@@ -333,12 +333,15 @@ def test_accel_queries_hand_the_acceleration_to_the_waypoints_past_the_measureme
         model_config("tiny", accel_queries=True, accel_input=False)
 
 
-def test_the_stand_head_reads_the_images_alone_and_learns_whether_the_expert_stands():
+@pytest.mark.parametrize(
+    "config", [{}, {"configuration": "C1T2"}, {"configuration": "C2T1"}, {"accel_queries": True}]
+)
+def test_the_stand_head_reads_the_images_alone_and_learns_whether_the_expert_stands(config):
     """The stand query sits before the measurement token in a causal decoder: a car's own speed,
     acceleration and target points cannot reach it (what the agent's start overrules at a standstill
-    has to come from what the camera sees), while the images do. Its label is whether the expert's
-    waypoints imply a speed under STOP_BELOW."""
-    model = build_model(model_config("tiny")).eval()
+    has to come from what the camera sees), while the images and the query itself do. Its label is
+    whether the expert's waypoints imply a speed under STOP_BELOW."""
+    model = build_model(model_config("tiny", **config)).eval()
     b = batch()
     other_state = dict(b, speed=b["speed"] + 5.0, accel=-b["accel"], target_points=b["target_points"] + 3.0)
     other_image = dict(b, image=255 - b["image"])
@@ -347,9 +350,12 @@ def test_the_stand_head_reads_the_images_alone_and_learns_whether_the_expert_sta
         assert torch.equal(out["stand"], model(other_state)["stand"])
         assert not torch.allclose(out["stand"], model(other_image)["stand"])
         assert not torch.allclose(out["waypoints"], model(other_state)["waypoints"])
+        model.stand_query.add_(1.0)  # the logit is read at the stand query's own place
+        assert not torch.allclose(out["stand"], model(b)["stand"])
+        model.stand_query.sub_(1.0)
         standing = dict(b, waypoints=torch.zeros(4, 10, 2))  # the expert stays where it stands
         going = dict(b, waypoints=torch.linspace(0.1, 1.0, 10).view(1, 10, 1).expand(4, 10, 2))
-        for labels, stands in ((standing, 1.0), (going, 0.0)):  # 0.36 m in 0.5 s is 0.72 m/s: going
+        for labels, stands in ((standing, 1.0), (going, 0.0)):  # 0.28 m in 0.5 s is 0.57 m/s: going
             logit = model(labels)["stand"]
             expected = torch.nn.functional.binary_cross_entropy_with_logits(logit, torch.full((4,), stands))
             assert model(labels)["loss_stand"].item() == pytest.approx(expected.item())

@@ -66,15 +66,16 @@ def test_train_writes_a_checkpoint_metrics_and_validation(index, tmp_path):
 @pytest.mark.e2e
 def test_a_checkpoint_from_before_the_speed_prior_and_acceleration_input_loads_as_it_was(index, tmp_path):
     """Checkpoints written before those fields (and the image positions, the acceleration prior,
-    the fixed measurement scales and the waypoints' weighting) existed name none of them: they load
-    without them, their measurements batch-normalised as then."""
+    the fixed measurement scales, the waypoints' weighting and the stand head) existed name none of
+    them: they load without them, their measurements batch-normalised as then."""
     train(config(index, tmp_path / "run", steps=1))
     path = tmp_path / "run" / "checkpoint.pt"
     state = torch.load(path, weights_only=False)
     dropped = ("speed_prior", "accel_input", "image_positions", "accel_prior", "fixed_scales")
-    dropped += ("waypoint_power",)
+    dropped += ("waypoint_power", "stand_loss")
     state["model_config"] = {k: v for k, v in state["model_config"].items() if k not in dropped}
     del state["model"]["row_position"], state["model"]["column_position"]
+    state["model"] = {k: v for k, v in state["model"].items() if not k.startswith("stand_")}
     norm = {"weight": torch.ones(5), "bias": torch.zeros(5), "running_mean": torch.zeros(5),
             "running_var": torch.ones(5), "num_batches_tracked": torch.tensor(0)}  # fmt: skip
     state["model"].update({f"measurement_norm.{k}": v for k, v in norm.items()})  # 5 measurements, as then
@@ -84,6 +85,7 @@ def test_a_checkpoint_from_before_the_speed_prior_and_acceleration_input_loads_a
     assert not model.cfg.speed_prior and not model.cfg.accel_input and not model.cfg.image_positions
     assert not model.cfg.fixed_scales and isinstance(model.measurement_norm, torch.nn.BatchNorm1d)
     assert model.cfg.waypoint_power == 1.0  # their waypoints were weighted as their path
+    assert model.stand_head is None and model.cfg.stand_loss == 0.0  # the stop rule alone decides
 
 
 @pytest.mark.e2e
@@ -300,6 +302,7 @@ def test_bad_input_exits_2_with_one_line(index, tmp_path, capsys):
         (["--snapshots", "nan"], "minutes must be positive numbers"),
         (["--aug-prob", "1.5"], "--aug-prob must lie in [0, 1]"),
         (["--waypoint-power", "-1"], "--waypoint-power must be a number >= 0"),
+        (["--stand-loss", "-0.1"], "--stand-loss must be a number >= 0"),
         (["--encoder", "cnn", "--clip-weights", str(tmp_path / "w.pt")], "CLIP weights load into the ViT"),
     ):
         assert main(["train", "--index", str(index), "--out", str(tmp_path / "r"), *flags]) == 2
