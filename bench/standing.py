@@ -33,7 +33,7 @@ from buckets.index import data_root
 from datagen.errors import InputError
 from model.checkpoints import load_model
 from model.dataset import DatasetConfig, ShardDataset, collate
-from model.model import STOP_BELOW, desired_speed
+from model.model import STOP_BELOW, desired_speed, says_stand
 from model.train_data import read_index
 from model.validation import held_out_routes
 
@@ -64,7 +64,7 @@ def read(model, dataset: ShardDataset, rows: np.ndarray, batch: int = 64) -> Rea
         predicted.append(out["waypoints"].numpy())
         labelled.append(samples["waypoints"].numpy())
         if "stand" in out:
-            goes.append(out["stand"].numpy() < 0.0)
+            goes.append(~says_stand(out["stand"].numpy()))
     ours, theirs = np.concatenate(predicted), np.concatenate(labelled)
     return Readings(
         *(desired_speed(waypoints) for waypoints in (ours, theirs)),

@@ -40,7 +40,7 @@ from expert.controllers import RouteFollower
 from expert.plan import Hazards, LeadingObject, Plan
 from expert.world import Control, WorldView
 from model.dataset import decode_rgb, image_tensor
-from model.model import STOP_BELOW, desired_speed
+from model.model import STOP_BELOW, desired_speed, says_stand
 from model.train import load_model
 
 JPEG_QUALITY = CollectConfig().jpeg_quality  # what the collector writes
@@ -169,8 +169,8 @@ class LearnedAgent:
         waypoints = out["waypoints"][0].cpu().numpy()
         self.speed = float(desired_speed(waypoints))
         if "stand" in out:
-            self.stands = bool(out["stand"][0] >= 0.0)  # a probability of at least one half
-            self.starts += int(self.speed < STOP_BELOW and not self.stands and self.config.start_speed > 0)
+            self.stands = bool(says_stand(out["stand"][0]))
+            self.starts += int(self.speed < STOP_BELOW and self._model_speed() > 0.0)
         # A model trained without the path loss (the output ablation) steers along its waypoints.
         steer_along = path if cfg.path_loss > 0 else waypoints
         if np.hypot(*steer_along[-1]) >= 1.0:
@@ -192,17 +192,17 @@ class LearnedAgent:
 
     def _as_plan(self, path: np.ndarray, waypoints: np.ndarray) -> Plan:
         """The prediction in the expert's Plan record, so a recorded drive shows the model's path."""
-        route, s = self.episode.route, self.episode.ego_s
+        route, s, asked = self.episode.route, self.episode.ego_s, self._model_speed()
         return Plan(
             path=path,
             path_original=path,
             changed_route=False,
-            target_speed=self._model_speed(),
+            target_speed=asked,
             speed_limit=0.0,
             leading=LeadingObject(),
             hazards=Hazards(),
             command=route.command_at(s),
             next_command=route.command_at(s + 20.0),
-            commentary=f"Drive at {self._model_speed() * 3.6:.0f} km/h along the predicted path.",
+            commentary=f"Drive at {asked * 3.6:.0f} km/h along the predicted path.",
             route_s=s,
         )

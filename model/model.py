@@ -486,6 +486,7 @@ class CarLLaVA(nn.Module):
             tokens = [tokens[0] + views[0], self.image_tokens(batch[key], tiles) + views[1]]
         b = tokens[0].shape[0]
         if self.stand_query is not None:
+            stand_at = sum(t.shape[1] for t in tokens)  # after the images, before the measurements
             tokens.append(self.stand_query.expand(b, 1, -1))
         measured = [batch["target_points"].flatten(1), batch["speed"].view(b, 1)]
         if cfg.accel_input:
@@ -517,7 +518,6 @@ class CarLLaVA(nn.Module):
             waypoints = waypoints + F.pad(travel.unsqueeze(-1), (0, 1))
         result = {"path": path, "waypoints": waypoints}
         if self.stand_head is not None:
-            stand_at = -(cfg.path_points + cfg.waypoints) - 2  # before the measurement token
             result["stand"] = self.stand_head(self.norm(x[:, stand_at])).float().squeeze(-1)
         if "path" in batch and "waypoints" in batch:
             result["loss_path"] = self._squared_error(path, batch["path"])
@@ -553,6 +553,11 @@ def _init(module: nn.Module) -> None:
             nn.init.zeros_(module.bias)
     elif isinstance(module, nn.Embedding):
         nn.init.normal_(module.weight, std=0.02)
+
+
+def says_stand(logit):
+    """The stand head's verdict on its logit (a probability of at least one half). Numpy or torch."""
+    return logit >= 0.0
 
 
 def desired_speed(waypoints, dt: float = WAYPOINT_DT):
