@@ -89,7 +89,12 @@ def resolve_agent(args: argparse.Namespace) -> tuple[Callable[[], Agent], str]:
     from model.agent import AgentConfig, LearnedAgent
     from model.train import load_model
 
-    load_model(path)  # a missing or foreign file is refused here, not in every worker
+    model, _ = load_model(path)  # a missing or foreign file is refused here, not in every worker
+    if args.start_speed is not None and model.stand_head is None:
+        raise InputError(
+            f"{path}: --start-speed needs a model with a stand head (trained with --stand-loss > 0);"
+            " this one has none, so the stop rule alone decides when it drives off"
+        )
     config = AgentConfig(early_stop_m=args.early_stop, creep_after_s=args.creep)
     if args.start_speed is not None:
         config = replace(config, start_speed=args.start_speed)

@@ -145,7 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=finite_float,
         metavar="V",
         help="learned agent: the m/s it drives at where its waypoints say stop and its stand head"
-        " says go (default 2; 0: the stop rule alone)",
+        " says go (default 2; 0: the stop rule alone; a model trained without the head refuses it)",
     )
     ev.set_defaults(run=_eval)
     view = groups.add_parser("view", help="render a shard to a preview video or contact sheet")

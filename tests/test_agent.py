@@ -190,6 +190,22 @@ def test_bad_agent_options_are_refused_before_driving(checkpoint, routes, tmp_pa
 
 
 @pytest.mark.e2e
+def test_start_speed_is_refused_for_a_model_without_a_stand_head(checkpoint, routes, tmp_path, capsys):
+    # A model trained with --stand-loss 0 has no head to overrule the stop rule: the flag would do
+    # nothing, so it is refused rather than silently ignored.
+    state = torch.load(checkpoint, weights_only=False)
+    state["model_config"]["stand_loss"] = 0.0
+    state["model"] = {k: v for k, v in state["model"].items() if not k.startswith("stand_")}
+    headless = tmp_path / "headless.pt"
+    torch.save(state, headless)
+    flags = ["--agent", str(headless), "--start-speed", "2"]
+    assert main(["eval", str(routes), "--out", str(tmp_path / "eval"), *flags]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(headless) in err[0] and "needs a model with a stand head" in err[0], err
+    assert not (tmp_path / "eval").exists()
+
+
+@pytest.mark.e2e
 def test_a_missing_checkpoint_is_refused_before_driving(routes, tmp_path, capsys):
     out = tmp_path / "eval"
     assert (
