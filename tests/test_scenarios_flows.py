@@ -13,6 +13,7 @@ import pytest
 from datagen.drive import drive_route
 from datagen.episode import Episode
 from datagen.routes.generate import catalogue_route
+from datagen.scenarios.base import EGO_ACCEL
 from expert.agents import ExpertAgent, naive_agent
 from expert.plan import LeadingType
 from expert.roadgraph import lane_changes
@@ -115,18 +116,62 @@ def test_expert_turns_through_a_gap_in_the_oncoming_flow_before_it_would_push_on
     assert score.status == "Completed" and collisions(score) == []
 
 
-def test_both_flows_of_the_advanced_junction_reach_the_labels(cache, routes):
+def test_both_flows_of_the_advanced_junction_reach_the_labels(cache):
     # Turning left from the minor road the expert gives way to the near flow (crossing its path)
     # and to the far one (which it joins): a car of each leads the plan in turn, flagged crossing,
     # and the commentary says why the ego waits.
     plans = []
     agent = ExpertAgent()
-    rf = routes["InterurbanAdvancedActorFlow"]
+    rf = catalogue_route("InterurbanAdvancedActorFlow", "train", 1, 0, cache)
     drive_route(rf, agent, cache, observer=lambda tick: plans.append(agent.plan))
     for flow in ("near", "far"):
         led = [p for p in plans if p.leading.type is LeadingType.VEHICLE and f".{flow}." in p.leading.id]
         waiting = [p for p in led if p.hazards.vehicle_crossing and "give way to the car" in p.commentary]
         assert waiting, flow
+
+
+@pytest.mark.parametrize("name", ["InterurbanActorFlow", "InterurbanAdvancedActorFlow"])
+@pytest.mark.parametrize("k", [1, 2])
+def test_a_crossing_flow_is_timed_so_a_blind_driver_meets_it(cache, name, k):
+    # Eval routes of a seed drawn fresh on which a driver blind to the flow got through untouched
+    # while the flow ran untimed (its gaps fell where the ego crossed). Timed as CARLA times a
+    # junction's adversary, the whole stream speeds up or slows down together, its spacing kept,
+    # until a car reaches the crossing as the blind ego does; the expert still gives way to it.
+    rf = catalogue_route(name, "eval", k, 777, cache)
+    ep = Episode(rf, cache)
+    view = ep.reset()
+    agent = naive_agent()
+    agent.reset(ep)
+    flows = ep.scenarios[0].actor_flows
+    spacing, factors = [], []
+    while ep.ego_s < max(f.crosses_at for f in flows) + 5.0 and view.time < 60.0:
+        view = ep.step(agent.act(view))
+        for f in flows:
+            xy = [view.vehicles.xy[view.vehicles.index(v)] for v in f.blind if v in view.vehicles.ids]
+            spacing += [float(np.hypot(*(a - b))) for a, b in zip(xy, xy[1:], strict=False)]
+            factors.append(f.stream_speed / f.speed)
+    assert all(f.timed is not None for f in flows)
+    assert max(factors) - min(factors) > 0.05  # the stream's speed was moved...
+    assert min(spacing) > 0.9 * ep.scenarios[0].p["min_gap"] - 5.0  # ...every car alike: no gap closed
+    hit = [d for d in collisions(drive_route(rf, naive_agent(), cache)) if ".near." in d or ".far." in d
+           or ".oncoming." in d]  # fmt: skip
+    assert hit
+    score = drive_route(rf, ExpertAgent(), cache)
+    assert score.status == "Completed" and collisions(score) == []
+
+
+def test_time_along_the_route_counts_the_pull_away_and_the_turn(cache, routes):
+    # The ego's time to a point on its route, as the flows time themselves to it: from a standstill
+    # it pulls away at EGO_ACCEL (t = sqrt(2 d / a) while under the cruise and curve speeds), and
+    # through a left turn it takes longer than its current speed says.
+    ep = Episode(routes["InterurbanActorFlow"], cache)
+    view = ep.reset()
+    scenario = ep.scenarios[0]
+    assert view.ego.speed == 0.0
+    assert scenario.time_along(view, 0.0, 12.0) == pytest.approx(np.sqrt(2 * 12.0 / EGO_ACCEL), rel=0.05)
+    turn = scenario.actor_flows[0].crosses_at
+    moving = dataclasses.replace(view, ego=dataclasses.replace(view.ego, speed=10.0))
+    assert scenario.time_along(moving, turn - 40.0, turn) > 1.2 * scenario.time_to(moving, turn - 40.0, turn)
 
 
 def test_expert_falls_back_for_a_flow_car_beside_it_and_merges_behind(cache):

@@ -10,6 +10,7 @@ jittered parameters.
 
 from __future__ import annotations
 
+import functools
 import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -19,6 +20,8 @@ import numpy as np
 
 from datagen.scenarios.actors import add_vehicle
 from datagen.validate import is_integer
+from expert.config import SpeedConfig
+from expert.path import DENSE, DensePath
 from expert.roadgraph import approaches, connections, next_roads
 from expert.route import Command, JunctionPassage, Route, junction_passages
 from expert.world import Control, RoadMap, WorldView
@@ -39,6 +42,8 @@ class ScenarioSpec:
 
 
 MERGE_M = 1.0  # a junction path ending this close to the ego's route merges into it
+EGO_ACCEL = 2.0  # m/s², the pull-away `Scenario.time_along` takes the ego to have
+SPEED = SpeedConfig()  # the speeds `time_along` takes a car to drive a route at
 SYNC_UNTIL_M = 20.0  # a synchronised vehicle stops adapting its speed this far from the meeting point
 
 
@@ -115,6 +120,42 @@ class Scenario:
     def time_to(self, view: WorldView, ego_s: float, s: float, floor_speed: float = 3.0) -> float:
         """Seconds until the ego reaches route position s at its current speed (at least floor_speed)."""
         return (s - ego_s) / max(self.ego_speed(view), floor_speed)
+
+    def time_along(self, view: WorldView, ego_s: float, s: float, floor_speed: float = 0.1) -> float:
+        """Seconds until the ego reaches route position s, driven as a car drives the route: from
+        its current speed it speeds up at EGO_ACCEL to the expert's cruise (or holds a faster
+        speed), no faster than the curves allow (SpeedConfig's lateral acceleration, braked for at
+        its curve deceleration). A turn the ego slows into, or pulls out of, is not at its current
+        speed, which is all `time_to` assumes."""
+        if s <= ego_s:
+            return 0.0
+        i, j = self._dense.index(float(ego_s)), self._dense.index(float(s))
+        v0 = self.ego_speed(view)
+        cap = np.minimum(self._envelope[i : j + 1], np.maximum(self._cruise[i : j + 1], v0))
+        x = DENSE * np.arange(len(cap))
+        # v_k^2 = min(v0^2 + 2 a x_k, min over m <= k of cap_m^2 + 2 a (x_k - x_m)): accelerating from
+        # the start or from wherever a cap last held it.
+        v2 = 2.0 * EGO_ACCEL * x + np.minimum(v0 * v0, np.minimum.accumulate(cap * cap - 2.0 * EGO_ACCEL * x))
+        v = np.sqrt(np.maximum(v2, 0.0))
+        # Each step at its mean speed: exact under constant acceleration, from a standstill too.
+        return float(DENSE * np.sum(1.0 / np.maximum(0.5 * (v[:-1] + v[1:]), floor_speed)))
+
+    @functools.cached_property
+    def _dense(self) -> DensePath:
+        return DensePath(self.route, self.map, SPEED)
+
+    @functools.cached_property
+    def _envelope(self) -> np.ndarray:
+        """Per point of the dense path, the most speed that still brakes in time for every curve
+        ahead: min over j >= k of v_curve_j^2 + 2 b (s_j - s_k), as a reversed running minimum."""
+        path, b = self._dense, SPEED.curve_decel
+        ahead = np.minimum.accumulate((path.v_curve**2 + 2.0 * b * path.s)[::-1])[::-1]
+        return np.sqrt(ahead - 2.0 * b * path.s)
+
+    @functools.cached_property
+    def _cruise(self) -> np.ndarray:
+        """The expert's cruise speed along the route: a share of the limit, at most its top speed."""
+        return np.minimum(SPEED.speed_factor * self._dense.limit, SPEED.max_speed)
 
     def spawn_towards(
         self,

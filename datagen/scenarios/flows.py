@@ -10,15 +10,31 @@ source road, as the leaderboard's scenarios clear their source lanes. As the lea
 (constant velocity, ignoring vehicles, lights and signs), a flow vehicle holds its speed and brakes
 for nobody, the ego included, until it reaches the flow's last road (its sink), where SUMO drives it
 again: the ego must find a gap, the flow makes none.
+
+A flow that crosses the ego's route at a junction is timed to it, as CARLA's junction scenarios
+time their adversary (SyncArrival): once the ego is `TIME_FROM_S` from the crossing, the flow car
+that can reach it just before the ego with the least change of speed is picked, and every blind
+flow car takes the speed that keeps that one on time, so the spacing holds. A driver blind to the
+flow meets that car; one that gives way lets it pass and finds the stream at the flow's speed again.
 """
 
 from __future__ import annotations
 
+import math
 import random
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from datagen.scenarios.actors import add_vehicle
-from datagen.scenarios.base import Movement, Scenario, crossing_movements, junction_triggers, straight_on
+from datagen.scenarios.base import (
+    SYNC_UNTIL_M,
+    Movement,
+    Scenario,
+    crossing_movements,
+    junction_triggers,
+    straight_on,
+)
 from datagen.scenarios.junctions import _approach_from, _passage, turns_at
 from datagen.scenarios.vehicles import onramp_merges
 from datagen.worlds.traffic import BACKGROUND_PREFIX
@@ -30,6 +46,11 @@ START_M = 3.0  # front bumper of a new flow vehicle this far into its source lan
 FILL_BEFORE_END_M = 40.0  # the initial vehicles stop this far before the source lane's end
 BLIND = 0b00110  # SUMO speed mode: max accel and decel only (no safe speed, right of way or lights)
 DEFAULT_SPEED_MODE = 0b11111
+TIME_FROM_S = 12.0  # a crossing flow is timed to the ego from this many seconds before it gets there
+YIELDING_SPEED = 0.5  # m/s: an ego this slow once the flow is timed is giving way to it
+TIMED_LEAD_S = 0.3  # its timed car is to be at the crossing this long before the ego
+TIMED_FACTORS = (0.6, 1.5)  # the stream's speed, as a share of the flow's, while it is timed...
+# ...and never above the source lane's limit
 
 
 @dataclass
@@ -46,11 +67,17 @@ class ActorFlow:
     ids: list[str] = field(default_factory=list)
     blind: list[str] = field(default_factory=list)  # those still driving blind, before the sink
     next_gap: float = 0.0
+    crosses_at: float | None = None  # route arc length where it crosses the ego's route, if timed
+    timed: str | None = None  # the car timed to meet the ego there
+    timing_done: bool = False
+    seconds: float = 0.0  # the ego's time to the crossing, less the lead, at the last timing
+    stream_speed: float = field(init=False)  # what every blind car drives at (`keep_on_time` moves it)
 
     def __post_init__(self) -> None:
         self.rng = random.Random(f"{self.scenario.rng.random()}-{self.name}")
         self.lane = self.scenario.map.lanes[f"{self.roads[0]}_{self.lane_index}"]
         self.speed = min(self.speed, self.lane.speed_limit)
+        self.stream_speed = self.speed
         self.scenario.world.close_road(self.roads[0])
         self.next_gap = self.rng.uniform(*self.gap)
 
@@ -86,18 +113,81 @@ class ActorFlow:
             if not seen and last in self.scenario.sim.simulation.getPendingVehicles():
                 return  # SUMO has not found room to insert it yet: one waits, not a queue of them
             if (seen or last in sim.getIDList()) and sim.getRoadID(last) == self.roads[0]:  # not arrived
-                if sim.getLanePosition(last) - START_M < self.next_gap:
+                gap = sim.getLanePosition(last) - START_M
+                if gap < self.next_gap and not (gap >= self.gap[0] and self._early(view)):
                     return
         self._insert(START_M)
         self.next_gap = self.rng.uniform(*self.gap)
 
+    def keep_on_time(self, view: WorldView, ego_s: float) -> None:
+        """Time the flow to the ego at `crosses_at` (see the module's docstring): from TIME_FROM_S
+        before the ego gets there, the flow car on the source road that needs the least change of
+        speed to be there TIMED_LEAD_S before the ego is its timed car (a car inserted later may
+        take over from one that cannot be on time), and the whole stream drives at the speed that
+        keeps it on time (every blind car alike, so no gap closes). Timing ends once the ego stops
+        to give way (the stream goes back to the flow's speed: timing the next car to a waiting
+        ego would leave it no gap at all) or the timed car is SYNC_UNTIL_M from the crossing (the
+        stream holds its speed until that car has left the source road, then goes back)."""
+        if self.crosses_at is None or (self.timing_done and self.stream_speed == self.speed):
+            return
+        sim = self.scenario.sim.vehicle
+        seen = [v for v in self.blind if v in view.vehicles.ids]
+        if self.timing_done:
+            if self.timed not in seen or sim.getRoadID(self.timed) != self.roads[0]:
+                self._drive_stream(seen, self.speed)
+            return
+        if self.scenario.time_to(view, ego_s, self.crosses_at) > TIME_FROM_S:
+            return
+        meet = self.scenario.route.point_at(self.crosses_at)
+        distance = {v: float(np.hypot(*(view.vehicles.xy[view.vehicles.index(v)] - meet))) for v in seen}
+        if self.timed is not None and self.scenario.ego_speed(view) < YIELDING_SPEED:
+            self.timing_done = True  # the ego gives way: the flow has done its part
+            self._drive_stream(seen, self.speed)
+            return
+        if self.timed in distance and distance[self.timed] < SYNC_UNTIL_M:
+            self.timing_done = True  # the timed car is upon the crossing: it holds its speed
+            return
+        coming = [v for v in seen if sim.getRoadID(v) == self.roads[0] and distance[v] > SYNC_UNTIL_M]
+        if not coming:
+            self.timing_done = self.timed is None  # nothing to time: the ego is upon the crossing
+            return
+        seconds = max(self.scenario.time_along(view, ego_s, self.crosses_at) - TIMED_LEAD_S, 0.1)
+        self.seconds = seconds
+        self.timed = min(coming, key=lambda v: abs(math.log(distance[v] / (self.speed * seconds))))
+        lo, hi = self.factors
+        on_time = distance[self.timed] / seconds
+        self._drive_stream(seen, float(np.clip(on_time, lo * self.speed, hi * self.speed)))
+
+    def _drive_stream(self, ids: list[str], speed: float) -> None:
+        """Every blind car of the flow (and each one inserted from now) at `speed`: their spacing holds."""
+        self.stream_speed = speed
+        for vid in ids:
+            self.scenario.sim.vehicle.setSpeed(vid, speed)
+
+    def _early(self, view: WorldView) -> bool:
+        """While the flow is timed: whether its timed car reaches the crossing before the ego even
+        at the stream's lowest speed, so the next car is to enter at the smallest gap of the range
+        rather than wait out the drawn one (the spacing stays within the flow's range)."""
+        if self.timed is None or self.timing_done or self.timed not in view.vehicles.ids:
+            return False
+        meet = self.scenario.route.point_at(self.crosses_at)
+        distance = float(np.hypot(*(view.vehicles.xy[view.vehicles.index(self.timed)] - meet)))
+        return distance < self.factors[0] * self.speed * self.seconds
+
+    @property
+    def factors(self) -> tuple[float, float]:
+        """The range of the stream's speed while timed, as shares of the flow's (TIMED_FACTORS, at
+        most the source lane's limit)."""
+        lo, hi = TIMED_FACTORS
+        return lo, max(1.0, min(hi, self.lane.speed_limit / self.speed))
+
     def _insert(self, front: float) -> None:
         vid = f"{self.scenario.prefix}.{self.name}.{len(self.ids)}"
-        add_vehicle(self.scenario.world, vid, self.roads, self.lane_index, front, self.speed)
+        add_vehicle(self.scenario.world, vid, self.roads, self.lane_index, front, self.stream_speed)
         sim = self.scenario.sim.vehicle
         sim.setLaneChangeMode(vid, 0)  # a flow keeps to its lane
         sim.setSpeedMode(vid, BLIND)
-        sim.setSpeed(vid, self.speed)
+        sim.setSpeed(vid, self.stream_speed)
         self.ids.append(vid)
         self.blind.append(vid)
 
@@ -134,15 +224,17 @@ class _FlowScenario(Scenario):
             return
         for flow in self.actor_flows:
             flow.step(view)
+            flow.keep_on_time(view, ego_s)
 
     def gap(self) -> tuple[float, float]:
         return (self.p["min_gap"], self.p["max_gap"])
 
     def movement_flow(self, name: str, m: Movement) -> ActorFlow:
-        """A flow along a movement through a junction, from its road's lane of that movement."""
+        """A flow along a movement through a junction, from its road's lane of that movement, timed
+        to meet the ego where it crosses the ego's route."""
         lane = self.map.lanes[m.lane]
         speed = self.p["speed_factor"] * lane.speed_limit
-        return ActorFlow(self, name, list(m.roads), lane.index, speed, self.gap())
+        return ActorFlow(self, name, list(m.roads), lane.index, speed, self.gap(), crosses_at=m.ego_at)
 
     def lane_flows(self, roads: list[str], lane_indices) -> list[ActorFlow]:
         """Flows along `roads` on the given lanes of the first, at `speed_factor` of its limit."""
