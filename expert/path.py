@@ -34,6 +34,11 @@ class DensePath:
         curvature = np.abs(np.gradient(self.yaw, DENSE))
         curvature = np.convolve(curvature, np.ones(2 * k + 1) / (2 * k + 1), mode="same")
         self.v_curve = np.sqrt(cfg.lateral_accel / np.maximum(curvature, 1e-4))
+        # The most speed at each point that still brakes in time (at curve_decel) for every curve
+        # ahead: min over j >= k of v_curve_j^2 + 2 b (s_j - s_k), a reversed running minimum.
+        b = cfg.curve_decel
+        ahead = np.minimum.accumulate((self.v_curve**2 + 2.0 * b * self.s)[::-1])[::-1]
+        self.envelope = np.sqrt(np.maximum(ahead - 2.0 * b * self.s, 0.0))
         # The road's speed limit along the route (junction lanes carry the limit of the road before).
         limits = []
         last = cfg.default_limit

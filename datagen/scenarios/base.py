@@ -131,7 +131,7 @@ class Scenario:
             return 0.0
         i, j = self._dense.index(float(ego_s)), self._dense.index(float(s))
         v0 = self.ego_speed(view)
-        cap = np.minimum(self._envelope[i : j + 1], np.maximum(self._cruise[i : j + 1], v0))
+        cap = np.minimum(self._dense.envelope[i : j + 1], np.maximum(self._cruise[i : j + 1], v0))
         x = DENSE * np.arange(len(cap))
         # v_k^2 = min(v0^2 + 2 a x_k, min over m <= k of cap_m^2 + 2 a (x_k - x_m)): accelerating from
         # the start or from wherever a cap last held it.
@@ -143,14 +143,6 @@ class Scenario:
     @functools.cached_property
     def _dense(self) -> DensePath:
         return DensePath(self.route, self.map, SPEED)
-
-    @functools.cached_property
-    def _envelope(self) -> np.ndarray:
-        """Per point of the dense path, the most speed that still brakes in time for every curve
-        ahead: min over j >= k of v_curve_j^2 + 2 b (s_j - s_k), as a reversed running minimum."""
-        path, b = self._dense, SPEED.curve_decel
-        ahead = np.minimum.accumulate((path.v_curve**2 + 2.0 * b * path.s)[::-1])[::-1]
-        return np.sqrt(ahead - 2.0 * b * path.s)
 
     @functools.cached_property
     def _cruise(self) -> np.ndarray:

@@ -11,11 +11,12 @@ source road, as the leaderboard's scenarios clear their source lanes. As the lea
 for nobody, the ego included, until it reaches the flow's last road (its sink), where SUMO drives it
 again: the ego must find a gap, the flow makes none.
 
-A flow that crosses the ego's route at a junction is timed to it, as CARLA's junction scenarios
-time their adversary (SyncArrival): once the ego is `TIME_FROM_S` from the crossing, the flow car
-that can reach it just before the ego with the least change of speed is picked, and every blind
-flow car takes the speed that keeps that one on time, so the spacing holds. A driver blind to the
-flow meets that car; one that gives way lets it pass and finds the stream at the flow's speed again.
+A flow whose lane the ego's route crosses at a junction is timed to the ego, as CARLA's junction
+scenarios time their adversary (SyncArrival): once the ego is `TIME_FROM_S` from the crossing, the
+flow car that can reach it just before the ego with the least change of speed is picked, and every
+blind flow car takes the speed that keeps that one on time, so the spacing holds. A driver blind to
+the flow meets that car; one that gives way lets it pass and finds the stream at the flow's speed
+again.
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ BLIND = 0b00110  # SUMO speed mode: max accel and decel only (no safe speed, rig
 DEFAULT_SPEED_MODE = 0b11111
 TIME_FROM_S = 12.0  # a crossing flow is timed to the ego from this many seconds before it gets there
 YIELDING_SPEED = 0.5  # m/s: an ego this slow once the flow is timed is giving way to it
+HOLD_S = 4.0  # ...to this many seconds before it, when the stream holds its speed
 TIMED_LEAD_S = 0.3  # its timed car is to be at the crossing this long before the ego
 TIMED_FACTORS = (0.6, 1.5)  # the stream's speed, as a share of the flow's, while it is timed...
 # ...and never above the source lane's limit
@@ -126,37 +128,49 @@ class ActorFlow:
         take over from one that cannot be on time), and the whole stream drives at the speed that
         keeps it on time (every blind car alike, so no gap closes). Timing ends once the ego stops
         to give way (the stream goes back to the flow's speed: timing the next car to a waiting
-        ego would leave it no gap at all) or the timed car is SYNC_UNTIL_M from the crossing (the
-        stream holds its speed until that car has left the source road, then goes back)."""
+        ego would leave it no gap at all), or once the ego is HOLD_S or the timed car SYNC_UNTIL_M
+        from the crossing: the stream holds its speed until that car is through, then goes back
+        (a driver judging a gap in it meanwhile sees cars at a steady speed)."""
         if self.crosses_at is None or (self.timing_done and self.stream_speed == self.speed):
             return
-        sim = self.scenario.sim.vehicle
         seen = [v for v in self.blind if v in view.vehicles.ids]
+        distance = self._to_crossing(view, seen)
         if self.timing_done:
-            if self.timed not in seen or sim.getRoadID(self.timed) != self.roads[0]:
+            if distance.get(self.timed, -1.0) < 0.0:  # through the crossing (or gone)
                 self._drive_stream(seen, self.speed)
             return
         if self.scenario.time_to(view, ego_s, self.crosses_at) > TIME_FROM_S:
             return
-        meet = self.scenario.route.point_at(self.crosses_at)
-        distance = {v: float(np.hypot(*(view.vehicles.xy[view.vehicles.index(v)] - meet))) for v in seen}
         if self.timed is not None and self.scenario.ego_speed(view) < YIELDING_SPEED:
             self.timing_done = True  # the ego gives way: the flow has done its part
             self._drive_stream(seen, self.speed)
             return
-        if self.timed in distance and distance[self.timed] < SYNC_UNTIL_M:
-            self.timing_done = True  # the timed car is upon the crossing: it holds its speed
+        ego_in = self.scenario.time_along(view, ego_s, self.crosses_at)
+        if self.timed is not None and (
+            ego_in < HOLD_S or (self.timed in distance and distance[self.timed] < SYNC_UNTIL_M)
+        ):
+            self.timing_done = True  # the ego or the timed car is upon the crossing: it holds
             return
-        coming = [v for v in seen if sim.getRoadID(v) == self.roads[0] and distance[v] > SYNC_UNTIL_M]
+        coming = [v for v in seen if distance[v] > SYNC_UNTIL_M]
         if not coming:
             self.timing_done = self.timed is None  # nothing to time: the ego is upon the crossing
             return
-        seconds = max(self.scenario.time_along(view, ego_s, self.crosses_at) - TIMED_LEAD_S, 0.1)
+        seconds = max(ego_in - TIMED_LEAD_S, 0.1)
         self.seconds = seconds
         self.timed = min(coming, key=lambda v: abs(math.log(distance[v] / (self.speed * seconds))))
         lo, hi = self.factors
         on_time = distance[self.timed] / seconds
         self._drive_stream(seen, float(np.clip(on_time, lo * self.speed, hi * self.speed)))
+
+    def _to_crossing(self, view: WorldView, ids: list[str]) -> dict[str, float]:
+        """Metres each car still drives to the crossing, along its heading (negative: past it)."""
+        meet = self.scenario.route.point_at(self.crosses_at)
+        out = {}
+        for vid in ids:
+            i = view.vehicles.index(vid)
+            yaw = view.vehicles.yaw[i]
+            out[vid] = float((meet - view.vehicles.xy[i]) @ (math.cos(yaw), math.sin(yaw)))
+        return out
 
     def _drive_stream(self, ids: list[str], speed: float) -> None:
         """Every blind car of the flow (and each one inserted from now) at `speed`: their spacing holds."""
@@ -170,8 +184,7 @@ class ActorFlow:
         rather than wait out the drawn one (the spacing stays within the flow's range)."""
         if self.timed is None or self.timing_done or self.timed not in view.vehicles.ids:
             return False
-        meet = self.scenario.route.point_at(self.crosses_at)
-        distance = float(np.hypot(*(view.vehicles.xy[view.vehicles.index(self.timed)] - meet)))
+        distance = self._to_crossing(view, [self.timed])[self.timed]
         return distance < self.factors[0] * self.speed * self.seconds
 
     @property
