@@ -123,8 +123,8 @@ class ActorFlow:
 
     def keep_on_time(self, view: WorldView, ego_s: float) -> None:
         """Time the flow to the ego at `crosses_at` (see the module's docstring): from TIME_FROM_S
-        before the ego gets there, the flow car on the source road that needs the least change of
-        speed to be there TIMED_LEAD_S before the ego is its timed car (a car inserted later may
+        before the ego gets there, the flow car short of the crossing that needs the least change
+        of speed to be there TIMED_LEAD_S before the ego is its timed car (a car inserted later may
         take over from one that cannot be on time), and the whole stream drives at the speed that
         keeps it on time (every blind car alike, so no gap closes). Timing ends once the ego stops
         to give way (the stream goes back to the flow's speed: timing the next car to a waiting
