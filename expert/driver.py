@@ -165,7 +165,7 @@ class Expert:
     def _desired_speed(self, speed: float) -> tuple[float, str]:
         """The speed to drive at with nobody about, and why it is below the limit's."""
         cfg, s, path = self.cfg.speed, self.ego_s, self.path
-        desired = min(cfg.speed_factor * path.limit[path.index(s)], cfg.max_speed)
+        desired = float(path.cruise[path.index(s)])
         reason = ""
         for p in self.junctions.passages:
             if p.s_in - cfg.junction_distance < s < p.s_out and desired > cfg.junction_speed:

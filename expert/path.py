@@ -48,6 +48,8 @@ class DensePath:
                 last = lane.speed_limit
             limits.append(last)
         self.limit = np.interp(self.s, route.s, np.array(limits))
+        # The expert's cruise with nobody about: a share of the limit, at most its top speed.
+        self.cruise = np.minimum(cfg.speed_factor * self.limit, cfg.max_speed)
 
     def index(self, s) -> np.ndarray | int:
         """The dense path's point nearest to route arc length(s) `s`."""

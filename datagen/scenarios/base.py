@@ -131,7 +131,7 @@ class Scenario:
             return 0.0
         i, j = self._dense.index(float(ego_s)), self._dense.index(float(s))
         v0 = self.ego_speed(view)
-        cap = np.minimum(self._dense.envelope[i : j + 1], np.maximum(self._cruise[i : j + 1], v0))
+        cap = np.minimum(self._dense.envelope[i : j + 1], np.maximum(self._dense.cruise[i : j + 1], v0))
         x = DENSE * np.arange(len(cap))
         # v_k^2 = min(v0^2 + 2 a x_k, min over m <= k of cap_m^2 + 2 a (x_k - x_m)): accelerating from
         # the start or from wherever a cap last held it.
@@ -143,11 +143,6 @@ class Scenario:
     @functools.cached_property
     def _dense(self) -> DensePath:
         return DensePath(self.route, self.map, SPEED)
-
-    @functools.cached_property
-    def _cruise(self) -> np.ndarray:
-        """The expert's cruise speed along the route: a share of the limit, at most its top speed."""
-        return np.minimum(SPEED.speed_factor * self._dense.limit, SPEED.max_speed)
 
     def spawn_towards(
         self,

@@ -74,12 +74,14 @@ class ActorFlow:
     timing_done: bool = False
     seconds: float = 0.0  # the ego's time to the crossing, less the lead, at the last timing
     stream_speed: float = field(init=False)  # what every blind car drives at (`keep_on_time` moves it)
+    meet: np.ndarray | None = field(init=False)  # the crossing, world frame
 
     def __post_init__(self) -> None:
         self.rng = random.Random(f"{self.scenario.rng.random()}-{self.name}")
         self.lane = self.scenario.map.lanes[f"{self.roads[0]}_{self.lane_index}"]
         self.speed = min(self.speed, self.lane.speed_limit)
         self.stream_speed = self.speed
+        self.meet = None if self.crosses_at is None else self.scenario.route.point_at(self.crosses_at)
         self.scenario.world.close_road(self.roads[0])
         self.next_gap = self.rng.uniform(*self.gap)
 
@@ -133,14 +135,14 @@ class ActorFlow:
         (a driver judging a gap in it meanwhile sees cars at a steady speed)."""
         if self.crosses_at is None or (self.timing_done and self.stream_speed == self.speed):
             return
+        if not self.timing_done and self.scenario.time_to(view, ego_s, self.crosses_at) > TIME_FROM_S:
+            return  # a cheap first look: far off at its current speed
         seen = [v for v in self.blind if v in view.vehicles.ids]
-        distance = self._to_crossing(view, seen)
         if self.timing_done:
-            if distance.get(self.timed, -1.0) < 0.0:  # through the crossing (or gone)
+            if self._to_crossing(view, [self.timed]).get(self.timed, -1.0) < 0.0:  # through (or gone)
                 self._drive_stream(seen, self.speed)
             return
-        if self.scenario.time_to(view, ego_s, self.crosses_at) > TIME_FROM_S:
-            return
+        distance = self._to_crossing(view, seen)
         if self.timed is not None and self.scenario.ego_speed(view) < YIELDING_SPEED:
             self.timing_done = True  # the ego gives way: the flow has done its part
             self._drive_stream(seen, self.speed)
@@ -163,13 +165,15 @@ class ActorFlow:
         self._drive_stream(seen, float(np.clip(on_time, lo * self.speed, hi * self.speed)))
 
     def _to_crossing(self, view: WorldView, ids: list[str]) -> dict[str, float]:
-        """Metres each car still drives to the crossing, along its heading (negative: past it)."""
-        meet = self.scenario.route.point_at(self.crosses_at)
+        """Metres each car of `ids` in view still drives to the crossing, along its heading
+        (negative: past it)."""
         out = {}
         for vid in ids:
+            if vid not in view.vehicles.ids:
+                continue
             i = view.vehicles.index(vid)
             yaw = view.vehicles.yaw[i]
-            out[vid] = float((meet - view.vehicles.xy[i]) @ (math.cos(yaw), math.sin(yaw)))
+            out[vid] = float((self.meet - view.vehicles.xy[i]) @ (math.cos(yaw), math.sin(yaw)))
         return out
 
     def _drive_stream(self, ids: list[str], speed: float) -> None:
@@ -182,10 +186,10 @@ class ActorFlow:
         """While the flow is timed: whether its timed car reaches the crossing before the ego even
         at the stream's lowest speed, so the next car is to enter at the smallest gap of the range
         rather than wait out the drawn one (the spacing stays within the flow's range)."""
-        if self.timed is None or self.timing_done or self.timed not in view.vehicles.ids:
+        if self.timed is None or self.timing_done:
             return False
-        distance = self._to_crossing(view, [self.timed])[self.timed]
-        return distance < self.factors[0] * self.speed * self.seconds
+        distance = self._to_crossing(view, [self.timed]).get(self.timed)
+        return distance is not None and distance < self.factors[0] * self.speed * self.seconds
 
     @property
     def factors(self) -> tuple[float, float]:
