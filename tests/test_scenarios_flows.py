@@ -130,14 +130,18 @@ def test_both_flows_of_the_advanced_junction_reach_the_labels(cache):
         assert waiting, flow
 
 
-@pytest.mark.parametrize("name", ["InterurbanActorFlow", "InterurbanAdvancedActorFlow"])
-@pytest.mark.parametrize("k", [1, 2])
-def test_a_crossing_flow_is_timed_so_a_blind_driver_meets_it(cache, name, k):
-    # Eval routes of a seed drawn fresh on which a driver blind to the flow got through untouched
+TIMED = [(name, 777, k) for name in ("InterurbanActorFlow", "InterurbanAdvancedActorFlow") for k in (1, 2)]
+
+
+@pytest.mark.parametrize(("name", "seed", "k"), [*TIMED, ("InterurbanActorFlow", 2121732202, 1)])
+def test_a_crossing_flow_is_timed_so_a_blind_driver_meets_it(cache, name, seed, k):
+    # Eval routes of seeds drawn fresh on which a driver blind to the flow got through untouched
     # while the flow ran untimed (its gaps fell where the ego crossed). Timed as CARLA times a
     # junction's adversary, the whole stream speeds up or slows down together, its spacing kept,
     # until a car reaches the crossing as the blind ego does; the expert still gives way to it.
-    rf = catalogue_route(name, "eval", k, 777, cache)
+    # On the last, the car needing the least change of speed needed more than the road's limit
+    # allowed, and the one before it, which could be on time, passed ahead of the ego untimed.
+    rf = catalogue_route(name, "eval", k, seed, cache)
     ep = Episode(rf, cache)
     view = ep.reset()
     agent = naive_agent()

@@ -16,6 +16,7 @@ from datagen.episode import Episode
 from datagen.routes.generate import catalogue_route
 from datagen.scenarios import CORE_SCENARIOS, SCENARIOS
 from datagen.worlds.events import EventKind
+from datagen.worlds.traffic import BACKGROUND_PREFIX
 from expert.agents import ExpertAgent, naive_agent
 from expert.plan import LeadingType, Plan, Source
 from expert.roadgraph import approaches
@@ -25,11 +26,6 @@ from tests.test_scenarios import drive, scenario_passage
 STREAMS = ("SignalizedJunctionRightTurn", "NonSignalizedJunctionLeftTurn", "NonSignalizedJunctionRightTurn")
 AFTER_TURN = ("VehicleTurningRoute", "VehicleTurningRoutePedestrian")
 NEW = (*STREAMS, "PriorityAtJunction", "BlockedIntersection", *AFTER_TURN, "CrossingBicycleFlow")
-# Which train route each type is tested on (0 unless said). On NonSignalizedJunctionRightTurn's
-# route 0 the ego is held up behind a background car and walkers, and the stream, timed when it is
-# spawned, has passed when the ego arrives: a known limit of a stream that does not go on (LB2's
-# ActorFlow does), left for later.
-ROUTE = {"NonSignalizedJunctionRightTurn": 1}
 
 
 def test_the_junction_types_are_in_the_catalogue_after_the_core_ones():
@@ -46,7 +42,7 @@ def cache(tmp_path_factory):
 def made(cache):
     out = {}
     for name in NEW:
-        out[name] = catalogue_route(name, "train", ROUTE.get(name, 0), 0, cache)
+        out[name] = catalogue_route(name, "train", 0, 0, cache)
     return out
 
 
@@ -62,21 +58,60 @@ def scenario_ids(view) -> list[int]:
 # -- the actors do their part --------------------------------------------------------------------
 
 
+def drive_naive(episode: Episode, seconds: float = 60.0):
+    """Drive the naive agent (lanes and the car ahead only), yielding each view."""
+    agent = naive_agent()
+    view = episode.reset()
+    agent.reset(episode)
+    for _ in range(int(seconds / view.dt)):
+        view = episode.step(agent.act(view))
+        yield view
+        if episode.finished:
+            return
+
+
 @pytest.mark.e2e
 @pytest.mark.parametrize("name", STREAMS)
 def test_the_stream_meets_an_ego_that_does_not_give_way(made, cache, name):
+    """Timed to where the paths meet, for an ego that drives the turn as a car does (slowing into
+    it, which the timing counts on) and ignores the stream: the stream's first vehicle hits it."""
     ep = Episode(made[name], cache)
     passage = scenario_passage(ep)
     assert ep.map.lanes[passage.via_lane].must_yield or passage.entry_lane in ep.map.lane_signals
     signals = []
-    for view in drive(ep, 6.0):  # a turning speed
+    for view in drive_naive(ep):
         if passage.entry_lane in ep.map.lane_signals and ep.ego_s < passage.s_in:
             signals.append(view.lane_signal(passage.entry_lane, ep.map.lanes[passage.exit_lane].road))
-        if hit_by_scenario_actor(ep) or ep.ego_s > passage.s_out + 15.0:
+        if hit_by_scenario_actor(ep) or ep.ego_s > ep.scenarios[0].movement.ego_at + 15.0:
             break
     assert hit_by_scenario_actor(ep)  # timed to where the paths meet, and it does not yield
     if signals:  # at a light, the ego has a green it must give way on
         assert signals[-1] is Signal.GREEN
+
+
+@pytest.mark.e2e
+def test_the_stream_finds_its_source_and_the_egos_entry_clear(cache):
+    # An eval route where a background car stood on the stream's source lane, so its timed first
+    # car was never inserted, and another waited at the junction ahead of the ego, holding it back
+    # until the stream had passed: the blind ego got through (as LB2, the scenario clears both).
+    ep = Episode(catalogue_route("NonSignalizedJunctionLeftTurn", "eval", 1, 2121732202, cache), cache)
+    spawned_at = timed = None
+    for view in drive_naive(ep):
+        scn, sim = ep.scenarios[0], ep.world.sim
+        if view.time < 1.0:
+            entry = ep.route.lanes[: ep.route.index_at(scn.trigger_s) + 1]
+            assert not [
+                v
+                for ln in entry
+                for v in sim.lane.getLastStepVehicleIDs(ln)
+                if v.startswith(BACKGROUND_PREFIX)
+            ]
+        if scn.spawned and spawned_at is None:
+            spawned_at, timed = view.time, scn.timed
+        if spawned_at is not None and view.time > spawned_at + 1.0:
+            break
+    assert timed is not None and timed in view.vehicles.ids  # inserted at once, where it was placed
+    assert scn.movement.roads[0] in ep.world.closed_roads
 
 
 @pytest.mark.e2e
@@ -152,14 +187,14 @@ def test_bicycles_ride_through_their_red_across_the_egos_turn(made, cache):
     ep = Episode(made["CrossingBicycleFlow"], cache)
     passage = scenario_passage(ep)
     sim, through_red = ep.world.sim, set()
-    for view in drive(ep, 7.0):
+    for view in drive_naive(ep):
         for i in scenario_ids(view):
             assert view.vehicles.kinds[i] is ActorKind.BICYCLE
             lane = ep.map.lanes.get(sim.vehicle.getLaneID(view.vehicles.ids[i]))
             if lane is not None and lane.junction == passage.junction:
                 if view.lane_signal(lane.predecessors[0]) is Signal.RED:
                     through_red.add(view.vehicles.ids[i])
-        if hit_by_scenario_actor(ep) or ep.ego_s > passage.s_out + 15.0:
+        if hit_by_scenario_actor(ep) or ep.ego_s > ep.scenarios[0].movement.ego_at + 15.0:
             break
     assert through_red and hit_by_scenario_actor(ep)
 
@@ -232,16 +267,14 @@ def test_the_expert_handles_the_junction_type(made, cache, name):
     assert any(hazard.words in p.commentary for p in dealing)
 
 
-NAIVE_FAILS = (*STREAMS, *AFTER_TURN)
+NAIVE_FAILS = AFTER_TURN  # the streams' naive collisions: tested above
 
 
 @pytest.mark.e2e
 @pytest.mark.parametrize("name", NAIVE_FAILS)
 def test_the_naive_agent_fails_the_junction_type(made, cache, name):
-    """Not for the other three: BlockedIntersection's naive agent stops behind the blocker (it keeps
-    the car ahead), PriorityAtJunction has no hazard to ignore, and CrossingBicycleFlow's narrow
-    bicycles let the naive agent slip through on most routes (1 of train routes 0-3 collided): for
-    those a blind ego's collision is tested above."""
+    """Not for BlockedIntersection, whose naive agent stops behind the blocker (it keeps the car
+    ahead), nor PriorityAtJunction, which has no hazard to ignore."""
     score = drive_route(made[name], naive_agent(), cache)
     assert any(i.type.startswith("collisions") for i in score.infractions)
 

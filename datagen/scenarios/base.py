@@ -20,6 +20,7 @@ import numpy as np
 
 from datagen.scenarios.actors import add_vehicle
 from datagen.validate import is_integer
+from datagen.worlds.traffic import BACKGROUND_PREFIX
 from expert.config import SpeedConfig
 from expert.path import DENSE, DensePath
 from expert.roadgraph import approaches, connections, next_roads
@@ -140,9 +141,33 @@ class Scenario:
         # Each step at its mean speed: exact under constant acceleration, from a standstill too.
         return float(DENSE * np.sum(1.0 / np.maximum(0.5 * (v[:-1] + v[1:]), floor_speed)))
 
+    def meet_time(self, view: WorldView, ego_s: float, s: float, floor_speed: float) -> float:
+        """The ego's seconds to route position s by which `spawn_to_meet` and `sync_arrivals` time
+        their vehicles: here at its current speed (at least `floor_speed`), the clock the core
+        types' figures were made with; a type whose ego slows into a turn before the meeting point
+        takes `time_along`, as the current speed there puts its vehicle seconds early."""
+        return self.time_to(view, ego_s, s, floor_speed)
+
     @functools.cached_property
     def _dense(self) -> DensePath:
         return DensePath(self.route, self.map, SPEED)
+
+    def clear_ego_entry(self) -> None:
+        """No background traffic on the ego's way to the trigger, nor more onto its last road
+        there (the leaderboard's flow and junction scenarios clear the ego's entry: a background
+        car waiting there for the scenario's traffic would otherwise stand in front of the ego and
+        keep it back, whatever the ego's own driving)."""
+        last = self.route.index_at(self.trigger_s)
+        for lane in {lane for lane in self.route.lanes[: last + 1] if self.map.lanes[lane].junction is None}:
+            self.clear_lane(lane)
+        self.world.close_road(self.map.lanes[self.route.lanes[last]].road)
+
+    def clear_lane(self, lane: str) -> None:
+        """Remove the background traffic on `lane` now (a scenario's source lane, which it
+        also closes to more: a background car there takes the place its actors enter at)."""
+        for vid in self.sim.lane.getLastStepVehicleIDs(lane):
+            if vid.startswith(BACKGROUND_PREFIX):
+                self.sim.vehicle.remove(vid)
 
     def spawn_towards(
         self,
@@ -181,7 +206,9 @@ class Scenario:
         `sync_arrivals` then keeps the first on time (CARLA's junction scenarios likewise
         synchronise their adversary's arrival with the ego's)."""
         seconds = (
-            self.time_to(view, ego_s, movement.ego_at) - lead_time - movement.theirs_in / max(speed, 0.1)
+            self.meet_time(view, ego_s, movement.ego_at, 3.0)
+            - lead_time
+            - movement.theirs_in / max(speed, 0.1)
         )
         lane = self.map.lanes[movement.lane]
         ids = self._spawn_on(
@@ -205,7 +232,7 @@ class Scenario:
                 self.sim.vehicle.setSpeed(sync.vid, float(view.vehicles.speed[i]))
                 self.arrivals.remove(sync)
                 continue
-            seconds = self.time_to(view, ego_s, sync.ego_at, floor_speed=1.0) - sync.lead_time
+            seconds = self.meet_time(view, ego_s, sync.ego_at, 1.0) - sync.lead_time
             speed = np.clip(distance / max(seconds, 0.1), 0.5 * sync.speed, 1.3 * sync.speed)
             self.sim.vehicle.setSpeed(sync.vid, float(speed))
 

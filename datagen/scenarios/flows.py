@@ -38,7 +38,6 @@ from datagen.scenarios.base import (
 )
 from datagen.scenarios.junctions import _approach_from, _passage, turns_at
 from datagen.scenarios.vehicles import onramp_merges
-from datagen.worlds.traffic import BACKGROUND_PREFIX
 from expert.roadgraph import approaches, lane_changes, next_roads
 from expert.route import Command, JunctionPassage, Route, junction_passages
 from expert.world import RoadMap, WorldView
@@ -87,10 +86,7 @@ class ActorFlow:
 
     def fill(self) -> None:
         """Clear the source lane of background traffic and fill it with the flow (`initial_actors`)."""
-        sim = self.scenario.sim
-        for vid in sim.lane.getLastStepVehicleIDs(self.lane.id):
-            if vid.startswith(BACKGROUND_PREFIX):
-                sim.vehicle.remove(vid)
+        self.scenario.clear_lane(self.lane.id)
         front = self.lane.length - FILL_BEFORE_END_M
         while front >= START_M:
             self._insert(front)
@@ -126,8 +122,9 @@ class ActorFlow:
     def keep_on_time(self, view: WorldView, ego_s: float) -> None:
         """Time the flow to the ego at `crosses_at` (see the module's docstring): from TIME_FROM_S
         before the ego gets there, the flow car short of the crossing that needs the least change
-        of speed to be there TIMED_LEAD_S before the ego is its timed car (a car inserted later may
-        take over from one that cannot be on time), and the whole stream drives at the speed that
+        of speed to be there TIMED_LEAD_S before the ego is its timed car, taken from those that
+        can be on time within the stream's speed range where any can (a car inserted later may
+        take over from one that cannot), and the whole stream drives at the speed that
         keeps it on time (every blind car alike, so no gap closes). Timing ends once the ego stops
         to give way (the stream goes back to the flow's speed: timing the next car to a waiting
         ego would leave it no gap at all), or once the ego is HOLD_S or the timed car SYNC_UNTIL_M
@@ -159,8 +156,10 @@ class ActorFlow:
             return
         seconds = max(ego_in - TIMED_LEAD_S, 0.1)
         self.seconds = seconds
-        self.timed = min(coming, key=lambda v: abs(math.log(distance[v] / (self.speed * seconds))))
         lo, hi = self.factors
+        need = {v: distance[v] / (self.speed * seconds) for v in coming}  # the share of the flow's speed
+        able = [v for v in coming if lo <= need[v] <= hi] or coming
+        self.timed = min(able, key=lambda v: abs(math.log(need[v])))
         on_time = distance[self.timed] / seconds
         self._drive_stream(seen, float(np.clip(on_time, lo * self.speed, hi * self.speed)))
 
@@ -222,19 +221,6 @@ class _FlowScenario(Scenario):
         self.actor_flows = self.flows()
         for flow in self.actor_flows:
             flow.fill()
-
-    def clear_ego_entry(self) -> None:
-        """No background traffic on the ego's way to the trigger, nor more onto its last road
-        there (the leaderboard's flow scenarios clear the ego's entry: a background car that
-        cannot find a gap in a flow would otherwise stand in front of the ego)."""
-        sim = self.sim
-        last = self.route.index_at(self.trigger_s)
-        lanes = {lane for lane in self.route.lanes[: last + 1] if self.map.lanes[lane].junction is None}
-        for lane in lanes:
-            for vid in sim.lane.getLastStepVehicleIDs(lane):
-                if vid.startswith(BACKGROUND_PREFIX):
-                    sim.vehicle.remove(vid)
-        self.world.close_road(self.map.lanes[self.route.lanes[last]].road)
 
     def tick(self, view: WorldView, ego_s: float) -> None:
         if ego_s > self.trigger_s + self.end_after:

@@ -385,9 +385,14 @@ class _Stream(Scenario):
     def has_way(cls, movement: Movement) -> bool:
         return movement.priority
 
+    def meet_time(self, view: WorldView, ego_s: float, s: float, floor_speed: float) -> float:
+        return self.time_along(view, ego_s, s)  # the ego turns: it slows before it gets there
+
     def setup(self) -> None:
+        self.clear_ego_entry()  # LB2's junction flows clear it: a car queued there holds the ego back
         self.passage = _passage(self.route, self.map, self.trigger_s)
         self.movement = self.stream(self.map, self.route, self.passage)
+        self.world.close_road(self.movement.roads[0])  # LB2 removes the source entry's traffic
         self.spawned = False
         self.pending: set[str] = set()  # stream vehicles not inserted yet
         self.speed = 0.0
@@ -399,6 +404,7 @@ class _Stream(Scenario):
         if not self.spawned and self.passage.s_in - ego_s <= p["spawn_distance"]:
             # Below the road's limit, which SUMO holds it to: `sync_arrivals` needs room to catch up.
             self.speed = min(p["speed"], STREAM_LIMIT_SHARE * self.sim.lane.getMaxSpeed(self.movement.lane))
+            self.clear_lane(self.movement.lane)
             ids = self.spawn_to_meet(
                 view,
                 ego_s,
