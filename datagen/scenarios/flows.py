@@ -38,7 +38,7 @@ from datagen.scenarios.base import (
 )
 from datagen.scenarios.junctions import _approach_from, _passage, turns_at
 from datagen.scenarios.vehicles import onramp_merges
-from expert.roadgraph import approaches, lane_changes, next_roads
+from expert.roadgraph import LaneChange, approaches, connections, lane_changes, next_roads
 from expert.route import Command, JunctionPassage, Route, junction_passages
 from expert.world import RoadMap, WorldView
 
@@ -239,11 +239,27 @@ class _FlowScenario(Scenario):
         speed = self.p["speed_factor"] * lane.speed_limit
         return ActorFlow(self, name, list(m.roads), lane.index, speed, self.gap(), crosses_at=m.ego_at)
 
-    def lane_flows(self, roads: list[str], lane_indices) -> list[ActorFlow]:
-        """Flows along `roads` on the given lanes of the first, at `speed_factor` of its limit."""
+    def lane_flows(
+        self, roads: list[str], lane_indices, crossing: tuple[str, float] | None = None
+    ) -> list[ActorFlow]:
+        """Flows along `roads` on the given lanes of the first, at `speed_factor` of its limit; the
+        one whose lane leads onto lane `crossing[0]` of the second road is timed to meet the ego at
+        route arc length `crossing[1]`."""
         limit = self.map.lanes[f"{roads[0]}_{lane_indices[0]}"].speed_limit
         speed = self.p["speed_factor"] * limit
-        return [ActorFlow(self, f"flow{i}", roads, i, speed, self.gap()) for i in lane_indices]
+        onto = {lane: reached for lane, (_, reached) in connections(self.map, roads[0], roads[1]).items()}
+        return [
+            ActorFlow(
+                self,
+                f"flow{i}",
+                roads,
+                i,
+                speed,
+                self.gap(),
+                crosses_at=crossing[1] if crossing and onto.get(f"{roads[0]}_{i}") == crossing[0] else None,
+            )
+            for i in lane_indices
+        ]
 
 
 # Highway: the on-ramp and the off-ramp ------------------------------------------------------------
@@ -258,6 +274,12 @@ def _ramp_merge(route: Route, roadmap: RoadMap, trigger_s: float) -> tuple[Junct
     return passage, _onwards(roadmap, mainline)
 
 
+def _merge_change(route: Route, roadmap: RoadMap, passage: JunctionPassage) -> LaneChange | None:
+    """The route's change off the acceleration lane past the on-ramp `passage` (its first change
+    to the left after it), if the route makes it."""
+    return next((c for c in lane_changes(route, roadmap) if c.start >= passage.s_out and c.side > 0), None)
+
+
 def _onwards(roadmap: RoadMap, road: str, count: int = 3) -> list[str]:
     """`road` and up to `count - 1` roads straight on after it: a flow drives well past the place
     it is for, rather than ending (vanishing) there."""
@@ -268,10 +290,16 @@ def _onwards(roadmap: RoadMap, road: str, count: int = 3) -> list[str]:
 
 
 class EnterActorFlow(_FlowScenario):
+    """The route goes on past the acceleration lane into the main road's lane beside it, and the
+    flow in that lane is timed to meet the ego halfway through its change there (the acceleration
+    lane ends: a driver blind to the flow changes into the timed car's side)."""
+
     name = "EnterActorFlow"
     summary = "the ego joins a highway from the on-ramp into a continuous flow on every lane"
     worlds = ("highway",)
     pre_distance = (120.0, 220.0)
+    post_distance = (130.0, 180.0)  # past the acceleration lane (about 95 m on our highways)
+    end_after = 180.0
     # Leaderboard 2.0's training routes run this flow at 15-20 m/s, 15-70 m apart; here 55 % of the
     # limit, below the expert's cruise (72 %, at most 20 m/s): a flow brakes for nobody, so a car
     # that merges must be able to end up at its speed.
@@ -279,12 +307,23 @@ class EnterActorFlow(_FlowScenario):
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
-        return onramp_merges(route, roadmap)
+        return [
+            (lo, hi)
+            for lo, hi in onramp_merges(route, roadmap)
+            if _merge_change(route, roadmap, _passage(route, roadmap, lo)) is not None
+        ]
+
+    def merge(self) -> tuple[list[str], tuple[str, float]]:
+        """The flow's roads, and where it meets the ego: the main road's lane the route changes
+        into, and halfway through that change."""
+        passage, roads = _ramp_merge(self.route, self.map, self.trigger_s)
+        change = _merge_change(self.route, self.map, passage)
+        return roads, (self.route.lane_at(change.end), 0.5 * (change.start + change.end))
 
     def flows(self) -> list[ActorFlow]:
-        _, roads = _ramp_merge(self.route, self.map, self.trigger_s)
+        roads, crossing = self.merge()
         lanes = [ln.index for ln in self.map.lanes.values() if ln.road == roads[0]]
-        return self.lane_flows(roads, sorted(lanes))
+        return self.lane_flows(roads, sorted(lanes), crossing)
 
 
 class MergerIntoSlowTraffic(EnterActorFlow):
@@ -294,8 +333,8 @@ class MergerIntoSlowTraffic(EnterActorFlow):
     defaults = {"speed_factor": 0.3, "min_gap": 14.0, "max_gap": 26.0}
 
     def flows(self) -> list[ActorFlow]:
-        _, roads = _ramp_merge(self.route, self.map, self.trigger_s)
-        return self.lane_flows(roads, [0])
+        roads, crossing = self.merge()
+        return self.lane_flows(roads, [0], crossing)
 
 
 def _exit_changes(route: Route, roadmap: RoadMap) -> list[tuple[float, list[str]]]:

@@ -416,6 +416,8 @@ class _Stream(Scenario):
                 TAKE_WAY,
                 type_id=self.vehicle_type,
             )
+            for vid in ids:  # it keeps the lane it is timed along (SUMO would change to the other)
+                self.sim.vehicle.setLaneChangeMode(vid, 0)
             self.pending |= set(ids)
             self.timed = ids[0] if ids else None
             self.spawned = True
