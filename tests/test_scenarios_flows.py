@@ -97,6 +97,7 @@ def test_the_oncoming_flow_reaches_the_labels(cache, routes):
         ("InterurbanActorFlow", "train", 3, 0, "oncoming"),  # turns left into the oncoming flow
         ("InterurbanAdvancedActorFlow", "train", 1, 0, "near"),  # into the near flow
         ("HighwayExit", "eval", 3, 555, "flow0"),  # cuts across the flow to the exit lane
+        ("EnterActorFlow", "eval", 0, 2121732202, "flow0"),  # changes off the acceleration lane
     ],
 )
 def test_naive_agent_drives_into_the_flow_the_expert_gives_way_to(cache, name, split, k, seed, flow):

@@ -11,8 +11,9 @@ source road, as the leaderboard's scenarios clear their source lanes. As the lea
 for nobody, the ego included, until it reaches the flow's last road (its sink), where SUMO drives it
 again: the ego must find a gap, the flow makes none.
 
-A flow whose lane the ego's route crosses at a junction is timed to the ego, as CARLA's junction
-scenarios time their adversary (SyncArrival): once the ego is `TIME_FROM_S` from the crossing, the
+A flow whose lane the ego's route crosses at a junction, or changes into off an acceleration lane
+(EnterActorFlow: halfway through the change), is timed to the ego, as CARLA's junction scenarios
+time their adversary (SyncArrival): once the ego is `TIME_FROM_S` from the crossing, the
 flow car that can reach it just before the ego with the least change of speed is picked, and every
 blind flow car takes the speed that keeps that one on time, so the spacing holds. A driver blind to
 the flow meets that car; one that gives way lets it pass and finds the stream at the flow's speed
@@ -326,15 +327,27 @@ class EnterActorFlow(_FlowScenario):
         return self.lane_flows(roads, sorted(lanes), crossing)
 
 
-class MergerIntoSlowTraffic(EnterActorFlow):
+class MergerIntoSlowTraffic(_FlowScenario):
+    """Untimed, on routes that may end on the acceleration lane: run on past it, the expert stands
+    at the start of its change with the slow flow beside it (the merge check takes a change from
+    a standstill to span the route's whole change, 50-60 m, and no gap in the flow is that long);
+    a merge that waits for a gap at the speed of the flow is the way on, left for the expert's
+    next revision. A driver blind to a slower flow follows its car ahead into the lane in any case."""
+
     name = "MergerIntoSlowTraffic"
     summary = "the ego joins a highway from the on-ramp into a slow, dense flow in the lane it merges into"
+    worlds = ("highway",)
+    pre_distance = (120.0, 220.0)
     # LB2's training routes: 10-12 m/s, 10-40 m apart; here 30 % of the limit (7-9 m/s), 14-26 m.
     defaults = {"speed_factor": 0.3, "min_gap": 14.0, "max_gap": 26.0}
 
+    @classmethod
+    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
+        return onramp_merges(route, roadmap)
+
     def flows(self) -> list[ActorFlow]:
-        roads, crossing = self.merge()
-        return self.lane_flows(roads, [0], crossing)
+        _, roads = _ramp_merge(self.route, self.map, self.trigger_s)
+        return self.lane_flows(roads, [0])
 
 
 def _exit_changes(route: Route, roadmap: RoadMap) -> list[tuple[float, list[str]]]:
