@@ -87,7 +87,9 @@ class HazardForecaster:
         """Before a route lane change (from an acceleration lane, towards an exit): vehicles behind
         or beside the ego in the lanes it moves into or across that would be closer than a safe gap
         behind it when the change is done (the ego accelerating at `merge_accel` meanwhile, but no
-        faster than the slowest car ahead in those lanes) hold it before the change: each is a
+        faster than the slowest car ahead in those lanes, nor than the curves ahead let it be at
+        the change's end: an ego slowing for an off-ramp is caught by a car it judged a gap
+        ahead of) hold it before the change: each is a
         leader at the change's start moving `merge_fall_back` slower than the car (a virtual
         leader: the label's leading speed is that one), so a moving ego falls back, the car
         passes, and the ego merges behind it; a standing one stays until a gap is long enough.
@@ -117,6 +119,7 @@ class HazardForecaster:
         d = max(end - s, 0.0)  # the ego's travel to the end of the change...
         v0 = ego.speed
         v_end = math.sqrt(v0 * v0 + 2.0 * cfg.merge_accel * d)
+        v_end = min(v_end, float(self.path.envelope[self.path.index(end)]))  # ...nor than the curves allow...
         ahead = in_lane & (along >= ego.length) & (along < d + cfg.merge_ahead)
         if ahead.any():  # ...no faster than the car it will follow there...
             v_end = min(v_end, float(speed[ahead].min()))

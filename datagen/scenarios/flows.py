@@ -11,13 +11,13 @@ source road, as the leaderboard's scenarios clear their source lanes. As the lea
 for nobody, the ego included, until it reaches the flow's last road (its sink), where SUMO drives it
 again: the ego must find a gap, the flow makes none.
 
-A flow whose lane the ego's route crosses at a junction, or changes into off an acceleration lane
-(EnterActorFlow: halfway through the change), is timed to the ego, as CARLA's junction scenarios
-time their adversary (SyncArrival): once the ego is `TIME_FROM_S` from the crossing, the
-flow car that can reach it just before the ego with the least change of speed is picked, and every
-blind flow car takes the speed that keeps that one on time, so the spacing holds. A driver blind to
-the flow meets that car; one that gives way lets it pass and finds the stream at the flow's speed
-again.
+A flow whose lane the ego's route crosses (at a junction, or changing lanes across it to an exit),
+or changes into off an acceleration lane (EnterActorFlow: halfway through the change), is timed to
+the ego, as CARLA's junction scenarios time their adversary (SyncArrival): once the ego is
+`TIME_FROM_S` from the crossing, the flow car that can reach it just before the ego with the least
+change of speed is picked, and every blind flow car takes the speed that keeps that one on time,
+so the spacing holds. A driver blind to the flow meets that car; one that gives way lets it pass
+and finds the stream at the flow's speed again.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from datagen.scenarios.base import (
     Scenario,
     crossing_movements,
     junction_triggers,
+    polyline_crossing,
     straight_on,
 )
 from datagen.scenarios.junctions import _approach_from, _passage, turns_at
@@ -389,7 +390,10 @@ class HighwayExit(_FlowScenario):
 
     def flows(self) -> list[ActorFlow]:
         _, roads = min(_exit_changes(self.route, self.map), key=lambda c: abs(c[0] - self.trigger_s))
-        return self.lane_flows(roads, [0])
+        # Timed where the route crosses the centre of the lane the flow drives on along the change.
+        _, lane = connections(self.map, roads[0], roads[1])[f"{roads[0]}_0"]
+        hit = polyline_crossing(self.route.points, self.map.lanes[lane].centre)
+        return self.lane_flows(roads, [0], None if hit is None else (lane, hit[0]))
 
 
 # Interurban junctions: turning left off and onto a road with flows -------------------------------

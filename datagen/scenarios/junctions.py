@@ -14,7 +14,6 @@ from datagen.scenarios.base import (
     Scenario,
     crossing_movements,
     junction_triggers,
-    straight_on,
 )
 from expert.geometry import cross2
 from expert.roadgraph import approaches, turn_of
@@ -140,38 +139,6 @@ class SignalizedJunctionStraight(_LightScenario):
         elif self.phase == "red" and view.time - self.phase_since >= p["red_time"]:
             self.give_back(green_for_ego=True)
             self.phase = "released"
-
-
-class SignalizedJunctionLeftTurn(_LightScenario):
-    name = "SignalizedJunctionLeftTurn"
-    summary = "unprotected left turn on green across a stream of oncoming traffic"
-    defaults = {"oncoming": 4, "speed": 9.0, "headway": 3.0, "lead_time": 1.5, "spawn_distance": 60.0}
-
-    @classmethod
-    def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
-        out = []
-        for p in junction_passages(route, roadmap):
-            if p.command is Command.LEFT and p.entry_lane in roadmap.lane_signals:
-                opposite, _ = _approaches(roadmap, p)
-                if opposite and straight_on(roadmap, opposite):
-                    out.append((p.s_in, p.s_in))
-        return out
-
-    def setup(self) -> None:
-        super().setup()
-        _set_signals(
-            self.sim, self.light, self.green_for([self.ego_road, self.opposite], yielding=(Command.LEFT,))
-        )
-        self.spawned = False
-
-    def tick(self, view: WorldView, ego_s: float) -> None:
-        if not self.spawned and self.passage.s_in - ego_s <= self.p["spawn_distance"]:
-            seconds = self.time_to(view, ego_s, self.passage.s_in) - self.p["lead_time"]
-            self.spawn_towards(
-                self.opposite, max(seconds, 0.5), self.p["speed"], int(self.p["oncoming"]), self.p["headway"]
-            )
-            self.spawned = True
-        self.release_after_passage(ego_s)
 
 
 class OppositeVehicleTakingPriority(_LightScenario):
@@ -485,6 +452,19 @@ class _SignalisedStream(_Stream, _LightScenario):
     def tick(self, view: WorldView, ego_s: float) -> None:
         _Stream.tick(self, view, ego_s)
         self.release_after_passage(ego_s)
+
+
+class SignalizedJunctionLeftTurn(_SignalisedStream):
+    """LB2's: the oncoming flow has its green as the ego has its own, permissive for the turn; the
+    stream's first car is timed to meet an ego that turns without giving way."""
+
+    name = "SignalizedJunctionLeftTurn"
+    summary = "unprotected left turn on green across a stream of oncoming traffic"
+    turns, side = (Command.LEFT,), "opposite"
+    defaults = {"count": 4, "speed": 9.0, "headway": 3.0, "lead_time": 0.2, "spawn_distance": 60.0}
+
+    def letters(self) -> dict[str, str]:
+        return self.green_for([self.ego_road, self.movement.roads[0]], yielding=(Command.LEFT,))
 
 
 class SignalizedJunctionRightTurn(_SignalisedStream):
