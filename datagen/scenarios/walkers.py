@@ -23,7 +23,7 @@ def _route_frame(route: Route, s: float) -> tuple[np.ndarray, np.ndarray, np.nda
 class PedestrianCrossing(Scenario):
     name = "PedestrianCrossing"
     summary = "walkers cross at a crosswalk the ego is about to drive over"
-    defaults = {"walkers": 2, "speed": 1.4, "margin": 1.5}
+    defaults = {"walkers": 2, "speed": 1.4, "margin": 1.0}
 
     @classmethod
     def candidates(cls, route: Route, roadmap: RoadMap) -> list[tuple[float, float]]:
@@ -61,7 +61,7 @@ class PedestrianCrossing(Scenario):
 class DynamicObjectCrossing(Scenario):
     name = "DynamicObjectCrossing"
     summary = "a walker steps out into the ego's lane from behind a car parked at the kerb"
-    defaults = {"speed": 1.9, "margin": 0.8, "car_gap": 1.5}
+    defaults = {"speed": 1.9, "margin": 0.4, "car_gap": 1.5}
     car_lateral: ClassVar[float] = 0.6  # metres the parked car's centre stands outside the lane edge
 
     @classmethod
