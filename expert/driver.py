@@ -126,8 +126,7 @@ class Expert:
 
     def _unblock(self, view: WorldView, decision: Decision) -> None:
         """Push on after standing too long for a conflict that never clears: a car with right of way
-        that keeps coming once the gap margin has shrunk for `patience` and still no gap was taken
-        (traffic that yields to no one locks the junction for good), or a forecast
+        that keeps coming (traffic that yields to no one locks the junction for good), or a forecast
         conflict whose car stands (waiting for us). Never into a moving car without right of way
         (bicycles through their red: they are not waiting for us), nor against a car coming head-on
         while out in the oncoming lane: pushing on there is the collision the wait avoids."""
@@ -137,8 +136,6 @@ class Expert:
         conflict = c is not None and c.type is LeadingType.VEHICLE and c.source is not Source.AHEAD
         if conflict and c.source is Source.FORECAST and c.id in view.vehicles.ids:
             conflict = view.vehicles.speed[view.vehicles.index(c.id)] < cfg.stuck_on_speed
-        if conflict and c.source is Source.PRIORITY:  # a passing stream leaves gaps: take a smaller
-            conflict = self._waited(view) >= cfg.junctions.patience  # one first (patience), then push
         head_on = passing and conflict and cfg.relation.oncoming(abs(c.relative_yaw))
         standing = view.ego.speed < cfg.standing_speed and decision.target < cfg.standing_speed
         self.stuck = self.stuck + 1 if (standing and conflict and not head_on) else 0
