@@ -41,6 +41,18 @@ def drive(episode: Episode, speed: float, seconds: float = 60.0):
             return
 
 
+def drive_naive(episode: Episode, seconds: float = 60.0):
+    """Drive the naive agent (lanes and the car ahead only), yielding each view."""
+    agent = naive_agent()
+    view = episode.reset()
+    agent.reset(episode)
+    for _ in range(int(seconds / view.dt)):
+        view = episode.step(agent.act(view))
+        yield view
+        if episode.finished:
+            return
+
+
 def scenario_passage(episode: Episode):
     """The junction passage the route's scenario is centred on."""
     trigger = episode.file.scenarios[0].trigger_s
@@ -89,19 +101,20 @@ def test_light_turns_red_as_the_ego_arrives(routes):
 
 
 @pytest.mark.e2e
-def test_left_turn_on_green_meets_oncoming_traffic(routes):
+def test_left_turn_on_green_meets_the_oncoming_stream(routes):
+    # On a permissive green, the oncoming stream's first car is timed to where the turn crosses
+    # its path: an ego that turns without giving way (the naive agent) is hit by it.
     cache, made = routes
     ep = Episode(made["SignalizedJunctionLeftTurn"], cache)
     passage = scenario_passage(ep)
-    centre = np.array(ep.map.junctions[passage.junction].centre)
-    for view in drive(ep, 8.0):
-        if ego_front_s(ep, view) >= passage.s_in:
-            assert view.lane_signal(passage.entry_lane, ep.map.lanes[passage.exit_lane].road) is Signal.GREEN
-            oncoming = [i for i in view.vehicles.ids if i.startswith("scn.")]
-            near = [np.hypot(*(view.vehicles.xy[view.vehicles.index(i)] - centre)) for i in oncoming]
-            assert near and min(near) < 60.0
-            return
-    pytest.fail("the ego never reached the junction")
+    signals = []
+    for view in drive_naive(ep):
+        if ego_front_s(ep, view) < passage.s_in:
+            signals.append(view.lane_signal(passage.entry_lane, ep.map.lanes[passage.exit_lane].road))
+        if hit_by_scenario_car(ep) or ep.ego_s > ep.scenarios[0].movement.ego_at + 15.0:
+            break
+    assert signals[-1] is Signal.GREEN
+    assert hit_by_scenario_car(ep)
 
 
 def hit_by_scenario_car(ep: Episode) -> bool:

@@ -21,7 +21,7 @@ from expert.agents import ExpertAgent, naive_agent
 from expert.plan import LeadingType, Plan, Source
 from expert.roadgraph import approaches
 from expert.world import ActorKind, Signal
-from tests.test_scenarios import drive, scenario_passage
+from tests.test_scenarios import drive, drive_naive, scenario_passage
 
 STREAMS = ("SignalizedJunctionRightTurn", "NonSignalizedJunctionLeftTurn", "NonSignalizedJunctionRightTurn")
 AFTER_TURN = ("VehicleTurningRoute", "VehicleTurningRoutePedestrian")
@@ -56,18 +56,6 @@ def scenario_ids(view) -> list[int]:
 
 
 # -- the actors do their part --------------------------------------------------------------------
-
-
-def drive_naive(episode: Episode, seconds: float = 60.0):
-    """Drive the naive agent (lanes and the car ahead only), yielding each view."""
-    agent = naive_agent()
-    view = episode.reset()
-    agent.reset(episode)
-    for _ in range(int(seconds / view.dt)):
-        view = episode.step(agent.act(view))
-        yield view
-        if episode.finished:
-            return
 
 
 @pytest.mark.e2e
