@@ -143,9 +143,11 @@ class Scenario:
 
     def meet_time(self, view: WorldView, ego_s: float, s: float, floor_speed: float) -> float:
         """The ego's seconds to route position s by which `spawn_to_meet` and `sync_arrivals` time
-        their vehicles: here at its current speed (at least `floor_speed`), the clock the core
-        types' figures were made with; a type whose ego slows into a turn before the meeting point
-        takes `time_along`, as the current speed there puts its vehicle seconds early."""
+        their vehicles: here at its current speed (at least `floor_speed`), as CARLA's SyncArrival
+        takes it, for an adversary that crosses a straight-on ego (NonSignalizedJunction,
+        OppositeVehicleTakingPriority); a type whose ego slows into a turn before the meeting
+        point takes `time_along` (the junction streams), as the current speed there puts its
+        vehicle seconds early."""
         return self.time_to(view, ego_s, s, floor_speed)
 
     @functools.cached_property

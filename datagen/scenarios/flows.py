@@ -391,8 +391,8 @@ class HighwayExit(_FlowScenario):
     def flows(self) -> list[ActorFlow]:
         _, roads = min(_exit_changes(self.route, self.map), key=lambda c: abs(c[0] - self.trigger_s))
         # Timed where the route crosses the centre of the lane the flow drives on along the change.
-        _, lane = connections(self.map, roads[0], roads[1])[f"{roads[0]}_0"]
-        hit = polyline_crossing(self.route.points, self.map.lanes[lane].centre)
+        _, lane = connections(self.map, roads[0], roads[1]).get(f"{roads[0]}_0", ((), None))
+        hit = None if lane is None else polyline_crossing(self.route.points, self.map.lanes[lane].centre)
         return self.lane_flows(roads, [0], None if hit is None else (lane, hit[0]))
 
 
